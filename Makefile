@@ -1,0 +1,23 @@
+# Street2GIS — the README's commands. Each does its own set-up first.
+PY := .venv/bin/python
+export QT_QPA_PLATFORM := offscreen
+
+.PHONY: setup test demo bench train clean
+
+setup:
+	@bash scripts/setup.sh
+
+test: setup
+	$(PY) -m pytest tests -q -ra --durations=15
+
+demo: setup
+	$(PY) scripts/demo.py $(if $(OUT),--output $(OUT),)
+
+bench: setup
+	$(PY) scripts/bench.py
+
+train: setup
+	$(PY) scripts/train.py
+
+clean:
+	rm -rf .build demo out .pytest_cache

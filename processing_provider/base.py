@@ -1,0 +1,90 @@
+"""Shared base of every Street2GIS Processing algorithm.
+
+An algorithm module is glue: it declares parameters, turns QGIS feedback into
+an ``algorithms.progress.Progress``, calls one core function and returns its
+outputs. Expected failures (``UserError``) and cancellation become a
+``QgsProcessingException`` with the core's message, so the user reads what is
+wrong and what to do.
+
+Import the core (and anything that needs optional packages) inside ``run``,
+not at module level: the algorithm then always registers, and a missing
+package listed in ``REQUIRES`` gives a message naming what to install.
+"""
+import importlib
+import traceback
+
+from qgis.core import QgsProcessingAlgorithm, QgsProcessingException
+
+from ..algorithms.progress import Cancelled, Progress, UserError
+
+
+class Street2GisAlgorithm(QgsProcessingAlgorithm):
+    """Subclasses set NAME, DISPLAY_NAME, GROUP, GROUP_ID, HELP and implement
+    ``initAlgorithm`` and ``run(parameters, context, progress, feedback)``.
+    ``REQUIRES`` lists (module, pip package) pairs checked before running."""
+
+    NAME = ""
+    DISPLAY_NAME = ""
+    GROUP = ""
+    GROUP_ID = ""
+    HELP = ""
+    REQUIRES = ()
+
+    def name(self):
+        return self.NAME
+
+    def displayName(self):  # noqa: N802 (QGIS API names)
+        return self.DISPLAY_NAME
+
+    def group(self):
+        return self.GROUP
+
+    def groupId(self):  # noqa: N802
+        return self.GROUP_ID
+
+    def shortHelpString(self):  # noqa: N802
+        return self.HELP
+
+    def createInstance(self):  # noqa: N802
+        return type(self)()
+
+    def missing_dependencies(self):
+        """Names of pip packages this algorithm needs and cannot import."""
+        missing = []
+        for module, package in self.REQUIRES:
+            try:
+                importlib.import_module(module)
+            except ImportError:
+                missing.append(package)
+        return missing
+
+    @staticmethod
+    def progress_for(feedback):
+        """Adapt QgsProcessingFeedback to the core's Progress callback."""
+        def on_progress(fraction, message):
+            feedback.setProgress(100.0 * fraction)
+            if message:
+                feedback.setProgressText(message)
+        return Progress(on_progress, feedback.isCanceled, feedback.pushInfo)
+
+    def processAlgorithm(self, parameters, context, feedback):  # noqa: N802
+        missing = self.missing_dependencies()
+        if missing:
+            raise QgsProcessingException(
+                f"{self.displayName()} needs the Python package(s) {', '.join(missing)}. "
+                f"Install them into the Python that runs QGIS, e.g. "
+                f"`pip install {' '.join(missing)}`, or run `make setup` in the plugin folder.")
+        try:
+            return self.run(parameters, context, self.progress_for(feedback), feedback)
+        except UserError as err:
+            raise QgsProcessingException(str(err)) from err
+        except Cancelled as err:
+            raise QgsProcessingException(f"{self.displayName()} was cancelled; nothing was written.") from err
+        except QgsProcessingException:
+            raise
+        except Exception as err:  # unexpected: keep the trace in the log for a bug report
+            feedback.reportError(traceback.format_exc())
+            raise QgsProcessingException(f"{self.displayName()} failed: {err}") from err
+
+    def run(self, parameters, context, progress, feedback):
+        raise NotImplementedError

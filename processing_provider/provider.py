@@ -1,0 +1,40 @@
+"""The Street2GIS Processing provider (id ``street2gis``).
+
+Algorithms are listed explicitly. A module that fails to import (a missing
+optional dependency at module level) is reported in the log and skipped, so
+the provider never registers empty and the others stay usable.
+"""
+import importlib
+import os
+
+from qgis.core import Qgis, QgsMessageLog, QgsProcessingProvider
+from qgis.PyQt.QtGui import QIcon
+
+# (module in processing_provider, class name)
+ALGORITHMS = [
+    ("simulate_recording", "SimulateRecordingAlgorithm"),
+]
+
+
+class Street2GisProvider(QgsProcessingProvider):
+    def id(self):
+        return "street2gis"
+
+    def name(self):
+        return "Street2GIS"
+
+    def longName(self):  # noqa: N802
+        return "Street2GIS: pedestrian-centric mapping from sensor recordings"
+
+    def icon(self):
+        return QIcon(os.path.join(os.path.dirname(os.path.dirname(__file__)), "icon.svg"))
+
+    def loadAlgorithms(self):  # noqa: N802
+        for module_name, class_name in ALGORITHMS:
+            try:
+                module = importlib.import_module(f".{module_name}", __package__)
+                self.addAlgorithm(getattr(module, class_name)())
+            except Exception as err:  # keep the rest of the provider usable
+                QgsMessageLog.logMessage(
+                    f"Street2GIS: algorithm {module_name} not loaded: {err}",
+                    "Street2GIS", Qgis.Warning)

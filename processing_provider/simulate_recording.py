@@ -1,0 +1,65 @@
+"""street2gis:simulate_recording — a seeded simulated city and a complete
+DELTA-style recording of a ride through it, with ground truth."""
+from qgis.core import (QgsProcessingOutputFile, QgsProcessingOutputFolder,
+                       QgsProcessingParameterEnum, QgsProcessingParameterFolderDestination,
+                       QgsProcessingParameterNumber)
+
+from ..algorithms.simulation.trajectory import DIRECTIONS
+from ..algorithms.simulation.world_model import SEASONS
+from .base import Street2GisAlgorithm
+
+
+class SimulateRecordingAlgorithm(Street2GisAlgorithm):
+    NAME = "simulate_recording"
+    DISPLAY_NAME = "Simulate recording"
+    GROUP = "Simulation"
+    GROUP_ID = "simulation"
+    REQUIRES = (("cv2", "opencv-python-headless"), ("pyubx2", "pyubx2"),
+                ("pynmeagps", "pynmeagps"), ("pypcd4", "pypcd4"))
+    HELP = (
+        "Generates a seeded synthetic city near Tartu (roads, sidewalks, crosswalks, "
+        "buildings with heights, parks and street trees, 20–30 landmarks) and renders a "
+        "complete recording of an e-scooter ride along its sidewalks, in the sensors' own "
+        "formats: GNSS as UBX and NMEA, WitMotion IMU packets, a pinhole stereo pair, a "
+        "wide-angle camera on its own clock, 64-beam LiDAR scans (PCD), two WAV tracks "
+        "with a lag, and a LiDAR–camera calibration scene.<br><br>"
+        "<b>OUTPUT</b> gets <i>world/</i> (orthophoto.tif, classes.tif, heights.tif, "
+        "reference.gpkg, truth.json, per-frame true depth and labels) and <i>recording/</i> "
+        "(see docs/recording-format.md).<br>"
+        "<b>SEED</b> alone decides the city's layout. <b>ROUTE_LENGTH</b> is the length of "
+        "one sweep in metres. <b>DIRECTION</b> both = a clockwise then a counter-clockwise "
+        "sweep of the same loop; clockwise and counterclockwise runs of one seed give a "
+        "mapping run and a query run of the same world. <b>SEASON</b> changes vegetation, "
+        "snow and sun.")
+
+    def initAlgorithm(self, config=None):  # noqa: N802
+        self.addParameter(QgsProcessingParameterFolderDestination("OUTPUT", "Output folder"))
+        self.addParameter(QgsProcessingParameterNumber(
+            "SEED", "Seed (decides the city layout)", QgsProcessingParameterNumber.Integer,
+            defaultValue=1, minValue=0))
+        self.addParameter(QgsProcessingParameterNumber(
+            "ROUTE_LENGTH", "Route length of one sweep (m)", QgsProcessingParameterNumber.Double,
+            defaultValue=600.0, minValue=20.0, maxValue=20000.0))
+        self.addParameter(QgsProcessingParameterEnum(
+            "SEASON", "Season", options=list(SEASONS), defaultValue=0))
+        self.addParameter(QgsProcessingParameterEnum(
+            "DIRECTION", "Direction", options=list(DIRECTIONS), defaultValue=0))
+        self.addOutput(QgsProcessingOutputFolder("RECORDING", "Recording folder"))
+        self.addOutput(QgsProcessingOutputFolder("WORLD", "World (truth) folder"))
+        self.addOutput(QgsProcessingOutputFile("TRUTH", "Ground truth JSON"))
+
+    def run(self, parameters, context, progress, feedback):
+        # Imported here so the algorithm registers (and says what to install)
+        # even when an optional package is missing.
+        from ..algorithms.simulation.recording import SimulationOptions, simulate_recording
+        options = SimulationOptions(
+            seed=self.parameterAsInt(parameters, "SEED", context),
+            route_length_m=self.parameterAsDouble(parameters, "ROUTE_LENGTH", context),
+            season=SEASONS[self.parameterAsEnum(parameters, "SEASON", context)],
+            direction=DIRECTIONS[self.parameterAsEnum(parameters, "DIRECTION", context)])
+        output = self.parameterAsString(parameters, "OUTPUT", context)
+        result = simulate_recording(output, options, progress=progress)
+        for name, path in result.items():
+            feedback.pushInfo(f"{name}: {path}")
+        return {"OUTPUT": output, "RECORDING": result["recording"],
+                "WORLD": result["world"], "TRUTH": result["truth"]}

@@ -1,0 +1,71 @@
+"""Make the repository importable as the package ``street2gis`` (the name QGIS
+installs it under), whatever the checkout folder is called."""
+import os
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+def _find_shared():
+    """../shared next to the checkout, else $STREET2GIS_SHARED, else /work/shared."""
+    for cand in (os.environ.get("STREET2GIS_SHARED"), ROOT.parent / "shared", "/work/shared"):
+        if cand and (Path(cand) / "data" / "real").is_dir():
+            return Path(cand)
+    return None
+
+
+SHARED = _find_shared()
+SHARED_DATA = SHARED / "data" / "real" if SHARED else None
+_pkg_dir = ROOT / ".build" / "pkg"
+_link = _pkg_dir / "street2gis"
+_pkg_dir.mkdir(parents=True, exist_ok=True)
+if not _link.exists() or _link.resolve() != ROOT:
+    if _link.is_symlink() or _link.exists():
+        _link.unlink()
+    os.symlink(ROOT, _link)
+if str(_pkg_dir) not in sys.path:
+    sys.path.insert(0, str(_pkg_dir))
+os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def qgis_app():
+    """A headless QgsApplication with Processing and the street2gis provider."""
+    from qgis.core import QgsApplication
+    sys.path.insert(0, "/usr/share/qgis/python/plugins")
+    app = QgsApplication.instance() or QgsApplication([], False)
+    app.initQgis()
+    from processing.core.Processing import Processing
+    Processing.initialize()
+    from street2gis.processing_provider.provider import Street2GisProvider
+    registry = QgsApplication.processingRegistry()
+    if registry.providerById("street2gis") is None:
+        registry.addProvider(Street2GisProvider())
+    yield app
+
+
+def run_processing(alg_id, params, context=None):
+    """Run a Processing algorithm in-process; returns its result dict."""
+    import processing
+    from qgis.core import QgsProcessingContext, QgsProcessingFeedback
+    return processing.run(alg_id, params, context=context or QgsProcessingContext(),
+                          feedback=QgsProcessingFeedback())
+
+
+QGIS_PROCESS = ROOT / "scripts" / "qgis_process"
+
+
+def qgis_process_json(*args, timeout=600):
+    """Run scripts/qgis_process --json ... as a subprocess; returns (rc, parsed JSON or None, stderr)."""
+    import json
+    import subprocess
+    proc = subprocess.run([str(QGIS_PROCESS), "--json", *args], capture_output=True, text=True,
+                          timeout=timeout)
+    try:
+        start = proc.stdout.index("{")
+        data = json.loads(proc.stdout[start:])
+    except ValueError:
+        data = None
+    return proc.returncode, data, proc.stderr + proc.stdout
