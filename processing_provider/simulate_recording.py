@@ -41,9 +41,11 @@ class SimulateRecordingAlgorithm(Street2GisAlgorithm):
             "ROUTE_LENGTH", "Route length of one sweep (m)", QgsProcessingParameterNumber.Double,
             defaultValue=600.0, minValue=20.0, maxValue=20000.0))
         self.addParameter(QgsProcessingParameterEnum(
-            "SEASON", "Season", options=list(SEASONS), defaultValue=0))
+            "SEASON", "Season", options=list(SEASONS), defaultValue=SEASONS[0],
+            usesStaticStrings=True))
         self.addParameter(QgsProcessingParameterEnum(
-            "DIRECTION", "Direction", options=list(DIRECTIONS), defaultValue=0))
+            "DIRECTION", "Direction", options=list(DIRECTIONS), defaultValue=DIRECTIONS[0],
+            usesStaticStrings=True))
         self.addOutput(QgsProcessingOutputFolder("RECORDING", "Recording folder"))
         self.addOutput(QgsProcessingOutputFolder("WORLD", "World (truth) folder"))
         self.addOutput(QgsProcessingOutputFile("TRUTH", "Ground truth JSON"))
@@ -55,8 +57,8 @@ class SimulateRecordingAlgorithm(Street2GisAlgorithm):
         options = SimulationOptions(
             seed=self.parameterAsInt(parameters, "SEED", context),
             route_length_m=self.parameterAsDouble(parameters, "ROUTE_LENGTH", context),
-            season=SEASONS[self.parameterAsEnum(parameters, "SEASON", context)],
-            direction=DIRECTIONS[self.parameterAsEnum(parameters, "DIRECTION", context)])
+            season=self.parameterAsEnumString(parameters, "SEASON", context),
+            direction=self.parameterAsEnumString(parameters, "DIRECTION", context))
         output = self.parameterAsString(parameters, "OUTPUT", context)
         result = simulate_recording(output, options, progress=progress)
         for name, path in result.items():

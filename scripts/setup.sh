@@ -36,6 +36,11 @@ if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
   echo "$want" > "$stamp"
 fi
 
+# Scripts and tests import the checkout as the package "street2gis".
+if [ "$(readlink -f .build/pkg/street2gis 2>/dev/null)" != "$ROOT" ]; then
+  mkdir -p .build/pkg && rm -f .build/pkg/street2gis && ln -s "$ROOT" .build/pkg/street2gis
+fi
+
 # Install into the QGIS default profile (a link to this checkout) and enable.
 PROFILE="${QGIS_PROFILE_DIR:-$HOME/.local/share/QGIS/QGIS3/profiles/default}"
 PLUGINS="$PROFILE/python/plugins"

@@ -88,12 +88,11 @@ def write_byte_index(path, rows) -> None:
 def read_byte_index(path) -> np.ndarray:
     """Read a byte-stream index as an (N, 3) int64 array
     ``[host_time_ns, offset, length]``."""
-    cols = read_index(path)
+    cols = read_csv(path)
     missing = [f for f in BYTE_INDEX_FIELDS if f not in cols]
     if missing:
         raise ValueError(f"{path}: not a byte index, missing columns {missing}")
-    return np.stack([cols[f].astype(np.int64) for f in BYTE_INDEX_FIELDS], axis=1) \
-        if len(cols["offset"]) else np.zeros((0, 3), np.int64)
+    return np.stack([cols[f].astype(np.int64) for f in BYTE_INDEX_FIELDS], axis=1)
 
 
 def check_byte_index(rows, data_length: int | None = None) -> list[str]:
@@ -153,7 +152,7 @@ def _fmt(v) -> str:
     return str(v)
 
 
-def write_index(path, fieldnames: Sequence[str], rows: Iterable[Sequence]) -> None:
+def write_csv(path, fieldnames: Sequence[str], rows: Iterable[Sequence]) -> None:
     """Write a frame index CSV (header + rows) atomically. Values are written
     exactly: ints as ints, floats with repr (round-trip), others as str."""
     buf = io.StringIO()
@@ -167,14 +166,14 @@ def write_index(path, fieldnames: Sequence[str], rows: Iterable[Sequence]) -> No
     atomic_write_bytes(path, buf.getvalue().encode("utf-8"))
 
 
-def write_index_columns(path, columns: Mapping[str, Sequence]) -> None:
+def write_csv_columns(path, columns: Mapping[str, Sequence]) -> None:
     """Write a frame index from columns ``{name: values}`` (equal lengths)."""
     names = list(columns)
     cols = [list(np.asarray(columns[n]).tolist()) if isinstance(columns[n], np.ndarray)
             else list(columns[n]) for n in names]
     if len({len(c) for c in cols}) > 1:
         raise ValueError("index columns differ in length")
-    write_index(path, names, zip(*cols) if cols else [])
+    write_csv(path, names, zip(*cols) if cols else [])
 
 
 def _column(values: list[str]) -> np.ndarray:
@@ -188,7 +187,7 @@ def _column(values: list[str]) -> np.ndarray:
         return np.array(values, dtype=object)
 
 
-def read_index(path) -> dict[str, np.ndarray]:
+def read_csv(path) -> dict[str, np.ndarray]:
     """Read an index CSV into ``{column: array}``: int64 where every value is
     an integer, float64 where every value is a number, else str objects."""
     with open(path, newline="", encoding="utf-8") as fh:

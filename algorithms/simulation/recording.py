@@ -194,9 +194,21 @@ def _simulate_into(root, opt, progress):
     progress(1.0, "done")
 
 
+def _rounded(obj, decimals=9):
+    """Floats rounded to 1e-9: the last bit of a float differs between
+    processes (BLAS/libm paths), and the same seed must give the same bytes."""
+    if isinstance(obj, float):
+        return round(obj, decimals)
+    if isinstance(obj, dict):
+        return {k: _rounded(v, decimals) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_rounded(v, decimals) for v in obj]
+    return obj
+
+
 def _write_json(path, obj):
     tmp = Path(str(path) + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=1))
+    tmp.write_text(json.dumps(_rounded(obj), indent=1))
     os.replace(tmp, path)
 
 

@@ -111,7 +111,9 @@ def simulate_motion(polyline, profile=MotionProfile()):
 
     dt = 1.0 / profile.rate_hz
     t = np.arange(0.0, t_path[-1] + profile.standstill + dt / 2, dt)
-    s_t = np.interp(t, t_path, s)
+    # Piecewise-linear s(t) has speed steps at the knots; a 0.1 s smoothing
+    # keeps the acceleration (what the IMU measures) physical.
+    s_t = gaussian_filter1d(np.interp(t, t_path, s), 0.1 * profile.rate_hz, mode="nearest")
     hd = np.unwrap(heading)
     traj_heading = np.interp(s_t, s, hd)
     speed = np.gradient(s_t, dt)

@@ -1,0 +1,72 @@
+"""make demo: simulate a recording and run every Street2GIS algorithm on it
+headless through scripts/qgis_process, printing where each output is."""
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+QGIS_PROCESS = ROOT / "scripts" / "qgis_process"
+
+
+def qgis_process(*args):
+    proc = subprocess.run([str(QGIS_PROCESS), "--json", *args], capture_output=True, text=True)
+    try:
+        data = json.loads(proc.stdout[proc.stdout.index("{"):])
+    except ValueError:
+        data = None
+    return proc.returncode, data, proc.stderr
+
+
+def registered():
+    rc, data, err = qgis_process("list")
+    if rc != 0 or data is None or "street2gis" not in data["providers"]:
+        sys.exit(f"the street2gis provider is not available in qgis_process:\n{err}")
+    return set(data["providers"]["street2gis"]["algorithms"])
+
+
+def steps(out):
+    """(algorithm id, parameters) in pipeline order; later steps read earlier outputs."""
+    sim = out / "sim"
+    return [
+        ("street2gis:simulate_recording",
+         {"OUTPUT": sim, "SEED": 1, "ROUTE_LENGTH": 600, "SEASON": "summer", "DIRECTION": "both"}),
+        ("street2gis:import_recording",
+         {"INPUT": sim / "recording", "OUTPUT": out / "session.gpkg"}),
+        ("street2gis:sync_streams", {"INPUT": out / "session.gpkg"}),
+        ("street2gis:calibrate_lidar_camera",
+         {"INPUT": sim / "recording" / "calibration", "OUTPUT": out / "extrinsics.json",
+          "OVERLAY": out / "calibration_overlay.png"}),
+    ]
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--output", default=str(ROOT / "demo"))
+    out = Path(parser.parse_args().output).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    available = registered()
+    for alg_id, params in steps(out):
+        if alg_id not in available:
+            print(f"-- {alg_id}: not in this version yet, skipped")
+            continue
+        args = ["run", alg_id, "--"] + [f"{k}={v}" for k, v in params.items()]
+        start = time.time()
+        rc, data, err = qgis_process(*args)
+        if rc != 0:
+            sys.exit(f"!! {alg_id} failed:\n{err}")
+        print(f"== {alg_id} ({time.time() - start:.1f} s)")
+        for name, value in sorted((data or {}).get("results", {}).items()):
+            print(f"   {name}: {value}")
+
+    sys.path.insert(0, str(ROOT / ".build" / "pkg"))
+    from street2gis.algorithms.simulation.preview import write_previews
+    print("== previews (judge the realism of the simulated world)")
+    for path in write_previews(out / "sim", out / "previews"):
+        print(f"   {path}")
+
+
+if __name__ == "__main__":
+    main()
