@@ -6,7 +6,7 @@ outputs. Expected failures (``UserError``) and cancellation become a
 ``QgsProcessingException`` with the core's message, so the user reads what is
 wrong and what to do.
 
-Import the core (and anything that needs optional packages) inside ``run``,
+Import the core (and anything that needs optional packages) inside ``execute``,
 not at module level: the algorithm then always registers, and a missing
 package listed in ``REQUIRES`` gives a message naming what to install.
 """
@@ -20,7 +20,7 @@ from ..algorithms.progress import Cancelled, Progress, UserError
 
 class Street2GisAlgorithm(QgsProcessingAlgorithm):
     """Subclasses set NAME, DISPLAY_NAME, GROUP, GROUP_ID, HELP and implement
-    ``initAlgorithm`` and ``run(parameters, context, progress, feedback)``.
+    ``initAlgorithm`` and ``execute(parameters, context, progress, feedback)`` (not ``run``: that is QgsProcessingAlgorithm.run, which processing.run() calls).
     ``REQUIRES`` lists (module, pip package) pairs checked before running."""
 
     NAME = ""
@@ -75,7 +75,7 @@ class Street2GisAlgorithm(QgsProcessingAlgorithm):
                 f"Install them into the Python that runs QGIS, e.g. "
                 f"`pip install {' '.join(missing)}`, or run `make setup` in the plugin folder.")
         try:
-            return self.run(parameters, context, self.progress_for(feedback), feedback)
+            return self.execute(parameters, context, self.progress_for(feedback), feedback)
         except UserError as err:
             raise QgsProcessingException(str(err)) from err
         except Cancelled as err:
@@ -86,5 +86,5 @@ class Street2GisAlgorithm(QgsProcessingAlgorithm):
             feedback.reportError(traceback.format_exc())
             raise QgsProcessingException(f"{self.displayName()} failed: {err}") from err
 
-    def run(self, parameters, context, progress, feedback):
+    def execute(self, parameters, context, progress, feedback):
         raise NotImplementedError

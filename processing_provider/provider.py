@@ -13,6 +13,9 @@ from qgis.PyQt.QtGui import QIcon
 # (module in processing_provider, class name)
 ALGORITHMS = [
     ("simulate_recording", "SimulateRecordingAlgorithm"),
+    ("import_recording", "ImportRecordingAlgorithm"),
+    ("sync_streams", "SyncStreamsAlgorithm"),
+    ("calibrate_lidar_camera", "CalibrateLidarCameraAlgorithm"),
 ]
 
 

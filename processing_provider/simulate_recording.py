@@ -50,7 +50,7 @@ class SimulateRecordingAlgorithm(Street2GisAlgorithm):
         self.addOutput(QgsProcessingOutputFolder("WORLD", "World (truth) folder"))
         self.addOutput(QgsProcessingOutputFile("TRUTH", "Ground truth JSON"))
 
-    def run(self, parameters, context, progress, feedback):
+    def execute(self, parameters, context, progress, feedback):
         # Imported here so the algorithm registers (and says what to install)
         # even when an optional package is missing.
         from ..algorithms.simulation.recording import SimulationOptions, simulate_recording

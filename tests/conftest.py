@@ -46,12 +46,26 @@ def qgis_app():
     yield app
 
 
-def run_processing(alg_id, params, context=None):
-    """Run a Processing algorithm in-process; returns its result dict."""
+def run_processing(alg_id, params):
+    """Run an algorithm in-process through processing.run(), as the desktop and
+    Python scripts do; a failure raises QgsProcessingException with the
+    algorithm's own error message."""
     import processing
-    from qgis.core import QgsProcessingContext, QgsProcessingFeedback
-    return processing.run(alg_id, params, context=context or QgsProcessingContext(),
-                          feedback=QgsProcessingFeedback())
+    from qgis.core import QgsProcessingContext, QgsProcessingException, QgsProcessingFeedback
+
+    class Feedback(QgsProcessingFeedback):
+        def __init__(self):
+            super().__init__()
+            self.errors = []
+
+        def reportError(self, error, fatalError=False):  # noqa: N802 (QGIS API)
+            self.errors.append(error)
+
+    feedback = Feedback()
+    try:
+        return processing.run(alg_id, params, context=QgsProcessingContext(), feedback=feedback)
+    except QgsProcessingException as err:
+        raise QgsProcessingException("; ".join(feedback.errors) or str(err)) from err
 
 
 QGIS_PROCESS = ROOT / "scripts" / "qgis_process"

@@ -383,9 +383,10 @@ def test_calibration_corners_project_onto_dark_square(calib):
         cs, _ = cv2.findContours(dark, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
         quad = cv2.approxPolyDP(max(cs, key=cv2.contourArea), 2.0, True).reshape(-1, 2)
         assert len(quad) == 4
-        # Rough corners from the dark region's outline (pixel centres)...
+        # Rough corners from the dark region's outline (approxPolyDP vertices,
+        # pixel centres: within ~2 px on the steeply tilted poses)...
         dist = np.linalg.norm(quad[:, None, :] - proj[None], axis=2).min(axis=0)
-        assert dist.max() < 2.0, dist
+        assert dist.max() < 3.0, dist
         # ... refined on the anti-aliased image, independently of the projection.
         ref = cv2.cornerSubPix(gray, quad.astype(np.float32).reshape(-1, 1, 2).copy(), (5, 5),
                                (-1, -1), (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 0.01))

@@ -37,10 +37,12 @@ class ReadReport:
         return int(sum(self.skipped.values()))
 
     def drop(self, reason: str, n: int = 1):
-        self.dropped[reason] += n
+        if n:
+            self.dropped[reason] += int(n)
 
     def skip(self, reason: str, n: int = 1):
-        self.skipped[reason] += n
+        if n:
+            self.skipped[reason] += int(n)
 
     def note(self, text: str):
         self.notes.append(text)

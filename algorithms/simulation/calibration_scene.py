@@ -64,11 +64,17 @@ class CalibrationScene:
 
 
 def default_target_poses() -> list:
-    """Three well-conditioned target poses 3-5 m ahead, tilted differently
-    (yaw left / right, pitch back / forward), around the LiDAR height."""
+    """Six well-conditioned target poses 3-5 m ahead, tilted differently (yaw
+    left / right, pitch back / forward), around the LiDAR height. Three are not
+    enough: with a level LiDAR the square's edges fall at the same ray phase on
+    every scan line, so each pose places an edge only to half a ray spacing
+    (1-3 cm); six poses average that down below 1 cm and 0.2 degrees."""
     return [TargetPose((3.0, 0.35, -0.10), yaw_deg=25.0, pitch_deg=0.0),
             TargetPose((4.0, -0.40, 0.05), yaw_deg=-20.0, pitch_deg=20.0),
-            TargetPose((5.0, 0.10, -0.15), yaw_deg=10.0, pitch_deg=-25.0)]
+            TargetPose((5.0, 0.10, -0.15), yaw_deg=10.0, pitch_deg=-25.0),
+            TargetPose((3.5, -0.3, 0.2), yaw_deg=-30.0, pitch_deg=-15.0),
+            TargetPose((4.5, 0.5, -0.3), yaw_deg=15.0, pitch_deg=30.0),
+            TargetPose((3.2, 0.0, 0.0), yaw_deg=35.0, pitch_deg=10.0)]
 
 
 def default_extrinsics(yaw_deg=0.6, pitch_deg=-0.8, roll_deg=0.4,

@@ -1,0 +1,50 @@
+"""WAV audio (scipy.io.wavfile: PCM 8/16/24/32-bit and float)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..progress import UserError
+from .base import ReadReport
+
+
+@dataclass
+class AudioRead:
+    path: str
+    rate: int
+    samples: np.ndarray      # float32 mono, [-1, 1]
+    channels: int
+    report: ReadReport
+
+    @property
+    def duration_s(self) -> float:
+        return len(self.samples) / float(self.rate)
+
+
+def read_wav(path, mono: bool = True) -> AudioRead:
+    from scipy.io import wavfile
+
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"WAV file {path} does not exist.")
+    try:
+        rate, data = wavfile.read(str(path), mmap=False)
+    except (ValueError, EOFError) as err:
+        raise UserError(f"{path} is not a readable WAV file: {err}") from err
+    channels = 1 if data.ndim == 1 else data.shape[1]
+    if np.issubdtype(data.dtype, np.integer):
+        if data.dtype == np.uint8:
+            x = (data.astype(np.float32) - 128.0) / 128.0
+        else:
+            x = data.astype(np.float32) / float(np.iinfo(data.dtype).max)
+    else:
+        x = data.astype(np.float32)
+    if mono and x.ndim == 2:
+        x = x.mean(axis=1)
+    report = ReadReport(source=str(path), kind="wav", records=len(x))
+    report.note(f"{rate} Hz, {channels} channel(s), {len(x) / rate:.2f} s, {data.dtype}")
+    if len(x) == 0:
+        raise UserError(f"WAV file {path} holds no samples.")
+    return AudioRead(str(path), int(rate), x, channels, report)

@@ -1,0 +1,448 @@
+"""GNSS logs: u-blox UBX (pyubx2) and NMEA 0183 (pynmeagps).
+
+One epoch per navigation solution. NAV-PVT is preferred (UTC date/time, fix
+type, hAcc, ground speed and heading in one message); without it HNR-PVT, and
+without both the NMEA sentences GGA / RMC / VTG (+ GST for accuracy, ZDA for
+the date) of each epoch are combined. GPS time converts to UTC with the leap
+seconds the receiver reports (NAV-TIMEGPS ``leapS``) or pyubx2's table.
+
+Framing is pyubx2's (``UBXReader`` with ``parsing=PARSE_NONE``): every message
+is delimited and its checksum checked, but only the messages the importer uses
+are decoded (``UBXReader.parse`` / ``NMEAReader.parse``). Bad checksums,
+truncated messages and undecodable sentences are counted as dropped; the rest
+of the stream is still read.
+"""
+from __future__ import annotations
+
+import io
+from dataclasses import dataclass, field
+from datetime import date, datetime, time as dtime, timedelta, timezone
+from pathlib import Path
+
+import numpy as np
+
+from ..progress import SILENT, UserError
+from .base import NS, ReadReport, datetime_to_ns
+
+try:  # the field's libraries; listed in requirements.txt
+    import pyubx2
+    import pynmeagps
+except ImportError:  # pragma: no cover - reported when used
+    pyubx2 = None
+    pynmeagps = None
+
+KNOT = 1852.0 / 3600.0
+FIX_NAMES = {0: "no fix", 1: "dead reckoning", 2: "2D", 3: "3D", 4: "GNSS+DR", 5: "time only"}
+# GGA quality -> (fix_type, rtk) in the UBX convention (rtk: 0 none, 1 float, 2 fixed)
+_GGA_QUALITY = {0: (0, 0), 1: (3, 0), 2: (3, 0), 4: (3, 2), 5: (3, 1), 6: (1, 0)}
+
+FIELDS = ("host_time_ns", "utc_ns", "lat", "lon", "height", "fix_type", "rtk", "h_acc",
+          "v_acc", "speed", "heading", "num_sv", "dop", "offset")
+
+
+@dataclass
+class GnssTrack:
+    """GNSS epochs as columns. ``host_time_ns`` is the host clock (the receive
+    time from the stream's host index), or the UTC time when there is no index.
+    Units: degrees, metres, m/s, degrees clockwise from north."""
+    host_time_ns: np.ndarray
+    utc_ns: np.ndarray
+    lat: np.ndarray
+    lon: np.ndarray
+    height: np.ndarray        # above the ellipsoid (UBX) or MSL + separation (NMEA)
+    fix_type: np.ndarray      # UBX fixType: 0 none, 1 DR, 2 2D, 3 3D, 4 GNSS+DR, 5 time
+    rtk: np.ndarray           # 0 none, 1 float, 2 fixed
+    h_acc: np.ndarray         # m (NaN when the log has none)
+    v_acc: np.ndarray
+    speed: np.ndarray         # ground speed m/s
+    heading: np.ndarray       # heading of motion, deg (NaN when unknown)
+    num_sv: np.ndarray
+    dop: np.ndarray           # pDOP (UBX) or HDOP (NMEA)
+    offset: np.ndarray        # byte offset of the epoch's message in the log
+    message: str = ""         # "NAV-PVT", "HNR-PVT" or "NMEA"
+    valid: np.ndarray = field(default=None)  # position usable (a fix)
+
+    def __len__(self):
+        return len(self.utc_ns)
+
+    def subset(self, mask) -> "GnssTrack":
+        kw = {name: getattr(self, name)[mask] for name in FIELDS}
+        return GnssTrack(**kw, message=self.message, valid=self.valid[mask])
+
+    @classmethod
+    def from_rows(cls, rows: list, message: str) -> "GnssTrack":
+        cols = {}
+        for name in FIELDS:
+            values = [r.get(name) for r in rows]
+            if name in ("host_time_ns", "utc_ns", "offset"):
+                cols[name] = np.array([v if v is not None else -1 for v in values], dtype=np.int64)
+            elif name in ("fix_type", "rtk", "num_sv"):
+                cols[name] = np.array([v if v is not None else 0 for v in values], dtype=np.int16)
+            else:
+                cols[name] = np.array([np.nan if v in (None, "") else float(v) for v in values],
+                                      dtype=np.float64)
+        valid = np.array([bool(r.get("valid")) for r in rows], dtype=bool)
+        return cls(**cols, message=message, valid=valid)
+
+
+def _require():
+    if pyubx2 is None or pynmeagps is None:
+        raise UserError("Reading GNSS logs needs the Python packages pyubx2 and pynmeagps: "
+                        "`pip install pyubx2 pynmeagps` (see requirements.txt).")
+
+
+# ---------------------------------------------------------------- UBX decoding
+def _pvt_utc_ns(msg, week_leap: dict):
+    """UTC of a NAV-PVT / HNR-PVT epoch in ns, or None when the receiver had no
+    valid time. Prefers the receiver's own UTC fields; else GPS week + iTOW
+    from NAV-TIMEGPS with its leap seconds (pyubx2's table when not valid)."""
+    if getattr(msg, "validDate", 0) and getattr(msg, "validTime", 0):
+        base = datetime(msg.year, msg.month, msg.day, msg.hour, msg.min, msg.second,
+                        tzinfo=timezone.utc)
+        return datetime_to_ns(base) + int(msg.nano)
+    itow = int(msg.iTOW)
+    if itow in week_leap:
+        week, leap, ftow = week_leap[itow]
+        return gps_to_utc_ns(week, itow, leap) + ftow
+    return None
+
+
+def gps_to_utc_ns(week: int, itow_ms: int, leap_s: int | None = None) -> int:
+    """GPS week (continuous) + time of week (ms) -> UTC ns. ``leap_s`` is
+    GPS − UTC in seconds; None takes it from pyubx2's leap-second table."""
+    _require()
+    utc = pyubx2.wnotow2utc(int(week), int(itow_ms), ls=leap_s, modwno=False)
+    return datetime_to_ns(utc)
+
+
+def _nav_pvt_row(msg, offset, week_leap, report):
+    utc_ns = _pvt_utc_ns(msg, week_leap)
+    if utc_ns is None:
+        report.drop("epoch without valid time")
+        return None
+    fix_type = int(msg.fixType)
+    fix_ok = bool(msg.gnssFixOk) and fix_type in (2, 3, 4) and not getattr(msg, "invalidLlh", 0)
+    return {"utc_ns": utc_ns, "lat": msg.lat, "lon": msg.lon, "height": msg.height / 1000.0,
+            "fix_type": fix_type, "rtk": int(getattr(msg, "carrSoln", 0)),
+            "h_acc": msg.hAcc / 1000.0, "v_acc": msg.vAcc / 1000.0,
+            "speed": msg.gSpeed / 1000.0,
+            "heading": float(msg.headMot) if msg.gSpeed > 0 else np.nan,
+            "num_sv": int(msg.numSV), "dop": float(msg.pDOP), "offset": offset,
+            "valid": fix_ok}
+
+
+def _hnr_pvt_row(msg, offset, week_leap, report):
+    utc_ns = _pvt_utc_ns(msg, week_leap)
+    if utc_ns is None:
+        report.drop("epoch without valid time")
+        return None
+    fix_type = int(msg.gpsFix)
+    return {"utc_ns": utc_ns, "lat": msg.lat, "lon": msg.lon, "height": msg.height / 1000.0,
+            "fix_type": fix_type, "rtk": 0, "h_acc": msg.hAcc / 1000.0,
+            "v_acc": msg.vAcc / 1000.0, "speed": msg.gSpeed / 1000.0,
+            "heading": float(msg.headMot) if msg.gSpeed > 0 else np.nan,
+            "num_sv": 0, "dop": np.nan, "offset": offset,
+            "valid": bool(msg.GPSfixOK) and fix_type in (2, 3, 4)}
+
+
+# --------------------------------------------------------------- NMEA epochs
+class _NmeaEpochs:
+    """Combines the sentences of one NMEA epoch (same time of day) into a row."""
+
+    POSITION = ("GGA", "RMC", "GNS", "GLL")
+
+    def __init__(self, report):
+        self.report = report
+        self.epochs = []          # list of dicts
+        self.cur = None
+        self.nav_mode = None      # from GSA: 1 none, 2 2D, 3 3D
+
+    def _epoch_for(self, tod, offset):
+        if self.cur is None or (tod is not None and self.cur["tod"] != tod):
+            self.cur = {"tod": tod, "offset": offset, "date": None}
+            self.epochs.append(self.cur)
+        return self.cur
+
+    def add(self, msg, offset):
+        sid = msg.msgID
+        if sid == "GSA":
+            try:
+                self.nav_mode = int(msg.navMode)
+            except (TypeError, ValueError):
+                pass
+            return
+        if sid == "ZDA":
+            try:
+                d = date(int(msg.year), int(msg.month), int(msg.day))
+            except (TypeError, ValueError):
+                return
+            self._epoch_for(_tod(msg.time), offset)["date"] = d
+            return
+        if sid == "VTG":
+            if self.cur is not None:
+                if msg.sogk not in ("", None):
+                    self.cur.setdefault("speed", float(msg.sogk) / 3.6)
+                if msg.cogt not in ("", None):
+                    self.cur.setdefault("heading", float(msg.cogt))
+            return
+        if sid == "GST":
+            if self.cur is not None and msg.stdLat not in ("", None) and msg.stdLong not in ("", None):
+                self.cur["h_acc"] = float(np.hypot(float(msg.stdLat), float(msg.stdLong)))
+                if msg.stdAlt not in ("", None):
+                    self.cur["v_acc"] = float(msg.stdAlt)
+            return
+        if sid not in self.POSITION:
+            return
+        tod = _tod(msg.time)
+        if tod is None:
+            self.report.drop(f"{sid} without time")
+            return
+        ep = self._epoch_for(tod, offset)
+        if sid == "GGA":
+            q = int(msg.quality) if msg.quality not in ("", None) else 0
+            fix_type, rtk = _GGA_QUALITY.get(q, (3, 0))
+            if fix_type == 3 and self.nav_mode == 2:
+                fix_type = 2
+            ep.update(pos=(msg.lat, msg.lon), fix_type=fix_type, rtk=rtk, valid=q > 0,
+                      num_sv=_int(msg.numSV), dop=_float(msg.HDOP),
+                      height=_float(msg.alt) + (_float(msg.sep) if msg.sep != "" else 0.0)
+                      if msg.alt not in ("", None) else np.nan)
+        elif sid == "RMC":
+            if isinstance(msg.date, date):
+                ep["date"] = msg.date
+            if "pos" not in ep:  # GGA preferred for the position
+                ok = msg.status == "A"
+                ep.update(pos=(msg.lat, msg.lon), fix_type=3 if ok else 0, rtk=0, valid=ok)
+            if msg.spd not in ("", None):
+                ep["speed"] = float(msg.spd) * KNOT
+            if msg.cog not in ("", None):
+                ep["heading"] = float(msg.cog)
+        elif "pos" not in ep:  # GNS / GLL
+            ok = getattr(msg, "status", "A") == "A" if sid == "GLL" else msg.posMode not in ("N", "")
+            ep.update(pos=(msg.lat, msg.lon), fix_type=3 if ok else 0, rtk=0, valid=ok)
+
+    def rows(self):
+        """Rows with UTC ns; dates carried forward/backward across the log
+        (a time of day that goes backwards is a midnight roll-over)."""
+        eps = [e for e in self.epochs if "pos" in e]
+        self.report.skip("NMEA time without position", len(self.epochs) - len(eps))
+        if not eps:
+            return []
+        first_date = next((e["date"] for e in eps if e["date"] is not None), None)
+        if first_date is None:
+            self.report.note("NMEA log has no date (no RMC/ZDA): times are seconds of "
+                             "1970-01-01, only their differences are meaningful")
+            first_date = date(1970, 1, 1)
+        # walk backwards from the first dated epoch, then forwards
+        idx0 = next((i for i, e in enumerate(eps) if e["date"] is not None), 0)
+        d = first_date
+        for i in range(idx0 - 1, -1, -1):
+            if eps[i]["tod"] > eps[i + 1]["tod"]:
+                d = d - timedelta(days=1)
+            eps[i]["date"] = d
+        d = first_date
+        for i in range(idx0, len(eps)):
+            if eps[i]["date"] is not None:
+                d = eps[i]["date"]
+            elif i > 0 and eps[i]["tod"] < eps[i - 1]["tod"]:
+                d = d + timedelta(days=1)
+            eps[i]["date"] = d
+        rows = []
+        for e in eps:
+            day_ns = datetime_to_ns(datetime(e["date"].year, e["date"].month, e["date"].day))
+            lat, lon = e["pos"]
+            if lat in ("", None) or lon in ("", None):
+                lat = lon = np.nan
+                e["valid"] = False
+            rows.append({"utc_ns": day_ns + int(round(e["tod"] * 1e9)), "lat": lat, "lon": lon,
+                         "height": e.get("height"), "fix_type": e.get("fix_type", 0),
+                         "rtk": e.get("rtk", 0), "h_acc": e.get("h_acc"), "v_acc": e.get("v_acc"),
+                         "speed": e.get("speed"), "heading": e.get("heading"),
+                         "num_sv": e.get("num_sv"), "dop": e.get("dop"),
+                         "offset": e["offset"], "valid": e.get("valid", False)})
+        return rows
+
+
+def _tod(t):
+    if isinstance(t, dtime):
+        return t.hour * 3600 + t.minute * 60 + t.second + t.microsecond * 1e-6
+    return None
+
+
+def _int(v):
+    try:
+        return int(v)
+    except (TypeError, ValueError):
+        return None
+
+
+def _float(v):
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return np.nan
+
+
+# ------------------------------------------------------------------ the reader
+@dataclass
+class GnssRead:
+    track: GnssTrack            # every epoch (check .valid for fixes)
+    report: ReadReport
+    messages: dict              # identity -> count of well-formed messages
+
+
+def read_gnss(source, host_index=None, progress=SILENT) -> GnssRead:
+    """Read a UBX, NMEA or mixed GNSS log.
+
+    ``source``: a path or bytes. ``host_index``: optional ``(offsets, host_time_ns)``
+    arrays (the recording's ``*.index.csv``): each epoch gets the host time of
+    the chunk holding its message; without it ``host_time_ns`` = UTC.
+    """
+    _require()
+    if isinstance(source, (bytes, bytearray)):
+        data, name = bytes(source), "<bytes>"
+    else:
+        path = Path(source)
+        if not path.is_file():
+            raise UserError(f"GNSS log {path} does not exist.")
+        data, name = path.read_bytes(), str(path)
+    report = ReadReport(source=name, kind="gnss")
+    if not data:
+        raise UserError(f"GNSS log {name} is empty.")
+
+    errors = []
+    stream = io.BytesIO(data)
+    reader = pyubx2.UBXReader(stream, protfilter=pyubx2.NMEA_PROTOCOL | pyubx2.UBX_PROTOCOL,
+                              quitonerror=pyubx2.ERR_LOG, parsing=pyubx2.PARSE_NONE,
+                              errorhandler=errors.append)
+    messages = {}
+    pvt_rows, hnr_rows = [], []
+    week_leap = {}
+    pending_pvt = []             # NAV-PVT without valid UTC: resolved once NAV-TIMEGPS seen
+    nmea = _NmeaEpochs(report)
+    n_total = len(data)
+    step = max(n_total // 50, 1)
+    next_report = step
+    ubx_parse, nmea_parse = pyubx2.UBXReader.parse, pynmeagps.NMEAReader.parse
+    while True:
+        n_err = len(errors)
+        try:
+            raw, _ = reader.read()
+        except Exception as err:  # a stream the library cannot frame further
+            report.drop(f"unreadable from byte {stream.tell()}: {type(err).__name__}")
+            break
+        for err in errors[n_err:]:
+            report.drop(_reason(err))
+        if raw is None:
+            break
+        end = stream.tell()
+        offset = end - len(raw)
+        if end >= next_report:
+            progress(end / n_total, "reading GNSS log")
+            next_report = end + step
+        if raw[:2] == b"\xb5\x62":
+            if not pyubx2.isvalid_checksum(raw):
+                report.drop("UBX bad checksum")
+                continue
+            cls_id = raw[2:4]
+            if cls_id == b"\x01\x07":        # NAV-PVT
+                messages["NAV-PVT"] = messages.get("NAV-PVT", 0) + 1
+                msg = _safe(ubx_parse, raw, report)
+                if msg is None:
+                    continue
+                if msg.validDate and msg.validTime:
+                    row = _nav_pvt_row(msg, offset, week_leap, report)
+                    if row:
+                        pvt_rows.append(row)
+                else:
+                    pending_pvt.append((msg, offset))
+            elif cls_id == b"\x01\x20":      # NAV-TIMEGPS: week and leap seconds
+                messages["NAV-TIMEGPS"] = messages.get("NAV-TIMEGPS", 0) + 1
+                msg = _safe(ubx_parse, raw, report)
+                if msg is not None and msg.weekValid and msg.towValid:
+                    leap = int(msg.leapS) if msg.leapSValid else None
+                    week_leap[int(msg.iTOW)] = (int(msg.week), leap, int(msg.fTOW))
+            elif cls_id == b"\x28\x00":      # HNR-PVT
+                messages["HNR-PVT"] = messages.get("HNR-PVT", 0) + 1
+                msg = _safe(ubx_parse, raw, report)
+                if msg is not None:
+                    row = _hnr_pvt_row(msg, offset, week_leap, report)
+                    if row:
+                        hnr_rows.append(row)
+            else:
+                key = f"UBX-0x{cls_id.hex()}"
+                messages[key] = messages.get(key, 0) + 1
+        elif raw[:1] == b"$":
+            head = raw[1:8].split(b",", 1)[0]
+            sid = head[-3:].decode("ascii", "replace")
+            if head.startswith(b"P"):                         # proprietary (PUBX, PGRM..)
+                messages["NMEA-proprietary"] = messages.get("NMEA-proprietary", 0) + 1
+                continue
+            if sid not in ("GGA", "RMC", "VTG", "GST", "ZDA", "GSA", "GNS", "GLL"):
+                messages[f"NMEA-{sid}"] = messages.get(f"NMEA-{sid}", 0) + 1
+                continue
+            msg = _safe(nmea_parse, raw, report)
+            if msg is None:
+                continue
+            messages[f"NMEA-{sid}"] = messages.get(f"NMEA-{sid}", 0) + 1
+            nmea.add(msg, offset)
+        else:
+            messages["RTCM3"] = messages.get("RTCM3", 0) + 1
+    for msg, offset in pending_pvt:
+        row = _nav_pvt_row(msg, offset, week_leap, report)
+        if row:
+            pvt_rows.append(row)
+    pvt_rows.sort(key=lambda r: r["offset"])
+
+    nmea_rows = nmea.rows() if (not pvt_rows and not hnr_rows) else []
+    if pvt_rows:
+        rows, kind = pvt_rows, "NAV-PVT"
+        n_nmea = len([e for e in nmea.epochs if "pos" in e])
+        if n_nmea:
+            report.skip("NMEA epochs (NAV-PVT preferred)", n_nmea)
+        if hnr_rows:
+            report.skip("HNR-PVT epochs (NAV-PVT preferred)", len(hnr_rows))
+    elif hnr_rows:
+        rows, kind = hnr_rows, "HNR-PVT"
+    else:
+        rows, kind = nmea_rows, "NMEA"
+    report.kind = "ubx" if kind != "NMEA" else "nmea"
+    if not rows:
+        raise UserError(f"GNSS log {name} holds no navigation epoch (no NAV-PVT, HNR-PVT or "
+                        f"NMEA GGA/RMC): {report.n_dropped} records dropped "
+                        f"({', '.join(report.dropped) or 'none'}). Is it a GNSS log?")
+    track = GnssTrack.from_rows(rows, kind)
+    if host_index is not None:
+        offsets, host_ns = (np.asarray(a, dtype=np.int64) for a in host_index)
+        i = np.searchsorted(offsets, track.offset, side="right") - 1
+        track.host_time_ns = host_ns[np.clip(i, 0, len(host_ns) - 1)]
+        outside = i < 0
+        if outside.any():
+            report.drop("epoch before the host index", int(outside.sum()))
+            track = track.subset(~outside)
+    else:
+        track.host_time_ns = track.utc_ns.copy()
+        report.note("no host index: the GNSS UTC time is the time base")
+    n_fix = int(track.valid.sum())
+    report.records = n_fix
+    if len(track) - n_fix:
+        report.skip("epochs without a fix", len(track) - n_fix)
+    report.set_span(track.host_time_ns[track.valid])
+    return GnssRead(track=track, report=report, messages=messages)
+
+
+def _safe(parse, raw, report):
+    try:
+        return parse(raw)
+    except Exception as err:  # bad checksum / undecodable content: drop this record only
+        report.drop(_reason(err))
+        return None
+
+
+def _reason(err) -> str:
+    text = str(err).lower()
+    if "checksum" in text:
+        return "bad checksum"
+    if "terminated unexpectedly" in text or "truncated" in text:
+        return "truncated message"
+    return f"unparseable ({type(err).__name__})"

@@ -1,0 +1,65 @@
+"""street2gis:sync_streams — clock offsets and nearest-timestamp association
+of every stream of a session with a reference stream."""
+from qgis.core import (QgsProcessingOutputString, QgsProcessingParameterEnum,
+                       QgsProcessingParameterFile, QgsProcessingParameterNumber,
+                       QgsProcessingParameterString, QgsProcessingOutputFile)
+
+from .base import Street2GisAlgorithm
+
+METHODS = ("auto", "audio", "image", "none")
+
+
+class SyncStreamsAlgorithm(Street2GisAlgorithm):
+    NAME = "sync_streams"
+    DISPLAY_NAME = "Sync streams"
+    GROUP = "Recordings"
+    GROUP_ID = "recordings"
+    REQUIRES = (("scipy", "scipy"), ("cv2", "opencv-python-headless"))
+    HELP = (
+        "Puts every stream of a session on the host clock and matches it to the reference "
+        "stream.<br><br>"
+        "<b>INPUT</b>: a session GeoPackage from Import recording (changed in place, "
+        "atomically). <b>REFERENCE</b>: the stream every other is matched to (default the "
+        "stereo camera, as in the thesis). <b>MAX_GAP_MS</b>: matches farther apart are kept "
+        "but marked unmatched.<br>"
+        "Clock offsets are estimated, never assumed. The camera without a shared clock is "
+        "aligned by <b>CAMERA_METHOD</b>: <i>audio</i> cross-correlates its audio track with "
+        "the recorder's (FFT, after resampling to the higher rate); <i>image</i> compares its "
+        "frames with the reference camera's over <b>SEARCH_WINDOW</b> seconds around the "
+        "start-time prior (replacing the thesis's manual matching GUI); <i>auto</i> tries "
+        "audio, then images. The offsets, their confidence and method go to the "
+        "<i>calibration</i> layer and the log; the matches (with their time gap) to "
+        "<i>sync</i>; newly timed camera frames are geotagged.")
+
+    def initAlgorithm(self, config=None):  # noqa: N802
+        self.addParameter(QgsProcessingParameterFile(
+            "INPUT", "Session GeoPackage", extension="gpkg"))
+        self.addParameter(QgsProcessingParameterString(
+            "REFERENCE", "Reference stream", defaultValue="stereo"))
+        self.addParameter(QgsProcessingParameterNumber(
+            "MAX_GAP_MS", "Largest gap for a match (ms)", QgsProcessingParameterNumber.Double,
+            defaultValue=50.0, minValue=0.0))
+        self.addParameter(QgsProcessingParameterEnum(
+            "CAMERA_METHOD", "Camera clock by", options=list(METHODS), defaultValue=0))
+        self.addParameter(QgsProcessingParameterNumber(
+            "SEARCH_WINDOW", "Image search window (± s)", QgsProcessingParameterNumber.Double,
+            defaultValue=30.0, minValue=1.0))
+        self.addOutput(QgsProcessingOutputFile("OUTPUT", "Session GeoPackage"))
+        self.addOutput(QgsProcessingOutputString("OFFSETS", "Estimated clock offsets (JSON)"))
+
+    def execute(self, parameters, context, progress, feedback):
+        import json
+
+        from ..algorithms.sync import sync_streams
+        path = self.parameterAsFile(parameters, "INPUT", context)
+        result = sync_streams(
+            path, reference=self.parameterAsString(parameters, "REFERENCE", context) or "stereo",
+            max_gap_ms=self.parameterAsDouble(parameters, "MAX_GAP_MS", context),
+            camera_method=METHODS[self.parameterAsEnum(parameters, "CAMERA_METHOD", context)],
+            search_window_s=self.parameterAsDouble(parameters, "SEARCH_WINDOW", context),
+            progress=progress)
+        for line in result.log:
+            feedback.pushInfo(line)
+        offsets = {r["name"]: {"offset_ns": r["offset_ns"], "confidence": r["confidence"],
+                               "method": r["method"]} for r in result.offsets}
+        return {"OUTPUT": path, "OFFSETS": json.dumps(offsets)}
