@@ -1,0 +1,104 @@
+"""One ONNX runner for every model: reads the contract, checks that the model
+fits what the calling step needs, normalises inputs and runs in batches on
+onnxruntime (CPU). A model that does not fit is refused with a message that
+names the mismatch."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..algorithms.progress import UserError
+from .contract import ModelContract
+
+SHIPPED = Path(__file__).resolve().parent
+
+
+def shipped_model(name):
+    """Path of a model shipped in models/ (e.g. "street_depth.onnx")."""
+    path = SHIPPED / name
+    if not path.is_file():
+        raise UserError(f"The shipped model {name} is missing from {SHIPPED}. Run `make train` "
+                        "to build it, or point the algorithm at your own ONNX model.")
+    return path
+
+
+class OnnxModel:
+    def __init__(self, path, task=None, threads=None):
+        try:
+            import onnxruntime as ort
+        except ImportError as err:
+            raise UserError("Running models needs the Python package onnxruntime: "
+                            "`pip install onnxruntime` (or `make setup`).") from err
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise UserError(f"Model file {self.path} does not exist.")
+        options = ort.SessionOptions()
+        if threads:
+            options.intra_op_num_threads = threads
+        try:
+            self.session = ort.InferenceSession(str(self.path), options, providers=["CPUExecutionProvider"])
+        except Exception as err:  # onnxruntime raises its own error types
+            raise UserError(f"{self.path.name} is not a loadable ONNX model: {err}") from err
+        meta = self.session.get_modelmeta().custom_metadata_map
+        self.contract = ModelContract.from_metadata(meta, source=self.path.name)
+        if task is not None and self.contract.task != task:
+            raise UserError(f"{self.path.name} is a '{self.contract.task}' model; this step needs a "
+                            f"'{task}' model.")
+        self._check_graph()
+
+    def _check_graph(self):
+        graph_inputs = {i.name: i for i in self.session.get_inputs()}
+        for spec in self.contract.inputs:
+            actual = graph_inputs.get(spec["name"])
+            if actual is None:
+                raise UserError(f"{self.path.name}: the contract names input '{spec['name']}' but the "
+                                f"graph has {sorted(graph_inputs)}.")
+            for i, (want, have) in enumerate(zip(spec["shape"], actual.shape)):
+                if want != -1 and isinstance(have, int) and want != have:
+                    raise UserError(f"{self.path.name}: input '{spec['name']}' dimension {i} is {have} "
+                                    f"in the graph but {want} in the contract.")
+
+    def input_spec(self, name=None):
+        specs = self.contract.inputs
+        return specs[0] if name is None else next(s for s in specs if s["name"] == name)
+
+    def normalise(self, name, array):
+        """uint8/float NHWC or NCHW-ready array -> normalised float32 NCHW."""
+        spec = self.input_spec(name)
+        x = np.asarray(array, dtype=np.float32)
+        channels = len(spec.get("channels", [])) or spec["shape"][1]
+        if x.ndim == 3:
+            x = x[None]
+        if x.shape[-1] == channels and x.shape[1] != channels:
+            x = np.moveaxis(x, -1, 1)
+        if x.shape[1] != channels:
+            raise UserError(f"{self.path.name}: input '{name}' needs {channels} channels "
+                            f"({', '.join(spec.get('channels', []))}), got an array of shape {x.shape}.")
+        for i, want in enumerate(spec["shape"][2:], start=2):
+            if want != -1 and x.shape[i] != want:
+                raise UserError(f"{self.path.name}: input '{name}' needs size {spec['shape'][2:]} "
+                                f"(H, W), got {x.shape[2:]}.")
+        norm = spec.get("normalisation", {})
+        x = x * float(norm.get("scale", 1.0))
+        if "mean" in norm:
+            x = (x - np.asarray(norm["mean"], np.float32)[None, :, None, None]) / \
+                np.asarray(norm["std"], np.float32)[None, :, None, None]
+        return np.ascontiguousarray(x, dtype=np.float32)
+
+    def run(self, inputs, batch_size=8, normalise=True):
+        """``inputs``: {name: array with a batch dimension}. Returns {output name: array}."""
+        names = [s["name"] for s in self.contract.inputs]
+        missing = set(names) - set(inputs)
+        if missing:
+            raise UserError(f"{self.path.name} needs inputs {sorted(missing)}.")
+        prepared = {n: (self.normalise(n, inputs[n]) if normalise else np.asarray(inputs[n], np.float32))
+                    for n in names}
+        count = len(next(iter(prepared.values())))
+        outputs = [o.name for o in self.session.get_outputs()]
+        chunks = {o: [] for o in outputs}
+        for start in range(0, count, batch_size):
+            feed = {n: a[start:start + batch_size] for n, a in prepared.items()}
+            for name, value in zip(outputs, self.session.run(outputs, feed)):
+                chunks[name].append(value)
+        return {o: np.concatenate(v) for o, v in chunks.items()}
