@@ -1,7 +1,6 @@
 """Association, geotagging, audio lag and camera clock: unit tests and the
 simulated truth."""
 import json
-import time
 
 import numpy as np
 import pytest
@@ -39,15 +38,19 @@ def test_associate_marks_gaps_beyond_max():
     assert not empty.matched.any() and list(empty.index) == [-1, -1, -1]
 
 
-def test_association_speed_at_delta_scale():
-    """≥ 10x faster than cKDTree and < 0.1 s for 91,411 reference frames against
-    LiDAR, camera, GNSS and IMU at the thesis's counts (bench/bench_sync.py
-    reports the figures)."""
-    from bench.bench_sync import delta_scale_times, time_association
+def test_association_at_delta_scale_equals_a_kd_tree():
+    """91,411 reference frames against LiDAR, camera, GNSS and IMU at the thesis's
+    counts: the same nearest neighbours as scipy's cKDTree (the speed of both is
+    a `make bench` figure, bench/bench_sync.py)."""
+    from scipy.spatial import cKDTree
+    from street2gis.bench.bench_sync import delta_scale_times
     ref, streams = delta_scale_times()
-    ours, tree = time_association(ref, streams, repeat=2)
-    assert ours < 0.1 * 3          # shared 2-core machine: 3x slack on the absolute target
-    assert tree / ours >= 10
+    rf = (ref - ref[0]).astype(np.float64)[:, None] / 1e9
+    for name, times in streams.items():
+        ours = Y.associate(ref, times, 50.0)
+        dist, _ = cKDTree((times - ref[0]).astype(np.float64)[:, None] / 1e9).query(rf)
+        # Same distance (ties may pick either neighbour): to a nanosecond.
+        np.testing.assert_allclose(np.abs(ours.gap_ns) / 1e9, dist, atol=2e-9, err_msg=name)
 
 
 def test_geotag_interpolates_and_never_extrapolates():
@@ -95,14 +98,12 @@ def test_audio_lag_within_one_sample(lag):
     assert r.confidence > 0.5
 
 
-def test_audio_lag_25_min_under_2_s():
-    from bench.bench_sync import long_audio
+def test_audio_lag_of_a_long_recording_within_one_sample():
+    """25 min at 48 kHz against 44.1 kHz (its time is a `make bench` figure)."""
+    from street2gis.bench.bench_sync import long_audio
     rec, cam, lag = long_audio(minutes=25)
-    t0 = time.perf_counter()
     r = Y.audio_lag(rec, 48000, cam, 44100)
-    took = time.perf_counter() - t0
     assert abs(r.lag_s - lag) * 48000 <= 1.0
-    assert took < 2.0 * 2     # 2 s target; slack for the shared machine
 
 
 def test_image_offset_recovers_a_shift():
