@@ -97,26 +97,27 @@ def ubx_throughput(data, repeat=2):
 
 def run():
     from street2gis.algorithms.sync import audio_lag
-    lines = []
+
+    from .common import Figure
     ref, streams = delta_scale_times()
     ours, tree = time_association(ref, streams)
-    lines.append(("association at DELTA scale (91,411 ref vs 15,497 + 45,957 + 1,598 + 300,000)",
-                  ours, tree, "s"))
     data = _ubx_stream()
     mbs_ours, mbs_bare, fixes, msgs = ubx_throughput(data)
     assert fixes == msgs
-    # MB/s: higher is better, so report seconds per MB to keep "lower is better"
-    lines.append((f"UBX import ({len(data) / 1e6:.1f} MB NAV-PVT, to fix arrays) s/MB "
-                  f"[{mbs_ours:.2f} MB/s vs bare pyubx2 loop {mbs_bare:.2f} MB/s]",
-                  1 / mbs_ours, 1 / mbs_bare, "s/MB"))
     rec, cam, lag = long_audio()
     t = time.perf_counter()
     r = audio_lag(rec, 48000, cam, 44100)
     took = time.perf_counter() - t
     err = abs(r.lag_s - lag) * 48000
-    lines.append((f"audio lag 25 min 48 kHz vs 44.1 kHz (error {err:.2f} samples; target < 2 s)",
-                  took, 2.0, "s"))
-    return lines
+    return [
+        Figure("association at DELTA scale (91,411 stereo vs 15,497 LiDAR + 45,957 camera + 1,598 GNSS"
+               " + 300,000 IMU)", ours, "s", "scipy cKDTree build + query", tree,
+               ">= 10x faster and < 0.1 s"),
+        Figure(f"UBX import of {len(data) / 1e6:.1f} MB NAV-PVT to fix arrays", mbs_ours, "MB/s",
+               "bare pyubx2 read loop", mbs_bare, lower_is_better=False),
+        Figure(f"audio lag, 25 min at 48 kHz vs 44.1 kHz (error {err:.2f} samples)", took, "s",
+               target="< 2 s"),
+    ]
 
 
 if __name__ == "__main__":
