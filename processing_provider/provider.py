@@ -16,6 +16,9 @@ ALGORITHMS = [
     ("import_recording", "ImportRecordingAlgorithm"),
     ("sync_streams", "SyncStreamsAlgorithm"),
     ("calibrate_lidar_camera", "CalibrateLidarCameraAlgorithm"),
+    ("capture", "CaptureAlgorithm"),
+    ("raster_to_polygons", "RasterToPolygonsAlgorithm"),
+    ("evaluate_gis", "EvaluateGisAlgorithm"),
 ]
 
 

@@ -9,7 +9,6 @@ position), and writes the session atomically.
 """
 from __future__ import annotations
 
-import csv
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,7 +18,7 @@ import numpy as np
 from .. import session as S
 from ..progress import SILENT, UserError
 from ..sync import GEOTAG_NONE, geotag, monotonic_mask
-from .base import NS, ReadReport
+from .base import ReadReport
 
 SOURCE_KINDS = ("recording", "ubx", "nmea", "gpx", "datapoints", "images", "pointclouds",
                 "ouster", "video", "wav")
@@ -151,7 +150,7 @@ def _check_frames(folder: Path, files, report: ReadReport, decode: bool):
 # --------------------------------------------------------------- recording
 def read_recording(folder, check_images: bool = True, max_gap_s: float = 5.0, progress=SILENT):
     """Every stream of a recording folder -> (layers, info, reports)."""
-    from ..sensors import host_index
+    from ..sensors.byte_stream import read_byte_stream
     from .gnss import read_gnss
 
     folder = Path(folder)
@@ -172,22 +171,22 @@ def read_recording(folder, check_images: bool = True, max_gap_s: float = 5.0, pr
     # GNSS: UBX preferred, NMEA when there is no UBX (or it has no fix)
     progress(0.02, "reading GNSS")
     traj_read = None
-    for name in ("gnss.ubx", "gnss.nmea"):
-        p = folder / "gnss" / name
-        if not p.is_file():
+    for ext in (".ubx", ".nmea"):
+        stream = read_byte_stream(folder, "gnss", ext)   # one file, or capture's segments joined
+        if not stream.data:
             continue
-        idx_path = p.with_name(name + ".index.csv")
-        index = None
-        if idx_path.is_file():
-            rows = host_index.read_byte_index(idx_path)
-            index = (rows[:, 1], rows[:, 0])
+        source = folder / "gnss" / f"gnss{ext}"
+        index = (stream.index[:, 1], stream.index[:, 0]) if len(stream.index) else None
         try:
-            r = read_gnss(p, host_index=index, progress=progress.sub(0.02, 0.25))
+            r = read_gnss(stream.data, host_index=index, progress=progress.sub(0.02, 0.25))
         except UserError as err:
-            rep = ReadReport(source=str(p), kind="gnss")
+            rep = ReadReport(source=str(source), kind="gnss")
             rep.note(str(err))
             reports.append(rep)
             continue
+        r.report.source = str(source)
+        for problem in stream.problems:
+            r.report.note(problem)
         if r.report.records == 0:
             reports.append(r.report)
             continue
@@ -201,10 +200,13 @@ def read_recording(folder, check_images: bool = True, max_gap_s: float = 5.0, pr
         traj = _monotonic(traj, "trajectory", traj_read.report)
 
     # IMU (WitMotion)
-    p = folder / "imu" / "imu.witmotion"
-    if p.is_file():
+    imu_stream = read_byte_stream(folder, "imu", ".witmotion")
+    if imu_stream.data:
         progress(0.3, "reading IMU")
-        imu, rep = read_witmotion(p, p.with_name("imu.witmotion.index.csv"))
+        imu, rep = read_witmotion(imu_stream.data, imu_stream.index if len(imu_stream.index) else None,
+                                  source=folder / "imu" / "imu.witmotion")
+        for problem in imu_stream.problems:
+            rep.note(problem)
         reports.append(rep)
 
     # frame streams
@@ -256,14 +258,14 @@ def read_recording(folder, check_images: bool = True, max_gap_s: float = 5.0, pr
     return traj, frames, imu, info, reports
 
 
-def read_witmotion(path, index_path=None):
+def read_witmotion(data, index_rows=None, source="<bytes>"):
+    """Decode a WitMotion byte stream; ``index_rows`` (N, 3) host_time_ns,
+    offset, length give each sample its host time."""
     from ..sensors import host_index, witmotion
 
-    path = Path(path)
-    data = path.read_bytes()
     decode = getattr(witmotion, "decode_records", None) or witmotion.decode_stream
     arrays, stats = decode(data)   # {type: structured array with "offset"}, counters
-    rep = ReadReport(source=str(path), kind="imu")
+    rep = ReadReport(source=str(source), kind="imu")
     rep.drop("bad checksum", stats["bad_checksum"])
     rep.drop("truncated packet", 1 if stats["truncated_bytes"] else 0)
     if stats["skipped_bytes"]:
@@ -301,9 +303,8 @@ def read_witmotion(path, index_path=None):
         dev = np.full(n, np.nan)
         dev[near] = t["device_time_s"][j[near]]
         cols["device_time_s"] = dev
-    if index_path is not None and Path(index_path).is_file():
-        rows = host_index.read_byte_index(index_path)
-        cols["host_time_ns"] = host_index.host_time_of_offsets(rows, off + witmotion.PACKET_LEN - 1)
+    if index_rows is not None:
+        cols["host_time_ns"] = host_index.host_time_of_offsets(index_rows, off + witmotion.PACKET_LEN - 1)
     else:
         rep.note("no host index: IMU samples have no host time")
         cols["host_time_ns"] = np.full(n, -1, np.int64)
