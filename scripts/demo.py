@@ -39,6 +39,19 @@ def steps(out):
         ("street2gis:calibrate_lidar_camera",
          {"INPUT": sim / "recording" / "calibration", "OUTPUT": out / "extrinsics.json",
           "OVERLAY": out / "calibration_overlay.png"}),
+        ("street2gis:capture",
+         {"CONFIG": ROOT / "capture" / "example_sim_config.json", "DURATION": 5,
+          "OUTPUT": out / "capture"}),
+        ("street2gis:import_recording", {"INPUT": out / "capture", "OUTPUT": out / "capture_session.gpkg"}),
+        ("street2gis:street_to_gis",
+         {"INPUT": out / "session.gpkg", "ORTHOPHOTO": sim / "world" / "orthophoto.tif",
+          "OUTPUT_CLASSES": out / "gis" / "classes.tif", "OUTPUT_ELEVATION": out / "gis" / "elevation.tif",
+          "OUTPUT_POLYGONS": out / "gis" / "polygons.gpkg"}),
+        ("street2gis:raster_to_polygons",
+         {"INPUT": sim / "world" / "classes.tif", "OUTPUT": out / "reference_polygons.gpkg"}),
+        ("street2gis:evaluate_gis",
+         {"GENERATED": out / "gis" / "classes.tif", "REFERENCE": sim / "world" / "reference.gpkg",
+          "OUTPUT_FOLDER": out / "evaluation"}),
     ]
 
 
@@ -51,6 +64,10 @@ def main():
     for alg_id, params in steps(out):
         if alg_id not in available:
             print(f"-- {alg_id}: not in this version yet, skipped")
+            continue
+        missing = [v for k, v in params.items() if k in ("INPUT", "GENERATED") and not Path(v).exists()]
+        if missing:
+            print(f"-- {alg_id}: skipped, its input {missing[0]} was not made by an earlier step")
             continue
         args = ["run", alg_id, "--"] + [f"{k}={v}" for k, v in params.items()]
         start = time.time()
