@@ -27,7 +27,7 @@ from pyubx2 import GET, SET, UBXMessage, UBXReader
 import pyubx2
 from pynmeagps import NMEAMessage
 
-from .serial_device import PtySerialDevice, Ticker, garbage
+from .serial_device import PtySerialDevice, SimulatedSerialSensor, Ticker, garbage
 
 START_LAT, START_LON = 58.37800, 26.72900     # Tartu, Raekoja plats
 KNOWN_KEY_PREFIXES = ("CFG_MSGOUT_", "CFG_RATE_", "CFG_NAVSPG_", "CFG_UART", "CFG_USB")
@@ -83,7 +83,7 @@ def _mon_ver() -> bytes:
     return UBXMessage(b"\x0a", b"\x04", GET, payload=payload).serialize()
 
 
-class GnssSim:
+class GnssSim(SimulatedSerialSensor):
     def __init__(self, path, baud=115200, source="synthetic", rate_hz=1.0, loop=False,
                  answer=True, garbage_every_s=0.0, garbage_bytes=0, nak=False, seed=1,
                  start_lat=START_LAT, start_lon=START_LON, speed_mps=1.4, heading_deg=45.0):
@@ -119,24 +119,9 @@ class GnssSim:
         self._ticker = Ticker(50.0, self._tick, name="sim-gnss")
         self._lock = threading.Lock()
 
-    @property
-    def path(self):
-        return str(self.dev.path)
-
     def start(self):
-        self.dev.plug()
         self._t0 = time.time()
-        self._ticker.start()
-        return self
-
-    def quiesce(self, timeout=1.0):
-        """Stop sending; return once the driver has read every byte."""
-        self._ticker.stop()
-        self.dev.drain(timeout)
-
-    def stop(self):
-        self._ticker.stop()
-        self.dev.close()
+        return super().start()
 
     # ------------------------------------------------------------ commands
     def _handle_input(self):

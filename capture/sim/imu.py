@@ -13,14 +13,14 @@ import random
 import time
 
 from ...algorithms.sensors import witmotion as wit
-from .serial_device import PtySerialDevice, Ticker, garbage
+from .serial_device import PtySerialDevice, SimulatedSerialSensor, Ticker, garbage
 
 CODE_RATES = {v: k for k, v in wit.RATE_CODES.items()}
 CODE_BAUDS = {v: k for k, v in wit.BAUD_CODES.items()}
 ORDER = ("time", "accel", "gyro", "angle", "mag", "pressure", "quaternion")
 
 
-class ImuSim:
+class ImuSim(SimulatedSerialSensor):
     def __init__(self, path, baud=921600, rate_hz=200.0,
                  contents=("time", "accel", "gyro", "angle", "mag"), answer=True,
                  garbage_every_s=0.0, garbage_bytes=0, seed=2):
@@ -39,24 +39,6 @@ class ImuSim:
         self._next = None
         # commands are read every 5 ms; samples go out at rate_hz
         self._ticker = Ticker(200.0, self._tick, name="sim-imu")
-
-    @property
-    def path(self):
-        return str(self.dev.path)
-
-    def start(self):
-        self.dev.plug()
-        self._ticker.start()
-        return self
-
-    def quiesce(self, timeout=1.0):
-        """Stop sending; return once the driver has read every byte."""
-        self._ticker.stop()
-        self.dev.drain(timeout)
-
-    def stop(self):
-        self._ticker.stop()
-        self.dev.close()
 
     def _handle_input(self):
         data = self.dev.read_input()

@@ -240,3 +240,28 @@ class Ticker:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(2.0)
+
+
+class SimulatedSerialSensor:
+    """Lifecycle shared by the simulated serial sensors: a pty device ``dev``
+    and a ``_ticker`` that answers commands and emits data."""
+    dev: PtySerialDevice
+    _ticker: Ticker
+
+    @property
+    def path(self):
+        return str(self.dev.path)
+
+    def start(self):
+        self.dev.plug()
+        self._ticker.start()
+        return self
+
+    def quiesce(self, timeout=1.0):
+        """Stop sending; return once the driver has read every byte."""
+        self._ticker.stop()
+        self.dev.drain(timeout)
+
+    def stop(self):
+        self._ticker.stop()
+        self.dev.close()
