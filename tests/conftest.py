@@ -83,3 +83,32 @@ def qgis_process_json(*args, timeout=600):
     except ValueError:
         data = None
     return proc.returncode, data, proc.stderr + proc.stdout
+
+
+@pytest.fixture(scope="session")
+def world_dir(tmp_path_factory):
+    """A simulated world's rasters and reference.gpkg (seed 11), written once."""
+    from street2gis.algorithms.simulation import world_files
+    from street2gis.algorithms.simulation.world import generate_world
+    folder = tmp_path_factory.mktemp("world11")
+    world_files.write_world(generate_world(11), str(folder), "summer")
+    return folder
+
+
+def read_band(path):
+    """Band 1 of a raster and its rasterio profile."""
+    import rasterio
+    with rasterio.open(path) as ds:
+        return ds.read(1), ds.profile
+
+
+def write_like(path, data, profile, **changes):
+    """Write a (rows, cols) or (bands, rows, cols) array with a profile, changed."""
+    import rasterio
+    prof = dict(profile)
+    prof.update(changes)
+    prof["dtype"] = data.dtype.name
+    prof["count"] = 1 if data.ndim == 2 else data.shape[0]
+    with rasterio.open(path, "w", **prof) as dst:
+        dst.write(data if data.ndim == 3 else data[None])
+    return str(path)

@@ -6,33 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from .conftest import run_processing
-
-SEED = 12
-
-
-@pytest.fixture(scope="module")
-def world_dir(tmp_path_factory):
-    from street2gis.algorithms.simulation import world_files
-    from street2gis.algorithms.simulation.world import generate_world
-    folder = tmp_path_factory.mktemp("evalworld")
-    world_files.write_world(generate_world(SEED), str(folder), "summer")
-    return folder
-
-
-def _read(path):
-    import rasterio
-    with rasterio.open(path) as ds:
-        return ds.read(1), ds.profile
-
-
-def _write_like(path, data, profile, **changes):
-    import rasterio
-    prof = dict(profile)
-    prof.update(changes)
-    with rasterio.open(path, "w", **prof) as dst:
-        dst.write(data, 1)
-    return str(path)
+from .conftest import read_band, write_like, run_processing
 
 
 def _shifted(a, dx, dy, angle=0.0):
@@ -80,7 +54,7 @@ def test_boundary_f1_counts_boundaries_within_the_tolerance():
 
 def test_ssim_is_one_for_identical_and_drops_with_noise(world_dir):
     from street2gis.algorithms.gis.alignment import class_gray, ssim, ssim_fast
-    a, _ = _read(world_dir / "classes.tif")
+    a, _ = read_band(world_dir / "classes.tif")
     g, m = class_gray(a[:400, :400])
     score, smap = ssim(g, g, m)
     assert score == pytest.approx(1.0) and smap.shape == g.shape
@@ -94,7 +68,7 @@ def test_ssim_is_one_for_identical_and_drops_with_noise(world_dir):
 
 def test_alignment_recovers_a_shift_and_rotation_to_subpixel(world_dir):
     from street2gis.algorithms.gis.alignment import align, class_gray
-    a, _ = _read(world_dir / "classes.tif")
+    a, _ = read_band(world_dir / "classes.tif")
     a = a[200:900, 300:1100]
     moved, T = _shifted(a, 3.4, -2.7, angle=1.0)
     fixed, fm = class_gray(a)
@@ -115,9 +89,9 @@ def test_alignment_recovers_a_shift_and_rotation_to_subpixel(world_dir):
 def test_evaluate_gis_report_with_a_shifted_map(world_dir, tmp_path):
     import rasterio
     from street2gis.algorithms.gis.evaluate import evaluate_gis
-    a, prof = _read(world_dir / "classes.tif")
+    a, prof = read_band(world_dir / "classes.tif")
     moved, _ = _shifted(a, 4.0, 3.0)
-    gen = _write_like(tmp_path / "generated.tif", moved, prof)
+    gen = write_like(tmp_path / "generated.tif", moved, prof)
     rep = evaluate_gis(gen, world_dir / "reference.gpkg", tmp_path / "report", tolerance_m=0.5)
     files = rep["files"]
     for p in [files["json"], files["html"], files["ssim_map"], *files["images"]]:
@@ -153,18 +127,18 @@ def test_reference_in_another_crs_gives_the_same_scores(world_dir, tmp_path):
 def test_bad_inputs_give_clear_messages(world_dir, tmp_path):
     from street2gis.algorithms.gis.evaluate import evaluate_gis
     from street2gis.algorithms.progress import UserError
-    a, prof = _read(world_dir / "classes.tif")
+    a, prof = read_band(world_dir / "classes.tif")
     from rasterio.transform import Affine
-    far = _write_like(tmp_path / "far.tif", a, prof,
+    far = write_like(tmp_path / "far.tif", a, prof,
                       transform=Affine.translation(40000, 0) * prof["transform"])   # 40 km east
     with pytest.raises(UserError, match="overlap"):
         evaluate_gis(far, world_dir / "reference.gpkg", tmp_path / "r1", align=False)
     with pytest.raises(UserError, match="overlap"):
         evaluate_gis(far, world_dir / "classes.tif", tmp_path / "r2", align=False)
-    nocrs = _write_like(tmp_path / "nocrs.tif", a, prof, crs=None)
+    nocrs = write_like(tmp_path / "nocrs.tif", a, prof, crs=None)
     with pytest.raises(UserError, match="no CRS"):
         evaluate_gis(nocrs, world_dir / "reference.gpkg", tmp_path / "r3")
-    empty = _write_like(tmp_path / "empty.tif", np.full_like(a, 255), prof)
+    empty = write_like(tmp_path / "empty.tif", np.full_like(a, 255), prof)
     with pytest.raises(UserError, match="no valid pixel"):
         evaluate_gis(empty, world_dir / "reference.gpkg", tmp_path / "r4")
     assert not (tmp_path / "r1" / "report.json").exists()

@@ -5,36 +5,7 @@ import os
 import numpy as np
 import pytest
 
-from .conftest import qgis_process_json, run_processing
-
-SEED = 11
-
-
-@pytest.fixture(scope="module")
-def world_dir(tmp_path_factory):
-    from street2gis.algorithms.simulation import world_files
-    from street2gis.algorithms.simulation.world import generate_world
-    folder = tmp_path_factory.mktemp("gisworld")
-    world = generate_world(SEED)
-    world_files.write_world(world, str(folder), "summer")
-    return folder
-
-
-def _read(path):
-    import rasterio
-    with rasterio.open(path) as ds:
-        return ds.read(1), ds.profile
-
-
-def _write_like(path, data, profile, **changes):
-    import rasterio
-    prof = dict(profile)
-    prof.update(changes)
-    prof["dtype"] = data.dtype.name
-    prof["count"] = 1 if data.ndim == 2 else data.shape[0]
-    with rasterio.open(path, "w", **prof) as dst:
-        dst.write(data if data.ndim == 3 else data[None])
-    return path
+from .conftest import read_band, write_like, qgis_process_json, run_processing
 
 
 def _layer(path):
@@ -70,7 +41,7 @@ def test_polygons_rasterise_back_to_the_class_raster(world_dir, tmp_path, ext):
         from street2gis.algorithms.simulation.world_model import CLASS_NAMES
         assert f.GetField("class") == CLASS_NAMES[f.GetField("code")]
     ds = None
-    truth, _ = _read(classes)
+    truth, _ = read_band(classes)
     back = rasterize_reference(str(out), str(classes))
     scores = class_scores(back, truth)
     for name, s in scores["classes"].items():
@@ -100,12 +71,12 @@ def test_min_area_and_class_filters(world_dir, tmp_path):
 def test_soft_raster_is_stretched_blurred_and_thresholded(world_dir, tmp_path):
     from street2gis.algorithms.gis.metrics import class_scores, rasterize_reference
     from street2gis.algorithms.gis.raster_to_polygons import raster_to_polygons
-    truth, prof = _read(world_dir / "classes.tif")
+    truth, prof = read_band(world_dir / "classes.tif")
     rng = np.random.default_rng(0)
     # scores in 0.2..0.6 (needing the stretch), noisy
     soft = np.stack([(truth == c) * 0.4 + 0.2 + rng.normal(0, 0.08, truth.shape)
                      for c in range(6)]).astype(np.float32)
-    path = _write_like(tmp_path / "soft.tif", soft, prof, nodata=None, photometric=None)
+    path = write_like(tmp_path / "soft.tif", soft, prof, nodata=None, photometric=None)
     import rasterio
     with rasterio.open(path, "r+") as ds:
         for b, name in enumerate(("other", "road", "sidewalk", "building", "vegetation", "crosswalk")):
@@ -119,17 +90,17 @@ def test_soft_raster_is_stretched_blurred_and_thresholded(world_dir, tmp_path):
 def test_empty_and_bad_rasters_give_clear_messages(world_dir, tmp_path):
     from street2gis.algorithms.gis.raster_to_polygons import raster_to_polygons
     from street2gis.algorithms.progress import Cancelled, Progress, UserError
-    truth, prof = _read(world_dir / "classes.tif")
-    zeros = _write_like(tmp_path / "zeros.tif", np.zeros_like(truth), prof)
+    truth, prof = read_band(world_dir / "classes.tif")
+    zeros = write_like(tmp_path / "zeros.tif", np.zeros_like(truth), prof)
     stats = raster_to_polygons(zeros, tmp_path / "empty.gpkg")
     assert stats["n_polygons"] == 0 and "empty" in stats["warnings"][0]
     ds, lyr = _layer(tmp_path / "empty.gpkg")   # keep ds: a layer dies with its dataset
     assert lyr.GetFeatureCount() == 0
     del lyr, ds
-    nodata = _write_like(tmp_path / "nodata.tif", np.full_like(truth, 255), prof)
+    nodata = write_like(tmp_path / "nodata.tif", np.full_like(truth, 255), prof)
     with pytest.raises(UserError, match="no valid pixel"):
         raster_to_polygons(nodata, tmp_path / "nd.gpkg")
-    nocrs = _write_like(tmp_path / "nocrs.tif", truth, prof, crs=None)
+    nocrs = write_like(tmp_path / "nocrs.tif", truth, prof, crs=None)
     with pytest.raises(UserError, match="no CRS"):
         raster_to_polygons(nocrs, tmp_path / "nocrs.gpkg")
     with pytest.raises(Cancelled):
@@ -151,8 +122,8 @@ def test_through_processing_and_qgis_process(qgis_app, world_dir, tmp_path):
     assert layer.crs().authid() == "EPSG:32635"
     assert {f["code"] for f in layer.getFeatures()} == {1, 3}
     with pytest.raises(QgsProcessingException, match="no CRS|not a raster|Could not load"):
-        truth, prof = _read(world_dir / "classes.tif")
-        nocrs = _write_like(tmp_path / "nocrs.tif", truth, prof, crs=None)
+        truth, prof = read_band(world_dir / "classes.tif")
+        nocrs = write_like(tmp_path / "nocrs.tif", truth, prof, crs=None)
         run_processing("street2gis:raster_to_polygons", {"INPUT": str(nocrs),
                                                           "OUTPUT": str(tmp_path / "x.gpkg")})
     rc, data, log = qgis_process_json("run", "street2gis:raster_to_polygons", "--",
