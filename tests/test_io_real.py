@@ -193,3 +193,25 @@ def test_datapoints_backwards_jump_is_dropped_and_said(tmp_path):
     r = read_datapoints(p)
     assert r.report.dropped["System Timestamp jumps backwards"] == 1
     assert len(r.frame) == 5
+
+
+def test_nav_pvt_decoder_equals_pyubx2_field_by_field():
+    """The import decodes NAV-PVT payloads itself (speed); every field must be
+    what pyubx2's own parse gives, on real receiver logs and a simulated stream."""
+    import io
+
+    import pyubx2
+    from street2gis.algorithms.io import gnss as G
+    from street2gis.bench.bench_sync import _ubx_stream
+    streams = [p.read_bytes() for p in sorted((SHARED_DATA / "gnss").glob("ubx-*.log"))]
+    streams.append(_ubx_stream(500))
+    compared = 0
+    for data in streams:
+        for raw, msg in pyubx2.UBXReader(io.BytesIO(data), quitonerror=pyubx2.ERR_IGNORE):
+            if raw is None or raw[2:4] != b"\x01\x07" or len(raw) != 100:
+                continue
+            ours = G._NavPvt(raw[6:-2])
+            for name in G._NavPvt.__slots__:
+                assert getattr(ours, name) == pytest.approx(getattr(msg, name), abs=1e-9), name
+            compared += 1
+    assert compared >= 500 + 3

@@ -15,6 +15,7 @@ of the stream is still read.
 from __future__ import annotations
 
 import io
+import struct
 from dataclasses import dataclass, field
 from datetime import date, datetime, time as dtime, timedelta, timezone
 from pathlib import Path
@@ -113,6 +114,38 @@ def gps_to_utc_ns(week: int, itow_ms: int, leap_s: int | None = None) -> int:
     _require()
     utc = pyubx2.wnotow2utc(int(week), int(itow_ms), ls=leap_s, modwno=False)
     return datetime_to_ns(utc)
+
+
+_NAV_PVT = struct.Struct("<IHBBBBBBIiBBBBiiiiIIiiiiiIIHH4xihH")   # the 92-byte NAV-PVT payload
+
+
+class _NavPvt:
+    """NAV-PVT decoded straight from its fixed 92-byte payload (u-blox
+    interface description, UBX-NAV-PVT), with pyubx2's field names and
+    scaling. Framing and checksums stay with pyubx2; its per-message parse was
+    ~100x slower than framing and bounded the import. tests/test_io_real.py
+    checks every field against pyubx2's parse."""
+    __slots__ = ("iTOW", "year", "month", "day", "hour", "min", "second", "validDate", "validTime",
+                 "tAcc", "nano", "fixType", "gnssFixOk", "carrSoln", "numSV", "lon", "lat", "height",
+                 "hMSL", "hAcc", "vAcc", "velN", "velE", "velD", "gSpeed", "headMot", "sAcc", "headAcc",
+                 "pDOP", "invalidLlh")
+
+    def __init__(self, payload):
+        (self.iTOW, self.year, self.month, self.day, self.hour, self.min, self.second, valid,
+         self.tAcc, self.nano, self.fixType, flags, _flags2, self.numSV, lon, lat, self.height,
+         self.hMSL, self.hAcc, self.vAcc, self.velN, self.velE, self.velD, self.gSpeed, head_mot,
+         self.sAcc, head_acc, pdop, flags3, _head_veh, _mag_dec, _mag_acc) = _NAV_PVT.unpack(payload)
+        self.validDate, self.validTime = valid & 1, (valid >> 1) & 1
+        self.gnssFixOk, self.carrSoln = flags & 1, (flags >> 6) & 3
+        self.invalidLlh = flags3 & 1
+        self.lon, self.lat = lon * 1e-7, lat * 1e-7
+        self.headMot, self.headAcc, self.pDOP = head_mot * 1e-5, head_acc * 1e-5, pdop * 0.01
+
+
+def _parse_nav_pvt(raw, report):
+    if len(raw) == 6 + _NAV_PVT.size + 2:
+        return _NavPvt(raw[6:-2])
+    return _safe(pyubx2.UBXReader.parse, raw, report)   # another protocol version's length
 
 
 def _nav_pvt_row(msg, offset, week_leap, report):
@@ -347,7 +380,7 @@ def read_gnss(source, host_index=None, progress=SILENT) -> GnssRead:
             cls_id = raw[2:4]
             if cls_id == b"\x01\x07":        # NAV-PVT
                 messages["NAV-PVT"] = messages.get("NAV-PVT", 0) + 1
-                msg = _safe(ubx_parse, raw, report)
+                msg = _parse_nav_pvt(raw, report)
                 if msg is None:
                     continue
                 if msg.validDate and msg.validTime:
