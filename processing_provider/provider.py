@@ -19,6 +19,8 @@ ALGORITHMS = [
     ("capture", "CaptureAlgorithm"),
     ("raster_to_polygons", "RasterToPolygonsAlgorithm"),
     ("evaluate_gis", "EvaluateGisAlgorithm"),
+    ("build_tilemap", "BuildTilemapAlgorithm"),
+    ("localize_images", "LocalizeImagesAlgorithm"),
 ]
 
 

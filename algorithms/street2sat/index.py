@@ -1,0 +1,47 @@
+"""Descriptor index of a tile map: exact (one matrix product, linear in the
+tiles) below ``IVF_MIN_TILES``, an inverted-file index above it (k-means
+coarse quantizer with about sqrt(N) cells; a query scores the tiles of its
+``nprobe`` nearest cells only, so the work grows as sqrt(N)). Descriptors are
+unit-norm, so the inner product is the (Pearson) NCC. Written here because
+faiss is not a dependency; it is the IVF-Flat scheme faiss implements."""
+from __future__ import annotations
+
+import numpy as np
+
+IVF_MIN_TILES = 5000
+
+
+class DescriptorIndex:
+    def __init__(self, desc, ivf=None, nprobe=12, seed=0):
+        self.desc = np.ascontiguousarray(desc, np.float32)
+        n = len(self.desc)
+        self.ivf = (n >= IVF_MIN_TILES) if ivf is None else ivf
+        self.nprobe = nprobe
+        if self.ivf:
+            from scipy.cluster.vq import kmeans2
+            nlist = max(4, int(np.sqrt(n)))
+            rng = np.random.default_rng(seed)
+            sample = self.desc[rng.choice(n, min(n, 20 * nlist), replace=False)]
+            centroids, _ = kmeans2(sample, nlist, iter=8, minit="points", seed=seed)
+            centroids /= np.maximum(np.linalg.norm(centroids, axis=1, keepdims=True), 1e-6)
+            self.centroids = centroids.astype(np.float32)
+            assign = np.empty(n, np.int64)
+            for s in range(0, n, 8192):
+                assign[s:s + 8192] = np.argmax(self.desc[s:s + 8192] @ self.centroids.T, axis=1)
+            order = np.argsort(assign, kind="stable")
+            self.lists_order = order
+            self.lists_start = np.searchsorted(assign[order], np.arange(len(centroids) + 1))
+            self.sorted_desc = self.desc[order]
+
+    def __len__(self):
+        return len(self.desc)
+
+    def scores(self, q):
+        """(H, D) queries -> (candidate tile indices, (H, C) scores). Exact: every tile."""
+        q = np.asarray(q, np.float32)
+        if not self.ivf:
+            return np.arange(len(self.desc)), q @ self.desc.T
+        cells = np.unique(np.argsort(-(q @ self.centroids.T), axis=1)[:, :self.nprobe])
+        parts = [np.arange(self.lists_start[c], self.lists_start[c + 1]) for c in cells]
+        rows = np.concatenate(parts) if parts else np.zeros(0, np.int64)
+        return self.lists_order[rows], q @ self.sorted_desc[rows].T

@@ -1,0 +1,108 @@
+"""street2sat: held-out localization (map clockwise, query counter-clockwise,
+seed 3, shipped models) and time per query on 1,600 tiles, growing to
+100,000 tiles; baseline: the thesis's brute-force NCC over the mosaic."""
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .common import Figure, best_time
+
+ROOT = Path(__file__).resolve().parents[1]
+CACHE = ROOT / ".build" / "cache" / "street2sat_heldout"
+SEED, LOOP_M = 3, 250.0
+
+
+def _replicate(tm, n_tiles):
+    """A synthetic map of ``n_tiles`` tiles: the held-out map's generated map and
+    tiles copied side by side on a grid (real generated content, more ground)."""
+    from street2gis.algorithms.street2sat.composite import Composite
+    from street2gis.algorithms.street2sat.localize import descriptors
+    from street2gis.algorithms.street2sat.tilemap import TileMap
+    copies = math.ceil(n_tiles / tm.count)
+    g = math.ceil(math.sqrt(copies))
+    c = tm.composite
+    h, w = c.coverage.shape
+    rows, cols = np.divmod(np.arange(copies), g)
+    fx = np.concatenate([tm.tiles["footprint_x"] + cc * w * c.res for cc in cols])[:n_tiles]
+    fy = np.concatenate([tm.tiles["footprint_y"] - rr * h * c.res for rr in rows])[:n_tiles]
+    gh = math.ceil(copies / g)
+    comp = Composite(np.tile(c.rgb, (gh, g, 1)), np.tile(c.coverage, (gh, g)), c.x0, c.y1, c.res)
+    desc = np.tile(descriptors(tm.views_north), (copies, 1))[:n_tiles]
+    tiles = {"footprint_x": fx.astype(float), "footprint_y": fy.astype(float)}
+    big = TileMap(tm.info, tiles, (tm.landmarks * copies)[:n_tiles], tm.mosaic, tm.views_north[:1], comp)
+    return big, desc
+
+
+def run():
+    from street2gis.algorithms.street2sat.heldout import make_pair
+    from street2gis.algorithms.street2sat.localize import ImprovedMatcher, Options, run_localization, thesis_match
+    from street2gis.algorithms.street2sat.models import Generator
+    from street2gis.algorithms.street2sat.tilemap import build_tilemap, load_tilemap, mosaic, read_image
+    figures = []
+    pair = make_pair(CACHE, SEED, LOOP_M)
+    tm_path = CACHE / "bench_map.gpkg"
+    build_tilemap(pair["map"], tm_path)
+    reports = {}
+    for name, opt in (("thesis", Options(method="thesis")), ("improved", Options(method="improved")),
+                      ("improved+smoothing", Options(method="improved", smooth=True))):
+        _, reports[name] = run_localization(pair["query"], tm_path, opt, truth=pair["query_truth"])
+    th = reports["thesis"]
+    for name in ("improved", "improved+smoothing"):
+        r = reports[name]
+        figures.append(Figure(f"held-out seed {SEED} {name}: median error", r["median_m"], "m", "thesis method",
+                              th["median_m"], "<= 3 m (thesis paper 73.9 m)"))
+        figures.append(Figure(f"held-out seed {SEED} {name}: mean error", r["mean_m"], "m", "thesis method",
+                              th["mean_m"], "<= 8 m (thesis paper 117.5 m)"))
+        figures.append(Figure(f"held-out seed {SEED} {name}: p95 error", r["p95_m"], "m", "thesis method",
+                              th["p95_m"], "<= 10 m with smoothing"))
+
+    # time per query: one real query view against maps of 1,600 .. 100,000 tiles
+    tm = load_tilemap(tm_path)
+    gen = Generator()
+    from street2gis.algorithms.street2sat.localize import read_query
+    q = read_query(pair["query"])
+    views = gen(np.stack([read_image(p, gen.input_px) for p in q.paths[10:16]]))
+    heads = q.heading[10:16]
+    opt = Options(method="improved")
+    timings = {}
+    for n in (1600, 10000, 100000):
+        big, desc = _replicate(tm, n)
+        m = ImprovedMatcher(big, opt, desc=desc)
+        m_exact = None
+        if n == 1600:
+            m_exact = m
+        per = best_time(lambda: [m.candidates(v, [h]) for v, h in zip(views, heads)], repeat=3) / len(views)
+        timings[n] = (per, "global FFT NCC" if m.index is None else
+                      ("IVF" if m.index.ivf else "exact descriptors") + " + windowed NCC")
+        if m_exact is not None:
+            # thesis baseline: brute-force NCC over a 1,600-tile mosaic
+            rs = math.ceil(math.sqrt(n))
+            fake = type(tm)(dict(tm.info, row_steps=rs), {"tile": np.arange(1, n + 1)}, [set()] * n,
+                            mosaic(_views_of(tm, n), rs), tm.views_north[:1])
+            t_thesis = best_time(lambda: thesis_match(fake, views[0], []), repeat=2)
+        if n == 1600:   # the same map through the two-stage path (IVF/exact descriptors + windowed NCC)
+            keep = ImprovedMatcher.GLOBAL_MAX_PX
+            ImprovedMatcher.GLOBAL_MAX_PX = 0
+            m2 = ImprovedMatcher(big, opt, desc=desc)
+            ImprovedMatcher.GLOBAL_MAX_PX = keep
+            two_stage = best_time(lambda: [m2.candidates(v, [h]) for v, h in zip(views, heads)],
+                                  repeat=3) / len(views)
+        del big, desc
+    per1600, kind = timings[1600]
+    figures.append(Figure("time per query, 1,600 tiles (improved, descriptors + windowed NCC)", two_stage * 1e3,
+                          "ms", "thesis brute-force NCC over the mosaic", t_thesis * 1e3, "<= 5 ms (thesis 6.7 ms)"))
+    figures.append(Figure(f"time per query, 1,600 tiles (improved, {kind})", per1600 * 1e3, "ms",
+                          "thesis brute-force NCC over the mosaic", t_thesis * 1e3, "<= 5 ms (thesis 6.7 ms)"))
+    for n in (10000, 100000):
+        figures.append(Figure(f"time per query, {n:,} tiles (improved, {timings[n][1]})", timings[n][0] * 1e3,
+                              "ms", "1,600 tiles x linear growth", per1600 * 1e3 * n / 1600,
+                              "sub-linear growth"))
+    return figures
+
+
+def _views_of(tm, n):
+    """n heading-aligned tiles (the held-out map's, repeated)."""
+    from street2gis.algorithms.street2sat.tilemap import unmosaic
+    base = unmosaic(tm.mosaic, tm.count, int(tm.info["tile_px"]), int(tm.info["row_steps"]))
+    return np.tile(base, (math.ceil(n / tm.count), 1, 1, 1))[:n]

@@ -1,0 +1,128 @@
+"""Train the landmark segmentation model (small U-Net, the world's landmarks
+as classes, see street2sat_data) and export it to ONNX with its contract;
+evaluates mask mAP50 on frames of held-out worlds (seeds 1-99)."""
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .train_street2sat_generator import CACHE, FRAMES_PER_WORLD, SEEDS, VAL_WORLDS, export
+
+NAME = "landmark_segmentation.onnx"
+EVAL_SEEDS = [5, 6, 7]       # held-out worlds for the mAP50 figure
+EVAL_FRAMES = 60             # per world and season
+
+
+def landmark_contract(info, classes):
+    from ..algorithms.street2sat.views import STREET_PX
+    from .contract import ModelContract
+    return ModelContract(
+        task="landmark_segmentation",
+        inputs=[{"name": "street", "shape": [-1, 3, STREET_PX, STREET_PX], "channels": ["R", "G", "B"],
+                 "normalisation": {"scale": 1 / 255, "mean": [0.5] * 3, "std": [0.5] * 3}}],
+        outputs=[{"name": "logits", "shape": [-1, len(classes), STREET_PX, STREET_PX],
+                  "meaning": "per-pixel logits of the landmark classes (argmax = class, 0 = none); "
+                             "a class is a landmark colour, unique within a world"}],
+        classes={str(k): v for k, v in classes.items()}, training_data=info, version="1")
+
+
+def predict(model, street, torch, batch=64):
+    out = []
+    with torch.no_grad():
+        for i in range(0, len(street), batch):
+            x = torch.from_numpy(street[i:i + batch].astype(np.float32).transpose(0, 3, 1, 2) / 127.5 - 1)
+            out.append(torch.softmax(model(x), 1).numpy())
+    return np.concatenate(out)
+
+
+def evaluate_map50(prob_fn, street, truth):
+    from ..algorithms.street2sat.landmarks import instances, mask_map50
+    preds = []
+    for i in range(0, len(street), 64):
+        prob = prob_fn(street[i:i + 64])
+        for p in prob:
+            preds.append(instances(p.argmax(0), p))
+    return mask_map50(preds, list(truth))
+
+
+def main(output_dir: Path, quick: bool = False) -> Path:
+    import torch
+    from .street2sat_data import LANDMARK_CLASSES, cached_pairs, make_pairs
+    from .street2sat_nets import LandmarkUNet
+    torch.set_num_threads(int(os.environ.get("STREET2SAT_THREADS", "1")))
+    torch.manual_seed(1)
+    rng = np.random.default_rng(1)
+    seeds, frames = (SEEDS[:2], 8) if quick else (SEEDS, FRAMES_PER_WORLD)
+    budget = 12.0 if quick else 60.0 * float(os.environ.get("STREET2SAT_LM_MINUTES", "11"))
+    street, _, marks = cached_pairs(CACHE, seeds, frames)
+    n_val = (len(street) * (1 if quick else VAL_WORLDS)) // len(seeds)
+    tr_s, tr_m, va_s, va_m = street[:-n_val], marks[:-n_val], street[-n_val:], marks[-n_val:]
+    k = len(LANDMARK_CLASSES)
+    model = LandmarkUNet(k)
+    lr0 = float(os.environ.get("STREET2SAT_LM_LR", "4e-3"))
+    opt = torch.optim.Adam(model.parameters(), lr=lr0)
+    weight = torch.ones(k)
+    weight[0] = 0.03    # background is ~99 % of the pixels
+    ce = torch.nn.CrossEntropyLoss(weight=weight)
+    curves, start, epoch, done, batch = [], time.time(), 0, False, 16
+    last_log = start   # a curve point every 1/12 of the budget (a "round")
+    while not done:
+        epoch += 1
+        model.train()
+        total, count = 0.0, 0
+        # frames that show a landmark are drawn 3x as often (most frames show none)
+        has = (tr_m.reshape(len(tr_m), -1) > 0).any(axis=1)
+        p = np.where(has, 3.0, 1.0)
+        draw = rng.choice(len(tr_s), size=len(tr_s), p=p / p.sum())
+        for idx in (draw[i:i + batch] for i in range(0, len(draw) - batch + 1, batch)):
+            elapsed = time.time() - start
+            if elapsed > budget:
+                done = True
+                break
+            for g in opt.param_groups:
+                g["lr"] = lr0 * min(1.0, 2.0 * (1.0 - elapsed / budget))
+            s = tr_s[idx].astype(np.float32) / 127.5 - 1
+            m = tr_m[idx]
+            flip = rng.random(len(idx)) < 0.5
+            s[flip], m[flip] = s[flip][:, :, ::-1], m[flip][:, :, ::-1]
+            s = np.clip((s + 1) * rng.uniform(0.85, 1.15, (len(idx), 1, 1, 1)) - 1, -1, 1).astype(np.float32)
+            x = torch.from_numpy(np.ascontiguousarray(s.transpose(0, 3, 1, 2)))
+            y = torch.from_numpy(np.ascontiguousarray(m).astype(np.int64))
+            loss = ce(model(x), y)
+            opt.zero_grad(); loss.backward(); opt.step()
+            total += loss.item(); count += 1
+            if time.time() - last_log >= budget / 12.0:
+                break
+        last_log = time.time()
+        model.eval()
+        with torch.no_grad():
+            x = torch.from_numpy(va_s[:256].astype(np.float32).transpose(0, 3, 1, 2) / 127.5 - 1)
+            pred = model(x).argmax(1).numpy()
+        truth = va_m[:256]
+        fg = truth > 0
+        row = {"round": epoch, "frames": count * batch, "seconds": round(time.time() - start, 1), "train_ce": total / max(count, 1),
+               "val_pixel_acc_landmarks": float((pred[fg] == truth[fg]).mean()) if fg.any() else float("nan"),
+               "val_false_landmark_px": float((pred[~fg] > 0).mean())}
+        curves.append(row)
+        print(f"   epoch {epoch}: {json.dumps(row)}", flush=True)
+    model.eval()
+    ev_seeds = EVAL_SEEDS[:1] if quick else EVAL_SEEDS
+    ev_s, _, ev_m = make_pairs(ev_seeds, 6 if quick else EVAL_FRAMES, progress=lambda *_: None, evaluation=True)
+    m50, per_class, precision, recall = evaluate_map50(lambda s: predict(model, s, torch), ev_s, ev_m)
+    output_dir = Path(output_dir)
+    output_dir.mkdir(parents=True, exist_ok=True)
+    info = (f"small U-Net on simulated worlds, seeds {seeds[0]}-{seeds[-1]} (both seasons, {len(tr_s)} "
+            f"train / {len(va_s)} val frames, exact landmark masks from the renderer), "
+            f"{sum(r['frames'] for r in curves) / len(tr_s):.1f} epochs, "
+            f"{time.time() - start:.0f} s on CPU; held-out mask mAP50 {m50:.3f} on seeds {ev_seeds}")
+    path = export(model, output_dir / NAME, landmark_contract(info, LANDMARK_CLASSES), torch, 128)
+    (output_dir / "landmark_segmentation.curves.json").write_text(json.dumps(
+        {"model": NAME, "training_data": info, "curves": curves,
+         "heldout": {"seeds": ev_seeds, "frames": len(ev_s), "mask_map50": m50, "mask_precision": precision,
+                     "mask_recall": recall, "ap50_per_class": {LANDMARK_CLASSES[c]: a for c, a in per_class.items()}}},
+        indent=1))
+    return path

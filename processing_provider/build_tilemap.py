@@ -1,0 +1,48 @@
+"""street2gis:build_tilemap — the tile map of generated satellite views of a
+mapping run (DESIGN.md contract 3)."""
+from qgis.core import (QgsProcessingOutputFile, QgsProcessingOutputNumber, QgsProcessingParameterFile,
+                       QgsProcessingParameterFileDestination)
+
+from .base import Street2GisAlgorithm
+
+
+class BuildTilemapAlgorithm(Street2GisAlgorithm):
+    NAME = "build_tilemap"
+    DISPLAY_NAME = "Build tile map (street2sat)"
+    GROUP = "Localization"
+    GROUP_ID = "localization"
+    REQUIRES = (("onnxruntime", "onnxruntime"), ("cv2", "opencv-python-headless"))
+    HELP = (
+        "Turns every geotagged street image of a mapping run into a generated satellite view (the "
+        "street-to-satellite generator) and lists the landmarks it sees (the landmark segmentation "
+        "model). The views become the tiles of a mosaic in capture order; the lookup layer "
+        "<i>tiles</i> keeps each tile's number, position, time, heading and landmarks.<br><br>"
+        "<b>INPUT</b>: session GeoPackage of the mapping run (from Import recording; its "
+        "<i>frames_stereo</i> images with interpolated positions and headings).<br>"
+        "<b>GENERATOR</b>, <b>LANDMARKS</b>: ONNX models with the Street2GIS contract (default: the "
+        "shipped models, trained on simulated worlds).<br>"
+        "<b>OUTPUT</b>: the tile map GeoPackage; the mosaics go to the folder "
+        "<i>&lt;name&gt;_tiles</i> beside it.")
+
+    def initAlgorithm(self, config=None):  # noqa: N802
+        self.addParameter(QgsProcessingParameterFile("INPUT", "Session GeoPackage of the mapping run",
+                                                     extension="gpkg"))
+        self.addParameter(QgsProcessingParameterFile("GENERATOR", "Generator model (ONNX; default: shipped)",
+                                                     extension="onnx", optional=True))
+        self.addParameter(QgsProcessingParameterFile("LANDMARKS", "Landmark model (ONNX; default: shipped)",
+                                                     extension="onnx", optional=True))
+        self.addParameter(QgsProcessingParameterFileDestination("OUTPUT", "Tile map",
+                                                                fileFilter="GeoPackage (*.gpkg)"))
+        self.addOutput(QgsProcessingOutputNumber("TILES", "Tiles"))
+        self.addOutput(QgsProcessingOutputFile("MOSAIC", "Mosaic"))
+
+    def execute(self, parameters, context, progress, feedback):
+        from ..algorithms.street2sat.tilemap import build_tilemap
+        output = self.parameterAsFileOutput(parameters, "OUTPUT", context)
+        summary = build_tilemap(self.parameterAsFile(parameters, "INPUT", context), output,
+                                self.parameterAsFile(parameters, "GENERATOR", context) or None,
+                                self.parameterAsFile(parameters, "LANDMARKS", context) or None,
+                                progress=progress)
+        feedback.pushInfo(f"{summary['tiles']} tiles; skipped {summary['skipped_no_position']} frames without "
+                          f"a position and {summary['skipped_undecodable']} images that do not decode")
+        return {"OUTPUT": output, "TILES": summary["tiles"], "MOSAIC": summary["mosaic"]}

@@ -1,0 +1,76 @@
+"""street2gis:localize_images — localize street images against a tile map
+(street2sat: the thesis method or the improved one) and evaluate."""
+from qgis.core import (QgsProcessingOutputNumber, QgsProcessingParameterBoolean, QgsProcessingParameterEnum,
+                       QgsProcessingParameterFile, QgsProcessingParameterFileDestination,
+                       QgsProcessingParameterNumber)
+
+from .base import Street2GisAlgorithm
+
+METHODS = ["thesis", "improved"]
+
+
+class LocalizeImagesAlgorithm(Street2GisAlgorithm):
+    NAME = "localize_images"
+    DISPLAY_NAME = "Localize images (street2sat)"
+    GROUP = "Localization"
+    GROUP_ID = "localization"
+    REQUIRES = (("onnxruntime", "onnxruntime"), ("cv2", "opencv-python-headless"))
+    HELP = (
+        "Estimates where each street image was taken by matching its generated satellite view against a "
+        "tile map.<br><b>METHOD</b> <i>thesis</i>: landmark tile set V, normalised cross-correlation over "
+        "the mosaic restricted to V, TileNumber lookup (as published). <i>improved</i>: views turned "
+        "north-up with the heading, zero-mean NCC against every tile through a descriptor index, "
+        "landmark agreement, multi-tile refinement; <b>SMOOTH</b> adds Viterbi smoothing along the "
+        "route; <b>PRIOR_RADIUS</b> (m, 0 = off) restricts the search around the GNSS fix.<br>"
+        "<b>INPUT</b>: session GeoPackage of a query run, or a folder of images (no heading: 8 headings "
+        "are tried). <b>TRUTH</b> (optional): a simulated world's truth.json or a GeoPackage with a "
+        "<i>trajectory</i> layer; without it the session's GNSS is the reference.<br>"
+        "<b>OUTPUT</b>: point layer with score, tile number, error_m and a flag (no landmark seen, image "
+        "does not decode, ...); <b>REPORT</b>: JSON and HTML (error CDF) with Haversine mean / median / "
+        "std, MAE / RMSE of lat and lon in degrees and the share under 5 / 10 / 25 m.")
+
+    def initAlgorithm(self, config=None):  # noqa: N802
+        self.addParameter(QgsProcessingParameterFile("INPUT", "Query session GeoPackage or image folder",
+                                                     behavior=QgsProcessingParameterFile.Folder))
+        self.addParameter(QgsProcessingParameterFile("TILEMAP", "Tile map", extension="gpkg"))
+        enum = QgsProcessingParameterEnum("METHOD", "Method", options=METHODS, defaultValue="improved")
+        enum.setUsesStaticStrings(True)
+        self.addParameter(enum)
+        self.addParameter(QgsProcessingParameterBoolean("SMOOTH", "Sequence smoothing (improved)",
+                                                        defaultValue=False))
+        self.addParameter(QgsProcessingParameterBoolean("USE_LANDMARKS", "Landmark agreement (improved)",
+                                                        defaultValue=True))
+        self.addParameter(QgsProcessingParameterNumber("PRIOR_RADIUS", "GNSS prior radius, m (0 = off)",
+                                                       QgsProcessingParameterNumber.Double, 0.0, minValue=0.0))
+        self.addParameter(QgsProcessingParameterFile("TRUTH", "Reference (truth.json or trajectory GeoPackage)",
+                                                     optional=True))
+        self.addParameter(QgsProcessingParameterFile("GENERATOR", "Generator model (default: shipped)",
+                                                     extension="onnx", optional=True))
+        self.addParameter(QgsProcessingParameterFile("LANDMARKS", "Landmark model (default: shipped)",
+                                                     extension="onnx", optional=True))
+        self.addParameter(QgsProcessingParameterFileDestination("OUTPUT", "Localized points",
+                                                                fileFilter="GeoPackage (*.gpkg)"))
+        self.addParameter(QgsProcessingParameterFileDestination("REPORT", "Report (JSON; HTML beside it)",
+                                                                fileFilter="JSON (*.json)", optional=True))
+        for key, label in (("MEAN_M", "Mean error (m)"), ("MEDIAN_M", "Median error (m)"),
+                           ("P95_M", "95th percentile error (m)")):
+            self.addOutput(QgsProcessingOutputNumber(key, label))
+
+    def execute(self, parameters, context, progress, feedback):
+        from ..algorithms.street2sat.localize import Options, run_localization
+        method = self.parameterAsEnumString(parameters, "METHOD", context) or "improved"
+        options = Options(method=method, smooth=self.parameterAsBool(parameters, "SMOOTH", context),
+                          use_landmarks=self.parameterAsBool(parameters, "USE_LANDMARKS", context),
+                          prior_radius_m=self.parameterAsDouble(parameters, "PRIOR_RADIUS", context))
+        output = self.parameterAsFileOutput(parameters, "OUTPUT", context)
+        report = self.parameterAsFileOutput(parameters, "REPORT", context) or None
+        _, s = run_localization(self.parameterAsFile(parameters, "INPUT", context),
+                                self.parameterAsFile(parameters, "TILEMAP", context), options, output, report,
+                                self.parameterAsFile(parameters, "TRUTH", context) or None,
+                                self.parameterAsFile(parameters, "GENERATOR", context) or None,
+                                self.parameterAsFile(parameters, "LANDMARKS", context) or None, progress)
+        feedback.pushInfo(f"{s['queries']} queries on {s['tiles']} tiles, reference {s['reference']}: "
+                          f"mean {s.get('mean_m', float('nan')):.1f} m, median {s.get('median_m', float('nan')):.1f} m; "
+                          f"flags {s['flags']}")
+        return {"OUTPUT": output, "REPORT": s.get("report_json", ""), "MEAN_M": s.get("mean_m"),
+                "MEDIAN_M": s.get("median_m"), "P95_M": s.get("p95_m")}

@@ -1,0 +1,65 @@
+"""street2sat core without QGIS: view geometry, TileNumber, mAP50, Viterbi, index."""
+import numpy as np
+import pytest
+
+from street2gis.algorithms.street2sat import landmarks as lm
+from street2gis.algorithms.street2sat.index import DescriptorIndex
+from street2gis.algorithms.street2sat.localize import Options, viterbi
+from street2gis.algorithms.street2sat.views import (camera_from_footprint, footprint_centre, satellite_view,
+                                                    to_north_up, disc_mask)
+
+
+def test_north_up_view_is_the_north_aligned_square():
+    rng = np.random.default_rng(0)
+    ortho = (rng.random((400, 400, 3)) * 255).astype(np.uint8)
+    ortho = np.ascontiguousarray(np.repeat(np.repeat(ortho[::8, ::8], 8, 0), 8, 1)[:400, :400])
+    x, y = 50.0, -50.0   # origin (0, 0), 0.25 m cells: world 100 x 100 m
+    m = disc_mask(margin=4)
+    for heading in (0.0, 30.0, 90.0, 200.0):
+        view = satellite_view(ortho, 0.0, 0.0, 0.25, x, y, heading)
+        cx, cy = footprint_centre(x, y, heading)
+        north = satellite_view(ortho, 0.0, 0.0, 0.25, cx, cy, 0.0, ahead=0.0)
+        diff = np.abs(to_north_up(view, heading).astype(float) - north)[m].mean()
+        assert diff < 12, (heading, diff)
+        assert np.allclose(camera_from_footprint(cx, cy, heading), (x, y))
+
+
+def test_map50_perfect_shifted_and_missing():
+    truth = np.zeros((40, 40), np.uint8)
+    truth[5:20, 5:20] = 3
+    truth[25:35, 25:35] = 7
+    perfect = lm.instances(truth)
+    assert lm.mask_map50([perfect], [truth])[0] == pytest.approx(1.0)
+    shifted = np.zeros_like(truth)
+    shifted[12:27, 12:27] = 3        # IoU 64/386 < 0.5 for class 3
+    shifted[25:35, 25:35] = 7
+    m, per_class, _, _ = lm.mask_map50([lm.instances(shifted)], [truth])
+    assert per_class[3] == 0.0 and per_class[7] == 1.0 and m == pytest.approx(0.5)
+    assert lm.landmarks_seen(truth) == [3, 7]
+
+
+def test_viterbi_rejects_a_jump():
+    opt = Options(max_speed_mps=2.0, smooth_temperature=0.05, jump_log_prob=-8.0)
+    # three frames, two candidates each: A near the track, B far away; frame 1 prefers B slightly
+    cx = np.array([0.0, 100.0])
+    cands = [(np.array([0, 1]), np.array([0.9, 0.5]), cx + 0, np.zeros(2)),
+             (np.array([0, 1]), np.array([0.80, 0.82]), cx + 1, np.zeros(2)),
+             (np.array([0, 1]), np.array([0.9, 0.5]), cx + 2, np.zeros(2))]
+    t = np.array([1, 2, 3]) * 1_000_000_000
+    assert viterbi(cands, t, opt) == [0, 0, 0]
+
+
+def test_ivf_index_finds_the_nearest_tiles():
+    rng = np.random.default_rng(1)
+    centres = rng.normal(size=(50, 32))
+    desc = np.repeat(centres, 40, axis=0) + 0.1 * rng.normal(size=(2000, 32))
+    desc /= np.linalg.norm(desc, axis=1, keepdims=True)
+    exact, ivf = DescriptorIndex(desc, ivf=False), DescriptorIndex(desc, ivf=True, nprobe=8)
+    hits = 0
+    for i in rng.choice(2000, 50, replace=False):
+        q = desc[i:i + 1] + 0.02 * rng.normal(size=(1, 32))
+        ids_e, s_e = exact.scores(q)
+        ids_i, s_i = ivf.scores(q)
+        hits += ids_e[np.argmax(s_e[0])] == ids_i[np.argmax(s_i[0])]
+        assert len(ids_i) < 2000
+    assert hits >= 45
