@@ -17,6 +17,7 @@ ALGORITHMS = [
     ("sync_streams", "SyncStreamsAlgorithm"),
     ("calibrate_lidar_camera", "CalibrateLidarCameraAlgorithm"),
     ("capture", "CaptureAlgorithm"),
+    ("street_to_gis", "StreetToGisAlgorithm"),
     ("raster_to_polygons", "RasterToPolygonsAlgorithm"),
     ("evaluate_gis", "EvaluateGisAlgorithm"),
     ("build_tilemap", "BuildTilemapAlgorithm"),

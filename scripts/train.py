@@ -12,6 +12,8 @@ sys.path.insert(0, str(ROOT / ".build" / "pkg"))
 
 # (model name, trainer module): trainers append themselves here.
 TRAINERS = [
+    ("street_depth", "models.train_street_depth"),
+    ("cross_view", "models.train_cross_view"),
     ("street2sat_generator", "models.train_street2sat_generator"),
     ("landmark_segmentation", "models.train_landmarks"),
 ]

@@ -1,0 +1,177 @@
+"""Evaluation of street_to_gis on a simulated world (held-out seeds only,
+1-99): frames rendered along a sidewalk loop in both directions, mapped
+through the real pipeline (files on disk, street_to_gis), compared with the
+world's municipal class raster (classes.tif, where a sidewalk under a tree
+crown stays sidewalk) resampled by mode onto the output grid."""
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from ..progress import SILENT
+
+EVAL_CODES = (1, 2, 3, 4)
+
+
+def simulated_frames(seed, season, folder, spacing_m=4.0, loop_length_m=400.0, hfov=90.0, size=256):
+    """Render frames every ``spacing_m`` along a loop (both directions), write
+    PNGs and the world files into ``folder``; returns (frames, world, paths)."""
+    import cv2
+    from pyproj import Transformer
+    from ..simulation.orthophoto import surface_albedo
+    from ..simulation.render import CameraIntrinsics, render_camera
+    from ..simulation.world import choose_loop, generate_world
+    from ..simulation.world_files import write_world
+    from .frames import Frame, intrinsics_from_fov
+    folder = Path(folder)
+    world = generate_world(seed)
+    paths = write_world(world, str(folder / "world"), season)
+    albedo = surface_albedo(world, season)
+    loop = choose_loop(world, loop_length_m)
+    closed = np.vstack([loop, loop[:1]])
+    seg = np.diff(closed, axis=0)
+    lengths = np.hypot(seg[:, 0], seg[:, 1])
+    cum = np.concatenate([[0], np.cumsum(lengths)])
+    k = CameraIntrinsics.from_fov(size, size, hfov)
+    to_wgs = Transformer.from_crs(world.crs_epsg, 4326, always_xy=True)
+    frames = []
+    (folder / "frames").mkdir(parents=True, exist_ok=True)
+    for direction in (1, -1):
+        for s in np.arange(spacing_m / 2 if direction < 0 else 0, cum[-1], spacing_m):
+            i = min(int(np.searchsorted(cum, s, side="right")) - 1, len(seg) - 1)
+            p = closed[i] + (s - cum[i]) / lengths[i] * seg[i]
+            d = direction * seg[i] / lengths[i]
+            heading = float(np.degrees(np.arctan2(d[0], d[1])) % 360)
+            f = render_camera(world, albedo, p[0], p[1], 1.2, heading, k)
+            name = folder / "frames" / f"{len(frames):05d}.png"
+            cv2.imwrite(str(name), f.rgb[:, :, ::-1])
+            lon, lat = to_wgs.transform(p[0], p[1])
+            frames.append(Frame(str(name), lon, lat, heading, intrinsics_from_fov(size, size, hfov),
+                                name=name.name))
+    return frames, world, paths
+
+
+def occluded_orthophoto(orthophoto_tif, out_tif, seed, blobs_per_ha=4.0):
+    """A copy of the orthophoto with cloud / shadow blobs (3-15 m) and the
+    mask of the hidden pixels (same grid)."""
+    import rasterio
+    from .occlusion import occlude
+    with rasterio.open(orthophoto_tif) as src:
+        rgb = src.read()
+        profile = src.profile
+        res = abs(src.transform.a)
+    area_ha = rgb.shape[1] * rgb.shape[2] * res * res / 1e4
+    n = int(round(blobs_per_ha * area_ha))
+    rng = np.random.default_rng([seed, 99])
+    out = occlude(rgb, rng, (n, n), (3.0 / res, 15.0 / res))
+    hidden = (out != rgb).any(0)
+    with rasterio.open(out_tif, "w", **profile) as dst:
+        dst.write(out)
+    return out_tif, hidden
+
+
+def reference_on_grid(classes_tif, out_tif):
+    """The reference class raster resampled (mode) onto the output's grid."""
+    import rasterio
+    from rasterio.enums import Resampling
+    from rasterio.warp import reproject
+    with rasterio.open(out_tif) as dst:
+        pred = dst.read(1)
+        ref = np.full(pred.shape, 255, np.uint8)
+        with rasterio.open(classes_tif) as src:
+            reproject(src.read(1), ref, src_transform=src.transform, src_crs=src.crs, src_nodata=255,
+                      dst_transform=dst.transform, dst_crs=dst.crs, dst_nodata=255,
+                      resampling=Resampling.mode)
+        transform = dst.transform
+    return pred, ref, transform
+
+
+def canopy_sidewalk_mask(world, transform, shape):
+    """Output-grid cells whose truth is sidewalk under a tree crown."""
+    rows, cols = np.mgrid[0:shape[0], 0:shape[1]]
+    x = transform.c + (cols + 0.5) * transform.a
+    y = transform.f + (rows + 0.5) * transform.e
+    r, c = world.to_cell(x, y)
+    r = np.clip(r.astype(int), 0, world.shape[0] - 1)
+    c = np.clip(c.astype(int), 0, world.shape[1] - 1)
+    return (world.ground_class[r, c] == 2) & (world.overhang_class[r, c] == 4) & (world.overhang_top[r, c] > 0)
+
+
+def _on_grid(mask_fine, world, transform, shape):
+    """A mask on the world's grid sampled at the output grid's cell centres."""
+    rows, cols = np.mgrid[0:shape[0], 0:shape[1]]
+    x = transform.c + (cols + 0.5) * transform.a
+    y = transform.f + (rows + 0.5) * transform.e
+    r, c = world.to_cell(x, y)
+    r = np.clip(r.astype(int), 0, world.shape[0] - 1)
+    c = np.clip(c.astype(int), 0, world.shape[1] - 1)
+    return mask_fine[r, c]
+
+
+def near_route_mask(frames, transform, shape, crs, within_m):
+    from pyproj import Transformer
+    from scipy.ndimage import distance_transform_edt
+    to = Transformer.from_crs("EPSG:4326", crs, always_xy=True)
+    on = np.zeros(shape, bool)
+    for f in frames:
+        x, y = to.transform(f.lon, f.lat)
+        c, r = int((x - transform.c) / transform.a), int((y - transform.f) / transform.e)
+        if 0 <= r < shape[0] and 0 <= c < shape[1]:
+            on[r, c] = True
+    return distance_transform_edt(~on) * transform.a <= within_m
+
+
+def evaluate_seed(seed, season="summer", use_street_options=(True, False), spacing_m=4.0, models=None,
+                  workdir=None, near_m=25.0, occluded=False, progress=SILENT):
+    """Map a held-out seed with and without the street view; per-class scores
+    over the whole mapped area, near the route (``near_m``) and on sidewalks
+    under canopy. Returns {"with_street": {...}, "without_street": {...}}."""
+    from ..gis.metrics import class_scores
+    from .pipeline import Models, street_to_gis
+    if seed >= 1000:
+        raise ValueError("evaluation seeds are the held-out ones (< 1000)")
+    models = models or Models()
+    own = workdir is None
+    workdir = Path(workdir or tempfile.mkdtemp(prefix="s2g-eval-"))
+    frames, world, paths = simulated_frames(seed, season, workdir, spacing_m)
+    ortho_path, hidden_fine = paths["orthophoto"], None
+    if occluded:
+        ortho_path, hidden_fine = occluded_orthophoto(paths["orthophoto"], str(workdir / "occluded.tif"), seed)
+    results = {}
+    try:
+        for use in use_street_options:
+            key = "with_street" if use else "without_street"
+            out = workdir / key
+            r = street_to_gis(frames, ortho_path, str(out / "classes.tif"), str(out / "elevation.tif"),
+                              None, models=models, use_street=use, progress=progress)
+            pred, ref, transform = reference_on_grid(paths["classes"], r["classes"])
+            canopy = canopy_sidewalk_mask(world, transform, pred.shape)
+            near = near_route_mask(frames, transform, pred.shape, r["crs"], near_m)
+            all_s = class_scores(pred, ref, EVAL_CODES)
+            near_s = class_scores(np.where(near, pred, 255), ref, EVAL_CODES)
+            under = canopy & (pred != 255)
+            extra = {}
+            if hidden_fine is not None:
+                hidden = _on_grid(hidden_fine, world, transform, pred.shape)
+                hs = class_scores(np.where(hidden & near, pred, 255), ref, EVAL_CODES)
+                extra = {"hidden_near_route_macro_f1": hs["macro_f1"],
+                         "hidden_near_route_iou": {n: v["iou"] for n, v in hs["classes"].items()},
+                         "hidden_near_route_pixels": int((hidden & near & (pred != 255)).sum())}
+            results[key] = {
+                "iou": {n: v["iou"] for n, v in all_s["classes"].items()},
+                "f1": {n: v["f1"] for n, v in all_s["classes"].items()},
+                "macro_f1": all_s["macro_f1"], "macro_iou": all_s["macro_iou"],
+                "near_route_iou": {n: v["iou"] for n, v in near_s["classes"].items()},
+                "near_route_macro_f1": near_s["macro_f1"],
+                "canopy_sidewalk_recall": float((pred[under] == 2).mean()) if under.any() else float("nan"),
+                "canopy_sidewalk_pixels": int(under.sum()),
+                "seconds_per_frame": r["seconds_per_frame"], "frames": r["frames_mapped"], **extra,
+            }
+    finally:
+        if own:
+            import shutil
+            shutil.rmtree(workdir, ignore_errors=True)
+    return results

@@ -1,0 +1,77 @@
+"""Inverse perspective: street pixels with depth -> 3D points in the map CRS ->
+a top-down grid (the street-view channels of the cross-view model).
+
+Camera conventions are those of docs/simulation.md: a level pinhole camera,
+OpenCV frame (x right, y down, z forward), compass heading (0 north,
+clockwise), world x east, y north, z up. Heights are relative to the ground
+under the camera (the rig's camera height), since a street frame has no
+absolute altitude we trust.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+# Channels of the projected street view, in the order the model expects.
+STREET_CHANNELS = ["street_red", "street_green", "street_blue", "ground_coverage",
+                   "height_max", "coverage"]
+GROUND_MAX_Z = 0.5       # m above the ground under the camera: counts as ground
+GROUND_MAX_RANGE = 30.0  # m: ground points further away are too uncertain
+POINT_MAX_RANGE = 45.0   # m: any point
+HEIGHT_SCALE = 10.0      # height_max channel = height / HEIGHT_SCALE
+
+
+def camera_points(depth, fx, fy, cx, cy, x, y, height, heading_deg):
+    """z-depth image (h, w) in metres (0 = none) -> world (N, 3) points and the
+    flat pixel indices they came from. ``fx..cy`` at the depth image's size."""
+    h, w = depth.shape
+    v, u = np.mgrid[0:h, 0:w]
+    z = depth.astype(np.float32).ravel()
+    keep = np.flatnonzero((z > 0.05) & np.isfinite(z))
+    z = z[keep]
+    xc = (u.ravel()[keep] - cx) / fx * z
+    yc = (v.ravel()[keep] - cy) / fy * z
+    hd = np.radians(heading_deg)
+    fwd = np.array([np.sin(hd), np.cos(hd)])
+    right = np.array([np.cos(hd), -np.sin(hd)])
+    px = x + xc * right[0] + z * fwd[0]
+    py = y + xc * right[1] + z * fwd[1]
+    pz = height - yc
+    return np.stack([px, py, pz], axis=1), keep
+
+
+def splat(rgb, depth, intrinsics, x, y, height, heading_deg, grid_x0, grid_y0, cell, shape):
+    """Project one street frame into a top-down grid.
+
+    rgb uint8 (h, w, 3) and depth (h, w) at the same size (``intrinsics`` =
+    (fx, fy, cx, cy) at that size); the grid's upper-left corner is
+    (grid_x0, grid_y0), ``cell`` metres, ``shape`` (rows, cols). Returns float32
+    (6, rows, cols) in STREET_CHANNELS order, all in [0, 1]-ish."""
+    rows, cols = shape
+    fx, fy, cx, cy = intrinsics
+    pts, keep = camera_points(depth, fx, fy, cx, cy, x, y, height, heading_deg)
+    out = np.zeros((6, rows, cols), np.float32)
+    if len(pts) == 0:
+        return out
+    rng_h = np.hypot(pts[:, 0] - x, pts[:, 1] - y)
+    colour = rgb.reshape(-1, 3)[keep].astype(np.float32) / 255.0
+    c = np.floor((pts[:, 0] - grid_x0) / cell).astype(np.int64)
+    r = np.floor((grid_y0 - pts[:, 1]) / cell).astype(np.int64)
+    inside = (r >= 0) & (r < rows) & (c >= 0) & (c < cols) & (rng_h < POINT_MAX_RANGE) & (pts[:, 2] < 40)
+    flat = r * cols + c
+    n = rows * cols
+    # all points: coverage and maximum height
+    idx = flat[inside]
+    cover = np.bincount(idx, minlength=n).astype(np.float32)
+    hmax = np.full(n, -np.inf, np.float32)
+    np.maximum.at(hmax, idx, pts[inside, 2].astype(np.float32))
+    # ground points: mean colour
+    ground = inside & (pts[:, 2] < GROUND_MAX_Z) & (rng_h < GROUND_MAX_RANGE)
+    gidx = flat[ground]
+    gcount = np.bincount(gidx, minlength=n).astype(np.float32)
+    for k in range(3):
+        s = np.bincount(gidx, weights=colour[ground, k], minlength=n).astype(np.float32)
+        out[k].ravel()[:] = np.where(gcount > 0, s / np.maximum(gcount, 1), 0.0)
+    out[3].ravel()[:] = np.minimum(np.log1p(gcount) / np.log(16.0), 1.0)
+    out[4].ravel()[:] = np.where(cover > 0, np.clip(hmax, 0, 40) / HEIGHT_SCALE, 0.0)
+    out[5].ravel()[:] = np.minimum(np.log1p(cover) / np.log(16.0), 1.0)
+    return out

@@ -1,0 +1,94 @@
+"""Shared helpers of the Street2GIS trainers: one-thread torch, curve log, ONNX export."""
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+DOCS = Path(__file__).resolve().parents[1] / "docs"
+
+
+def torch_single_thread(seed=0):
+    import torch
+    torch.set_num_threads(1)
+    torch.manual_seed(seed)
+    return torch
+
+
+def export(model, example_inputs, input_names, output_names, path, contract, dynamic_hw=False):
+    import torch
+    from .contract import attach_contract
+    model.eval()
+    dynamic = None
+    if dynamic_hw:
+        dynamic = {n: {0: "batch", 2: "height", 3: "width"} for n in input_names + output_names}
+    else:
+        dynamic = {n: {0: "batch"} for n in input_names + output_names}
+    path = Path(path)
+    tmp = path.with_suffix(".tmp.onnx")
+    torch.onnx.export(model, tuple(example_inputs), str(tmp), input_names=input_names,
+                      output_names=output_names, dynamic_axes=dynamic, opset_version=17, dynamo=False)
+    attach_contract(tmp, contract)
+    tmp.replace(path)
+    return path
+
+
+class Curve:
+    """Training curve: rows of (step, seconds, train loss, val metrics...), saved as JSON."""
+    def __init__(self, name):
+        self.name = name
+        self.rows = []
+        self.start = time.time()
+
+    def add(self, step, **values):
+        row = {"step": step, "seconds": round(time.time() - self.start, 1)}
+        row.update({k: float(v) for k, v in values.items()})
+        self.rows.append(row)
+        print(self.name, json.dumps(row), flush=True)
+
+    def save(self, quick):
+        if quick:
+            return
+        DOCS.mkdir(exist_ok=True)
+        (DOCS / f"curve_{self.name}.json").write_text(json.dumps(self.rows, indent=1))
+        try:
+            import matplotlib
+            matplotlib.use("Agg")
+            import matplotlib.pyplot as plt
+        except ImportError:
+            return
+        keys = [k for k in self.rows[0] if k not in ("step", "seconds")]
+        fig, axes = plt.subplots(1, len(keys), figsize=(4 * len(keys), 3))
+        axes = np.atleast_1d(axes)
+        for ax, k in zip(axes, keys):
+            pts = [(r["step"], r[k]) for r in self.rows if k in r]
+            ax.plot(*zip(*pts))
+            ax.set_title(k)
+            ax.set_xlabel("step")
+        fig.suptitle(self.name)
+        fig.tight_layout()
+        fig.savefig(DOCS / f"curve_{self.name}.png", dpi=80)
+        plt.close(fig)
+
+
+class WallClockSchedule:
+    """Learning rate by the fraction of a wall-clock budget spent (warm-up, then
+    cosine decay), so a training fits its time on a shared CPU whatever the
+    load; ``done()`` says when to stop. The step count reached is logged."""
+    def __init__(self, optimizer, max_lr, budget_s, max_steps, warmup=0.05):
+        self.opt, self.max_lr, self.budget, self.max_steps, self.warmup = optimizer, max_lr, budget_s, max_steps, warmup
+        self.start = time.time()
+        self.steps = 0
+
+    def fraction(self):
+        return min(max((time.time() - self.start) / self.budget, self.steps / self.max_steps), 1.0)
+
+    def step(self):
+        self.steps += 1
+        f = self.fraction()
+        lr = self.max_lr * (f / self.warmup if f < self.warmup else 0.5 * (1 + np.cos(np.pi * (f - self.warmup) / (1 - self.warmup))))
+        for g in self.opt.param_groups:
+            g["lr"] = max(lr, self.max_lr * 1e-3)
+
+    def done(self):
+        return self.fraction() >= 1.0

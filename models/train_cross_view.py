@@ -1,0 +1,206 @@
+"""Train the cross-view segmentation model (CrossMLP1's role) and the feature
+models (CrossMLP2/3's role) together, and export models/cross_view.onnx and
+models/gis_features.onnx.
+
+Samples: for a pose on a sidewalk loop of a simulated world (seeds >= 1000),
+a 112 x 112 tile of 0.5 m cells around the camera: the orthophoto (satellite
+RGB), the street frame projected into the tile with the *monocular depth
+model's* depth (models/street_depth.onnx, so training sees the depth errors
+inference will see), the class raster and the DSM as targets. One torch
+thread."""
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..algorithms.street2gis.occlusion import occlude
+from ..algorithms.street2gis.projection import STREET_CHANNELS, splat
+from .contract import ModelContract
+from .street2gis_data import CAMERA_HEIGHT, FRAME, map_layers, render_frames, sample_poses, world_bundle
+from .street2gis_train_common import Curve, WallClockSchedule, export, torch_single_thread
+
+CELL = 0.5
+CROP = 112
+CLASSES = {"0": "other", "1": "road", "2": "sidewalk", "3": "building", "4": "vegetation", "5": "crosswalk"}
+SAT_MEAN, SAT_STD = [0.5, 0.5, 0.5], [0.25, 0.25, 0.25]
+TRAIN_SEEDS = range(1100, 1112)
+BUDGET_S = 780  # training wall-clock seconds after the data (one thread)
+VAL_SEEDS = (1950,)
+STREET_DROPOUT = 0.2
+OCCLUSION = 0.5     # share of tiles whose orthophoto gets cloud/shadow blobs
+ELEV_SCALE = 10.0
+
+
+def cross_view_contract(info):
+    return ModelContract(
+        task="cross_view_segmentation",
+        inputs=[{"name": "satellite", "shape": [-1, 3, -1, -1], "channels": ["red", "green", "blue"],
+                 "normalisation": {"scale": 1 / 255, "mean": SAT_MEAN, "std": SAT_STD},
+                 "cell_m": CELL},
+                {"name": "street", "shape": [-1, len(STREET_CHANNELS), -1, -1], "channels": STREET_CHANNELS,
+                 "normalisation": {"scale": 1.0},
+                 "meaning": "street frame projected top-down with depth and pose "
+                            "(algorithms/street2gis/projection.py); zeros where no street view"}],
+        outputs=[{"name": "class_logits", "shape": [-1, 6, -1, -1], "meaning": "logits of class codes 0-5"},
+                 {"name": "elevation", "shape": [-1, 1, -1, -1],
+                  "meaning": f"surface height above the street (m) / {ELEV_SCALE:g}"}],
+        classes=CLASSES, training_data=info, version="1")
+
+
+def features_contract(info):
+    return ModelContract(
+        task="gis_features",
+        inputs=[{"name": "satellite", "shape": [-1, 3, -1, -1], "channels": ["red", "green", "blue"],
+                 "normalisation": {"scale": 1 / 255, "mean": SAT_MEAN, "std": SAT_STD}, "cell_m": CELL},
+                {"name": "classes", "shape": [-1, 6, -1, -1], "channels": [CLASSES[str(i)] for i in range(6)],
+                 "normalisation": {"scale": 1.0}, "meaning": "class probabilities of the cross-view model"},
+                {"name": "elevation", "shape": [-1, 1, -1, -1], "channels": ["elevation"],
+                 "normalisation": {"scale": 1.0}, "meaning": f"elevation (m) / {ELEV_SCALE:g}"}],
+        outputs=[{"name": "road_sidewalk", "shape": [-1, 3, -1, -1],
+                  "meaning": "logits: 0 neither, 1 road (incl. crosswalk), 2 sidewalk"},
+                 {"name": "building_vegetation", "shape": [-1, 3, -1, -1],
+                  "meaning": "logits: 0 neither, 1 building, 2 vegetation"}],
+        classes=CLASSES, training_data=info, version="1")
+
+
+def make_samples(seeds, per_world, depth_model, rng, seasons=("summer", "winter")):
+    """Arrays: sat uint8 (n, 3, S, S), street float16 (n, 6, S, S), classes uint8 (n, S, S),
+    dsm float32 (n, S, S) relative to the ground under the camera."""
+    sats, streets, labels, dsms = [], [], [], []
+    scale = 128 / FRAME.width
+    k = (FRAME.fx * scale, FRAME.fy * scale, (128 - 1) / 2.0, (128 - 1) / 2.0)
+    for seed in seeds:
+        for season in seasons:
+            world, albedo = world_bundle(seed, season)
+            ortho, classes, dsm = map_layers(world, season, k=2)
+            poses = sample_poses(world, rng, per_world)
+            rgb, true_depth = render_frames(world, albedo, poses, rng, 128)
+            if depth_model is not None:
+                depth = np.exp(depth_model.run({"image": rgb}, batch_size=16)["log_depth"][:, 0])
+            else:
+                depth = true_depth
+            x0, y0 = world.origin_x, world.origin_y
+            for i, (x, y, h) in enumerate(poses):
+                cr = (y0 - y) / CELL
+                cc = (x - x0) / CELL
+                r0 = int(np.floor(cr)) - int(rng.integers(20, CROP - 20))
+                c0 = int(np.floor(cc)) - int(rng.integers(20, CROP - 20))
+                r0 = int(np.clip(r0, 0, ortho.shape[0] - CROP))
+                c0 = int(np.clip(c0, 0, ortho.shape[1] - CROP))
+                gx0, gy0 = x0 + c0 * CELL, y0 - r0 * CELL
+                ground = float(world.ground_height[world.to_cell(x, y)[0].astype(int), world.to_cell(x, y)[1].astype(int)])
+                st = splat(rgb[i], depth[i], k, x, y, CAMERA_HEIGHT, h, gx0, gy0, CELL, (CROP, CROP))
+                sats.append(np.moveaxis(ortho[r0:r0 + CROP, c0:c0 + CROP], -1, 0))
+                streets.append(st.astype(np.float16))
+                labels.append(classes[r0:r0 + CROP, c0:c0 + CROP])
+                dsms.append(dsm[r0:r0 + CROP, c0:c0 + CROP] - ground)
+    return np.stack(sats), np.stack(streets), np.stack(labels), np.stack(dsms).astype(np.float32)
+
+
+def scores(pred, ref, codes=(1, 2, 3, 4)):
+    out = {}
+    for c in codes:
+        tp = np.sum((pred == c) & (ref == c))
+        fp = np.sum((pred == c) & (ref != c))
+        fn = np.sum((pred != c) & (ref == c))
+        out[c] = (tp / max(tp + fp + fn, 1), 2 * tp / max(2 * tp + fp + fn, 1))
+    return out
+
+
+def main(output_dir: Path, quick: bool = False) -> Path:
+    torch = torch_single_thread(1)
+    import torch.nn.functional as F
+    from .runner import OnnxModel
+    from .street2gis_nets import CrossView, FeatureNet
+    rng = np.random.default_rng(1)
+    depth_path = Path(output_dir) / "street_depth.onnx"
+    if not depth_path.is_file():
+        depth_path = Path(__file__).resolve().parent / "street_depth.onnx"
+    depth_model = OnnxModel(depth_path, task="street_depth", threads=1)
+    t0 = time.time()
+    seeds = TRAIN_SEEDS[:1] if quick else TRAIN_SEEDS
+    sat, street, lab, dsm = make_samples(seeds, 4 if quick else 60, depth_model, rng, ("summer",) if quick else ("summer", "winter"))
+    vsat, vstreet, vlab, vdsm = make_samples(VAL_SEEDS, 4 if quick else 40, depth_model, rng, ("winter",) if quick else ("summer", "winter"))
+    print(f"data: {len(sat)} train, {len(vsat)} val tiles in {time.time() - t0:.0f} s", flush=True)
+    mean = torch.tensor(SAT_MEAN)[None, :, None, None]
+    std = torch.tensor(SAT_STD)[None, :, None, None]
+
+    def prep_sat(a):
+        return (torch.from_numpy(a.astype(np.float32)) / 255 - mean) / std
+
+    model, feats = CrossView(), FeatureNet()
+    params = list(model.parameters()) + list(feats.parameters())
+    steps = 20 if quick else 5000
+    batch = 8
+    opt = torch.optim.Adam(params, lr=2e-3)
+    sched = WallClockSchedule(opt, 3e-3, 10 if quick else BUDGET_S, steps)
+    curve = Curve("cross_view")
+    weights = torch.tensor([2.0, 1.0, 1.5, 1.0, 1.0, 2.0])
+    running = []
+    step = 0
+    while not sched.done():
+        step += 1
+        model.train()
+        feats.train()
+        idx = rng.integers(0, len(sat), batch)
+        sb = sat[idx].copy()
+        for j in range(batch):
+            if rng.random() < OCCLUSION:
+                sb[j] = occlude(sb[j], rng)
+        s, st = prep_sat(sb), torch.from_numpy(street[idx].astype(np.float32))
+        y = torch.from_numpy(lab[idx].astype(np.int64))
+        e = torch.from_numpy(dsm[idx] / ELEV_SCALE)[:, None]
+        drop = torch.from_numpy((rng.random(batch) < STREET_DROPOUT).astype(np.float32))[:, None, None, None]
+        st = st * (1 - drop)
+        # random 90-degree rotation and flip of the whole tile (top-down: valid)
+        r = int(rng.integers(4))
+        s, st, y, e = (torch.rot90(t, r, (-2, -1)) for t in (s, st, y, e))
+        if rng.random() < 0.5:
+            s, st, y, e = (t.flip(-1) for t in (s, st, y, e))
+        s = s * float(rng.uniform(0.85, 1.15)) + float(rng.uniform(-0.2, 0.2))
+        logits, elev = model(s, st)
+        loss_cls = F.cross_entropy(logits, y, weight=weights)
+        loss_elev = (elev - e).abs().mean()
+        probs = torch.softmax(logits, 1).detach()
+        rs, bv = feats(s, probs, elev.detach())
+        y_rs = torch.zeros_like(y)
+        y_rs[(y == 1) | (y == 5)] = 1
+        y_rs[y == 2] = 2
+        y_bv = torch.zeros_like(y)
+        y_bv[y == 3] = 1
+        y_bv[y == 4] = 2
+        loss_f = F.cross_entropy(rs, y_rs) + F.cross_entropy(bv, y_bv)
+        loss = loss_cls + loss_elev + 0.5 * loss_f
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        sched.step()
+        running.append((loss_cls.item(), loss_elev.item(), loss_f.item()))
+        if step % (10 if quick else 200) == 0 or sched.done():
+            model.eval()
+            with torch.no_grad():
+                preds = []
+                for i in range(0, len(vsat), 16):
+                    lg, _ = model(prep_sat(vsat[i:i + 16]), torch.from_numpy(vstreet[i:i + 16].astype(np.float32)))
+                    preds.append(lg.argmax(1).numpy())
+            pred = np.concatenate(preds)
+            sc = scores(pred, vlab)
+            run = np.mean(running, axis=0)
+            curve.add(step, train_ce=run[0], train_elev_l1=run[1], train_features_ce=run[2],
+                      val_macro_f1=np.mean([v[1] for v in sc.values()]),
+                      val_iou_sidewalk=sc[2][0])
+            running = []
+    curve.save(quick)
+    Path(output_dir).mkdir(parents=True, exist_ok=True)
+    info = (f"simulated world seeds {seeds.start}-{seeds.stop - 1}, summer+winter, {len(sat)} tiles of "
+            f"{CROP}x{CROP} cells at {CELL} m, street frames 90deg with street_depth.onnx depth; "
+            f"{step} steps Adam batch {batch}, street dropout {STREET_DROPOUT}, orthophoto occlusion {OCCLUSION}; "
+            f"val macro F1 {curve.rows[-1]['val_macro_f1']:.3f} (seed {VAL_SEEDS[0]})")
+    x = torch.zeros(1, 3, 64, 64)
+    out = export(model, [x, torch.zeros(1, len(STREET_CHANNELS), 64, 64)], ["satellite", "street"],
+                 ["class_logits", "elevation"], Path(output_dir) / "cross_view.onnx",
+                 cross_view_contract(info), dynamic_hw=True)
+    export(feats, [x, torch.zeros(1, 6, 64, 64), torch.zeros(1, 1, 64, 64)],
+           ["satellite", "classes", "elevation"], ["road_sidewalk", "building_vegetation"],
+           Path(output_dir) / "gis_features.onnx", features_contract(info), dynamic_hw=True)
+    return out

@@ -1,0 +1,124 @@
+"""street2gis:street_to_gis — street frames (a session or one image) + an
+orthophoto -> class GeoTIFF, elevation GeoTIFF and polygons (contract 4)."""
+import os
+
+from qgis.core import (QgsProcessingLayerPostProcessorInterface, QgsProcessingOutputNumber,
+                       QgsProcessingOutputRasterLayer, QgsProcessingParameterBoolean,
+                       QgsProcessingParameterEnum, QgsProcessingParameterFile,
+                       QgsProcessingParameterNumber, QgsProcessingParameterRasterDestination,
+                       QgsProcessingParameterRasterLayer, QgsProcessingParameterVectorDestination)
+
+from .base import Street2GisAlgorithm
+
+DEPTH_SOURCES = ["mono", "stereo", "lidar"]
+_POST = {}   # post-processors must outlive processAlgorithm
+
+
+class _Style(QgsProcessingLayerPostProcessorInterface):
+    def __init__(self, qml):
+        super().__init__()
+        self.qml = qml
+
+    def postProcessLayer(self, layer, context, feedback):  # noqa: N802 (QGIS API)
+        if layer is not None and os.path.isfile(self.qml):
+            layer.loadNamedStyle(self.qml)
+            layer.triggerRepaint()
+
+
+class StreetToGisAlgorithm(Street2GisAlgorithm):
+    NAME = "street_to_gis"
+    DISPLAY_NAME = "Street images to GIS layers"
+    GROUP = "Street2GIS"
+    GROUP_ID = "street2gis"
+    REQUIRES = (("onnxruntime", "onnxruntime"), ("cv2", "opencv-python-headless"), ("rasterio", "rasterio"))
+    HELP = (
+        "Maps roads, sidewalks, buildings, vegetation and crosswalks from street images and their "
+        "positions (the thesis's Street2GIS). For each frame: the orthophoto tile within <b>RADIUS</b>, "
+        "street depth (<b>DEPTH_SOURCE</b>: mono = monocular model, stereo = OpenCV SGBM on the pair, "
+        "lidar = the matched scan through the session's LiDAR-camera calibration), the street view "
+        "projected top-down, the cross-view model and the feature models; the frames are fused by "
+        "per-pixel voting. <b>INPUT</b>: a session GeoPackage (frames_stereo, frames_camera or "
+        "frames_images with positions and heading) or one image with <b>LATITUDE</b>, "
+        "<b>LONGITUDE</b> and <b>HEADING</b>. <b>ORTHOPHOTO</b>: any RGB raster with a CRS (one in "
+        "degrees is reprojected to its UTM zone). Outputs: class GeoTIFF (uint8 codes 0 other, "
+        "1 road, 2 sidewalk, 3 building, 4 vegetation, 5 crosswalk, nodata 255) with a "
+        "<i>_confidence.tif</i> band beside it (vote share, %), elevation GeoTIFF (m above street "
+        "level) and polygons (GeoPackage, or Shapefile by the .shp extension), each with a QML style. "
+        "Models default to those shipped in models/; your own ONNX models are accepted when they carry "
+        "the contract (docs/models.md).")
+
+    def initAlgorithm(self, config=None):  # noqa: N802
+        self.addParameter(QgsProcessingParameterFile("INPUT", "Session GeoPackage or one street image"))
+        self.addParameter(QgsProcessingParameterRasterLayer("ORTHOPHOTO", "Orthophoto"))
+        for name, label in (("LATITUDE", "Latitude of the image (one image)"),
+                            ("LONGITUDE", "Longitude of the image (one image)"),
+                            ("HEADING", "Heading of the image, degrees from north (one image)")):
+            self.addParameter(QgsProcessingParameterNumber(name, label, QgsProcessingParameterNumber.Double,
+                                                           optional=True))
+        self.addParameter(QgsProcessingParameterNumber("HFOV", "Horizontal field of view of one image (deg)",
+                                                       QgsProcessingParameterNumber.Double, 90.0,
+                                                       minValue=10.0, maxValue=170.0))
+        self.addParameter(QgsProcessingParameterNumber("RADIUS", "Radius mapped around each frame (m)",
+                                                       QgsProcessingParameterNumber.Double, 70.0,
+                                                       minValue=5.0, maxValue=500.0))
+        self.addParameter(QgsProcessingParameterNumber("FRAME_SPACING", "Map frames at least this far "
+                                                       "apart (m; 0 = every frame)",
+                                                       QgsProcessingParameterNumber.Double, 0.0, minValue=0.0))
+        self.addParameter(QgsProcessingParameterEnum("DEPTH_SOURCE", "Street depth", DEPTH_SOURCES,
+                                                     defaultValue="mono", usesStaticStrings=True))
+        self.addParameter(QgsProcessingParameterBoolean("STREET_VIEW", "Use the street view "
+                                                        "(off: orthophoto only)", defaultValue=True))
+        for name, label in (("DEPTH_MODEL", "Monocular depth ONNX (default: shipped)"),
+                            ("CROSS_VIEW_MODEL", "Cross-view segmentation ONNX (default: shipped)"),
+                            ("FEATURES_MODEL", "Feature models ONNX (default: shipped)")):
+            self.addParameter(QgsProcessingParameterFile(name, label, extension="onnx", optional=True))
+        self.addParameter(QgsProcessingParameterRasterDestination("OUTPUT_CLASSES", "Classes"))
+        self.addParameter(QgsProcessingParameterRasterDestination("OUTPUT_ELEVATION", "Elevation"))
+        self.addParameter(QgsProcessingParameterVectorDestination("OUTPUT_POLYGONS", "Polygons"))
+        self.addOutput(QgsProcessingOutputRasterLayer("OUTPUT_CONFIDENCE", "Confidence"))
+        self.addOutput(QgsProcessingOutputNumber("FRAMES", "Frames mapped"))
+        self.addOutput(QgsProcessingOutputNumber("SECONDS_PER_FRAME", "Seconds per frame"))
+
+    def execute(self, parameters, context, progress, feedback):
+        from ..algorithms.progress import UserError
+        from ..algorithms.street2gis import frames as fr
+        from ..algorithms.street2gis.pipeline import Models, street_to_gis
+        source = self.parameterAsFile(parameters, "INPUT", context)
+        layer = self.parameterAsRasterLayer(parameters, "ORTHOPHOTO", context)
+        if layer is None:
+            raise UserError("ORTHOPHOTO is not a raster layer.")
+        depth_source = self.parameterAsEnumString(parameters, "DEPTH_SOURCE", context)
+        if source.lower().endswith(".gpkg"):
+            frames = fr.frames_from_session(source, depth_source)
+        else:
+            value = {n: (self.parameterAsDouble(parameters, n, context)
+                         if parameters.get(n) not in (None, "") else None)
+                     for n in ("LATITUDE", "LONGITUDE", "HEADING")}
+            frames = [fr.frame_from_image(source, value["LATITUDE"], value["LONGITUDE"], value["HEADING"],
+                                          self.parameterAsDouble(parameters, "HFOV", context))]
+        models = Models(depth=self.parameterAsFile(parameters, "DEPTH_MODEL", context) or None,
+                        cross_view=self.parameterAsFile(parameters, "CROSS_VIEW_MODEL", context) or None,
+                        features=self.parameterAsFile(parameters, "FEATURES_MODEL", context) or None)
+        outputs = {k: self.parameterAsOutputLayer(parameters, k, context)
+                   for k in ("OUTPUT_CLASSES", "OUTPUT_ELEVATION", "OUTPUT_POLYGONS")}
+        result = street_to_gis(frames, layer.source(), outputs["OUTPUT_CLASSES"], outputs["OUTPUT_ELEVATION"],
+                               outputs["OUTPUT_POLYGONS"],
+                               radius_m=self.parameterAsDouble(parameters, "RADIUS", context),
+                               depth_source=depth_source, models=models,
+                               use_street=self.parameterAsBool(parameters, "STREET_VIEW", context),
+                               frame_spacing_m=self.parameterAsDouble(parameters, "FRAME_SPACING", context),
+                               progress=progress)
+        for w in result["warnings"]:
+            feedback.pushWarning(w)
+        times = result["seconds_per_frame"]
+        feedback.pushInfo(f"{result['frames_mapped']} of {result['frames']} frames mapped; "
+                          f"per frame: " + ", ".join(f"{k} {v:.3f} s" for k, v in times.items()))
+        for key, path in outputs.items():
+            qml = os.path.splitext(path)[0] + ".qml"
+            if context.willLoadLayerOnCompletion(path) and os.path.isfile(qml):
+                _POST[path] = _Style(qml)
+                context.layerToLoadOnCompletionDetails(path).setPostProcessor(_POST[path])
+        return {"OUTPUT_CLASSES": result["classes"], "OUTPUT_ELEVATION": result.get("elevation"),
+                "OUTPUT_POLYGONS": result.get("polygons", outputs["OUTPUT_POLYGONS"]),
+                "OUTPUT_CONFIDENCE": result["confidence"], "FRAMES": result["frames_mapped"],
+                "SECONDS_PER_FRAME": sum(times.values())}

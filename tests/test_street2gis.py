@@ -1,0 +1,143 @@
+"""Street2GIS core (issue 5): depth sources against the world's exact depth on
+held-out seeds, the contract refusals of the depth step, projection geometry."""
+import numpy as np
+import pytest
+
+from street2gis.algorithms.progress import UserError
+from street2gis.algorithms.simulation.orthophoto import surface_albedo
+from street2gis.algorithms.simulation.render import CameraIntrinsics, render_camera, render_lidar
+from street2gis.algorithms.simulation.world import generate_world
+
+HELD_OUT = 2
+IOU_MIN, F1_MIN = 0.80, 0.92   # targets of issue 5 (held-out district)
+K256 = CameraIntrinsics.from_fov(256, 256, 90.0)
+
+
+@pytest.fixture(scope="module")
+def world():
+    w = generate_world(HELD_OUT)
+    return w, surface_albedo(w, "summer")
+
+
+def _poses(w, n=12):
+    from street2gis.models.street2gis_data import sample_poses
+    return sample_poses(w, np.random.default_rng(5), n)
+
+
+def absrel(pred, true, valid):
+    return float(np.mean(np.abs(pred[valid] - true[valid]) / true[valid]))
+
+
+def test_mono_depth_model_on_held_out_frames(world):
+    from street2gis.algorithms.street2gis.depth import MonoDepth
+    from street2gis.algorithms.street2gis.pipeline import FRAME_SIZE
+    w, albedo = world
+    depth = MonoDepth()
+    errs = []
+    for x, y, h in _poses(w):
+        f = render_camera(w, albedo, x, y, 1.2, h, K256)
+        pred = depth(f.rgb[None])[0]
+        assert pred.shape == (FRAME_SIZE, FRAME_SIZE)
+        true = f.depth[1::2, 1::2]
+        errs.append(absrel(pred, true, (true > 0) & (true < 80)))
+    err = float(np.mean(errs))
+    print(f"mono depth AbsRel on seed {HELD_OUT}: {err:.3f}")
+    assert err < 0.15
+
+
+def test_stereo_sgbm_depth(world):
+    from street2gis.algorithms.street2gis.depth import stereo_depth
+    w, albedo = world
+    errs, cover = [], []
+    for x, y, h in _poses(w, 6):
+        left = render_camera(w, albedo, x, y, 1.2, h, K256, supersample=3)
+        hd = np.radians(h)
+        right = render_camera(w, albedo, x + 0.12 * np.cos(hd), y - 0.12 * np.sin(hd), 1.2, h, K256, supersample=3)
+        d = stereo_depth(left.rgb, right.rgb, K256.fx, 0.12)
+        valid = (d > 0) & (left.depth > 0) & (left.depth < 15)
+        cover.append(valid.sum() / max(((left.depth > 0) & (left.depth < 15)).sum(), 1))
+        errs.append(np.median(np.abs(d[valid] - left.depth[valid]) / left.depth[valid]))
+    print(f"SGBM median AbsRel < 15 m: {np.mean(errs):.3f}, coverage {np.mean(cover):.2f}")
+    assert np.mean(errs) < 0.08 and np.mean(cover) > 0.5
+
+
+def test_lidar_projected_depth(world):
+    from street2gis.algorithms.simulation.recording import _camera_to_world, beam_altitudes, lidar_to_camera
+    from street2gis.algorithms.street2gis.depth import lidar_depth
+    w, albedo = world
+    R, t, yaw = lidar_to_camera(HELD_OUT)
+    errs = []
+    for x, y, h in _poses(w, 6):
+        cam = np.array([x, y, 1.2])
+        pos = _camera_to_world(cam, h, t)
+        scan = render_lidar(w, *pos, h + yaw, beam_altitudes(64))
+        frame = render_camera(w, albedo, x, y, 1.2, h, K256)
+        d = lidar_depth(scan.xyz, R, t, K256.K, (256, 256))
+        valid = (d > 0) & (frame.depth > 0)
+        assert valid.sum() > 500
+        errs.append(np.median(np.abs(d[valid] - frame.depth[valid]) / frame.depth[valid]))
+    print(f"LiDAR projected median AbsRel: {np.mean(errs):.4f}")
+    assert np.mean(errs) < 0.02
+
+
+def _tiny_onnx(path, task, channels=3, meaning="log_depth_m"):
+    import torch
+    from street2gis.models.contract import ModelContract, attach_contract
+    model = torch.nn.Conv2d(channels, 1, 1)
+    torch.onnx.export(model, (torch.zeros(1, channels, 32, 32),), str(path), input_names=["image"],
+                      output_names=["out"], dynamic_axes={"image": {0: "b"}, "out": {0: "b"}}, dynamo=False)
+    attach_contract(path, ModelContract(
+        task=task, inputs=[{"name": "image", "shape": [-1, 3, 32, 32], "channels": ["r", "g", "b"]}],
+        outputs=[{"name": "out", "shape": [-1, 1, 32, 32], "meaning": meaning}]))
+    return path
+
+
+def test_depth_step_refuses_mismatched_models(tmp_path):
+    from street2gis.algorithms.street2gis.depth import MonoDepth
+    from street2gis.algorithms.street2gis.pipeline import Models
+    # graph has 4 input channels, the contract says 3
+    with pytest.raises(UserError, match="dimension 1"):
+        MonoDepth(_tiny_onnx(tmp_path / "bad_channels.onnx", "street_depth", channels=4))
+    # relative (inverse) depth cannot place the street view
+    with pytest.raises(UserError, match="log_depth_m"):
+        MonoDepth(_tiny_onnx(tmp_path / "inverse.onnx", "street_depth", meaning="inverse_depth_relative"))
+    # a depth model offered as the cross-view model
+    with pytest.raises(UserError, match="cross_view_segmentation"):
+        Models(cross_view=str(_tiny_onnx(tmp_path / "d.onnx", "street_depth"))).get("cross_view")
+    # a user's metric depth model is accepted, at its own input size
+    ok = MonoDepth(_tiny_onnx(tmp_path / "metric.onnx", "street_depth", meaning="depth_m"))
+    assert ok(np.zeros((1, 64, 64, 3), np.uint8)).shape == (1, 32, 32)
+
+
+def test_splat_places_ground_points():
+    from street2gis.algorithms.street2gis.projection import splat
+    # a flat ground seen by a level camera at 1.2 m looking north
+    k = CameraIntrinsics.from_fov(128, 128, 90.0)
+    v = np.arange(128)[:, None].repeat(128, 1).astype(np.float32)
+    ydown = (v - k.cy) / k.fy
+    depth = np.where(ydown > 0.02, 1.2 / np.maximum(ydown, 1e-6), 0).astype(np.float32)
+    rgb = np.full((128, 128, 3), 200, np.uint8)
+    out = splat(rgb, depth, (k.fx, k.fy, k.cx, k.cy), 100.0, 100.0, 1.2, 0.0, 50.0, 150.0, 0.5, (200, 200))
+    cov = out[3] > 0
+    rows, cols = np.nonzero(cov)
+    # everything projected lies north of the camera (rows above row 100) and on the ground (height ~0)
+    assert rows.max() <= 100 and rows.min() >= 100 - 61
+    assert np.allclose(out[4][cov], 0, atol=0.02)
+    assert np.allclose(out[0][cov], 200 / 255, atol=1e-3)
+
+
+def test_held_out_district_with_and_without_street_view(tmp_path):
+    """A reduced version of bench/bench_street2gis.py (frames every 16 m, one
+    season): the figures it asserts are what the shipped models reach."""
+    from street2gis.algorithms.street2gis.evaluation import evaluate_seed
+    res = evaluate_seed(7, "summer", (True, False), spacing_m=16.0, workdir=tmp_path)
+    w, wo = res["with_street"], res["without_street"]
+    print({k: round(v, 3) for k, v in w["iou"].items()}, round(w["macro_f1"], 3),
+          "canopy sidewalk recall", round(w["canopy_sidewalk_recall"], 3), "vs", round(wo["canopy_sidewalk_recall"], 3))
+    assert all(v >= IOU_MIN for v in w["iou"].values()), w["iou"]
+    assert w["macro_f1"] >= F1_MIN
+    # sidewalks under tree crowns are mapped as sidewalk (the municipal truth), and the
+    # street view never makes the map worse. Measured: in the simulated world the
+    # orthophoto alone already reaches this (docs/models.md, ablation).
+    assert w["canopy_sidewalk_recall"] >= 0.85
+    assert w["macro_f1"] >= wo["macro_f1"] - 0.01
