@@ -18,8 +18,9 @@ class Figure:
     def line(self):
         text = f"{self.name}: {self.value:.4g} {self.unit}"
         if self.baseline_name:
-            ratio = (self.baseline_value / self.value) if self.lower_is_better else (self.value / self.baseline_value)
-            text += f"  | baseline {self.baseline_name}: {self.baseline_value:.4g} {self.unit}  ({ratio:.2f}x better)"
+            ratio = self.value / self.baseline_value
+            text += (f"  | baseline {self.baseline_name}: {self.baseline_value:.4g} {self.unit}"
+                     f"  (ratio {ratio:.3g}, {'lower' if self.lower_is_better else 'higher'} is better)")
         if self.target:
             text += f"  | target {self.target}"
         return text
