@@ -246,19 +246,25 @@ def _write_calibration(ds, rows: list):
 
 
 # --------------------------------------------------------------------- reading
-def open_session(path):
+def open_geopackage(path, what, make_with, layers):
+    """Open a Street2GIS GeoPackage (a session, a tile map) for reading, with a
+    message naming the step that makes it when it is missing or not one."""
     ogr, _ = _ogr()
     path = Path(path)
     if not path.is_file():
-        raise UserError(f"Session GeoPackage {path} does not exist: run Import recording first.")
+        raise UserError(f"{what} {path} does not exist: run {make_with} first.")
     try:
         ds = ogr.Open(str(path))
     except RuntimeError as err:
         raise UserError(f"{path} is not a readable GeoPackage: {err}") from err
-    if ds is None or ds.GetLayerByName(INFO) is None:
-        raise UserError(f"{path} is not a Street2GIS session (no '{INFO}' table): "
-                        "make it with Import recording.")
+    if ds is None or any(ds.GetLayerByName(name) is None for name in layers):
+        raise UserError(f"{path} is not a Street2GIS {what.lower()} (no {', '.join(repr(n) for n in layers)} "
+                        f"layers): make it with {make_with}.")
     return ds
+
+
+def open_session(path):
+    return open_geopackage(path, "Session GeoPackage", "Import recording", (INFO,))
 
 
 def layer_names(path) -> list:

@@ -200,18 +200,9 @@ class TileMap:
 
 
 def load_tilemap(gpkg):
-    from osgeo import ogr
-    ogr.UseExceptions()
+    from ..session import open_geopackage
     gpkg = Path(gpkg)
-    if not gpkg.is_file():
-        raise UserError(f"Tile map {gpkg} does not exist: build it with Build tile map.")
-    try:
-        ds = ogr.Open(str(gpkg))
-    except RuntimeError as err:
-        raise UserError(f"{gpkg} is not a readable GeoPackage: {err}") from err
-    if ds is None or ds.GetLayerByName(INFO) is None or ds.GetLayerByName(TILES) is None:
-        raise UserError(f"{gpkg} is not a Street2GIS tile map (no '{TILES}'/'{INFO}' layers): build it "
-                        "with Build tile map.")
+    ds = open_geopackage(gpkg, "Tile map", "Build tile map", (TILES, INFO))
     info = {f.GetField("key"): json.loads(f.GetField("value")) for f in ds.GetLayerByName(INFO)}
     layer = ds.GetLayerByName(TILES)
     defn = layer.GetLayerDefn()
