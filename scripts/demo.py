@@ -52,6 +52,20 @@ def steps(out):
         ("street2gis:evaluate_gis",
          {"GENERATED": out / "gis" / "classes.tif", "REFERENCE": sim / "world" / "reference.gpkg",
           "OUTPUT_FOLDER": out / "evaluation"}),
+        # street2sat: map one sweep clockwise, localize the counter-clockwise sweep of the same world
+        ("street2gis:simulate_recording",
+         {"OUTPUT": out / "map_run", "SEED": 1, "ROUTE_LENGTH": 300, "DIRECTION": "clockwise"}),
+        ("street2gis:simulate_recording",
+         {"OUTPUT": out / "query_run", "SEED": 1, "ROUTE_LENGTH": 300, "DIRECTION": "counterclockwise"}),
+        ("street2gis:import_recording",
+         {"INPUT": out / "map_run" / "recording", "OUTPUT": out / "map_session.gpkg"}),
+        ("street2gis:import_recording",
+         {"INPUT": out / "query_run" / "recording", "OUTPUT": out / "query_session.gpkg"}),
+        ("street2gis:build_tilemap", {"INPUT": out / "map_session.gpkg", "OUTPUT": out / "tilemap.gpkg"}),
+        ("street2gis:localize_images",
+         {"INPUT": out / "query_session.gpkg", "TILEMAP": out / "tilemap.gpkg", "METHOD": "improved",
+          "TRUTH": out / "query_run" / "world" / "truth.json", "OUTPUT": out / "localized.gpkg",
+          "REPORT": out / "localization_report.json"}),
     ]
 
 
