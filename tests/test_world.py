@@ -12,9 +12,9 @@ from street2gis.algorithms.simulation.orthophoto import (cast_shadow, orthophoto
                                                           surface_albedo)
 from street2gis.algorithms.simulation.world import (N_LANDMARKS, choose_loop, generate_world,
                                                      loop_length)
-from street2gis.algorithms.simulation.world_files import (CLASS_COLOURS, POLYGON_LAYERS,
+from street2gis.algorithms.simulation.world_files import (POLYGON_LAYERS,
                                                            write_world)
-from street2gis.algorithms.simulation.world_model import CLASS_CODES
+from street2gis.algorithms.simulation.world_model import CLASS_CODES, CLASS_COLORS
 
 ROAD, SIDEWALK, BUILDING, VEGETATION, CROSSWALK = 1, 2, 3, 4, 5
 SEED = 7
@@ -267,7 +267,7 @@ def test_rasters(world, written):
     with rasterio.open(written["classes"]) as ds:
         assert ds.count == 1 and ds.dtypes[0] == "uint8" and ds.nodata == 255
         assert ds.crs.to_epsg() == world.crs_epsg and ds.transform.almost_equals(tr)
-        assert ds.overviews(1) and ds.colormap(1)[3][:3] == tuple(CLASS_COLOURS[3])
+        assert ds.overviews(1) and ds.colormap(1)[3][:3] == tuple(CLASS_COLORS[3])
         assert np.array_equal(ds.read(1), world.ground_class)
     with rasterio.open(written["heights"]) as ds:
         assert ds.dtypes[0] == "float32" and ds.nodata == -9999.0

@@ -61,12 +61,12 @@ FILTER_THREADS = 2    # strips filtered at once (OpenCV/numpy release the GIL)
 def polygons_qml(codes=None) -> str:
     """A categorised QGIS style on ``code``, one symbol per class, built from
     the project's single-symbol polygon style (world_files.vector_qml)."""
-    from ..simulation.world_files import CLASS_COLOURS, vector_qml
-    codes = sorted(CLASS_COLOURS) if codes is None else sorted(codes)
+    from ..simulation.world_files import QGIS_STYLE_VERSION, vector_qml
+    codes = sorted(CLASS_COLORS) if codes is None else sorted(codes)
     symbols, cats = [], []
-    version = "3.22.16-Białowieża"
+    version = QGIS_STYLE_VERSION
     for i, code in enumerate(codes):
-        qml = vector_qml("polygon", CLASS_COLOURS.get(code, CLASS_COLORS.get(code, (128, 128, 128))))
+        qml = vector_qml("polygon", CLASS_COLORS.get(code, (128, 128, 128)))
         m = re.search(r"<symbol .*?</symbol>", qml, re.S)
         sym = m.group(0).replace('name="0"', f'name="{i}"', 1)
         symbols.append("      " + sym)

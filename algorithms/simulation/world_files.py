@@ -17,18 +17,12 @@ from rasterio.enums import Resampling
 from rasterio.transform import Affine
 from shapely.geometry import MultiPolygon
 
-from . import world_model
 from .orthophoto import orthophoto
-from .world_model import CLASS_CODES, CLASS_NAMES, NODATA, World
+from .world_model import CLASS_CODES, CLASS_COLORS, CLASS_NAMES, NODATA, World
 
 HEIGHT_NODATA = -9999.0
-# The project's class display colours (world_model.CLASS_COLORS), with a
-# fallback so the writer works against an older world_model.
-CLASS_COLOURS = dict(getattr(world_model, "CLASS_COLORS", None) or
-                     {0: (160, 160, 160), 1: (90, 90, 100), 2: (230, 190, 120),
-                      3: (200, 70, 60), 4: (60, 160, 60), 5: (250, 250, 250)})
 POLYGON_LAYERS = ("road", "sidewalk", "crosswalk", "building", "vegetation")
-_QGIS_VERSION = "3.22.16-Białowieża"
+QGIS_STYLE_VERSION = "3.22.16-Białowieża"  # the QGIS that the styles were checked in
 
 
 # -------------------------------------------------------------- helpers
@@ -106,18 +100,12 @@ def _write_raster(path, data, world, nodata=None, resampling=Resampling.average,
 
 
 # --------------------------------------------------------------- styles
-def classes_qml() -> str:
-    """A paletted QGIS style for the class raster, named classes."""
-    entries = "\n".join(
-        f'        <paletteEntry value="{code}" color="#{r:02x}{g:02x}{b:02x}" label="{CLASS_NAMES[code]}" alpha="255"/>'
-        for code, (r, g, b) in sorted(CLASS_COLOURS.items()))
+def _raster_qml(renderer_attrs, renderer_body, provider="", resampling_stage=""):
+    """A QGIS raster style: the one renderer given, inside QGIS's standard pipe."""
     return f"""<!DOCTYPE qgis PUBLIC 'http://mrcc.com/qgis.dtd' 'SYSTEM'>
-<qgis version="{_QGIS_VERSION}" styleCategories="AllStyleCategories" hasScaleBasedVisibilityFlag="0" minScale="1e+08" maxScale="0">
+<qgis version="{QGIS_STYLE_VERSION}" styleCategories="AllStyleCategories">
   <pipe>
-    <provider>
-      <resampling zoomedInResamplingMethod="nearestNeighbour" zoomedOutResamplingMethod="nearestNeighbour" enabled="false" maxOversampling="2"/>
-    </provider>
-    <rasterrenderer type="paletted" band="1" opacity="1" alphaBand="-1" nodataColor="">
+{provider}    <rasterrenderer {renderer_attrs} band="1" opacity="1" alphaBand="-1" nodataColor="">
       <rasterTransparency/>
       <minMaxOrigin>
         <limits>None</limits>
@@ -127,21 +115,35 @@ def classes_qml() -> str:
         <cumulativeCutUpper>0.98</cumulativeCutUpper>
         <stdDevFactor>2</stdDevFactor>
       </minMaxOrigin>
-      <colorPalette>
-{entries}
-      </colorPalette>
-      <colorramp type="randomcolors" name="[source]">
-        <Option/>
-      </colorramp>
+{renderer_body}
     </rasterrenderer>
     <brightnesscontrast brightness="0" contrast="0" gamma="1"/>
     <huesaturation colorizeOn="0" colorizeRed="255" colorizeGreen="128" colorizeBlue="128" colorizeStrength="100" grayscaleMode="0" saturation="0"/>
     <rasterresampler maxOversampling="2"/>
-    <resamplingStage>resamplingFilter</resamplingStage>
-  </pipe>
+{resampling_stage}  </pipe>
   <blendMode>0</blendMode>
 </qgis>
 """
+
+
+def classes_qml() -> str:
+    """A paletted QGIS style for the class raster, named classes."""
+    entries = "\n".join(
+        f'        <paletteEntry value="{code}" color="#{r:02x}{g:02x}{b:02x}" label="{CLASS_NAMES[code]}" alpha="255"/>'
+        for code, (r, g, b) in sorted(CLASS_COLORS.items()))
+    body = f"""      <colorPalette>
+{entries}
+      </colorPalette>
+      <colorramp type="randomcolors" name="[source]">
+        <Option/>
+      </colorramp>"""
+    # Nearest-neighbour resampling: class codes must never be blended.
+    provider = """    <provider>
+      <resampling zoomedInResamplingMethod="nearestNeighbour" zoomedOutResamplingMethod="nearestNeighbour" enabled="false" maxOversampling="2"/>
+    </provider>
+"""
+    return _raster_qml('type="paletted"', body, provider,
+                       "    <resamplingStage>resamplingFilter</resamplingStage>\n")
 
 
 def heights_qml(vmax: float = 30.0) -> str:
@@ -150,32 +152,12 @@ def heights_qml(vmax: float = 30.0) -> str:
              (20.0, "#f2c14e"), (vmax, "#d7301f")]
     items = "\n".join(f'            <item alpha="255" value="{v:g}" label="{v:g} m" color="{c}"/>'
                       for v, c in stops)
-    return f"""<!DOCTYPE qgis PUBLIC 'http://mrcc.com/qgis.dtd' 'SYSTEM'>
-<qgis version="{_QGIS_VERSION}" styleCategories="AllStyleCategories">
-  <pipe>
-    <rasterrenderer type="singlebandpseudocolor" band="1" opacity="1" alphaBand="-1" classificationMin="0" classificationMax="{vmax:g}" nodataColor="">
-      <rasterTransparency/>
-      <minMaxOrigin>
-        <limits>None</limits>
-        <extent>WholeRaster</extent>
-        <statAccuracy>Estimated</statAccuracy>
-        <cumulativeCutLower>0.02</cumulativeCutLower>
-        <cumulativeCutUpper>0.98</cumulativeCutUpper>
-        <stdDevFactor>2</stdDevFactor>
-      </minMaxOrigin>
-      <rastershader>
+    body = f"""      <rastershader>
         <colorrampshader colorRampType="INTERPOLATED" classificationMode="1" clip="0" minimumValue="0" maximumValue="{vmax:g}">
 {items}
         </colorrampshader>
-      </rastershader>
-    </rasterrenderer>
-    <brightnesscontrast brightness="0" contrast="0" gamma="1"/>
-    <huesaturation colorizeOn="0" colorizeRed="255" colorizeGreen="128" colorizeBlue="128" colorizeStrength="100" grayscaleMode="0" saturation="0"/>
-    <rasterresampler maxOversampling="2"/>
-  </pipe>
-  <blendMode>0</blendMode>
-</qgis>
-"""
+      </rastershader>"""
+    return _raster_qml(f'type="singlebandpseudocolor" classificationMin="0" classificationMax="{vmax:g}"', body)
 
 
 def _options(props):
@@ -215,7 +197,7 @@ def vector_qml(geometry: str, rgb, label_field: str | None = None) -> str:
     </settings>
   </labeling>"""
     return f"""<!DOCTYPE qgis PUBLIC 'http://mrcc.com/qgis.dtd' 'SYSTEM'>
-<qgis version="{_QGIS_VERSION}" styleCategories="Symbology|Labeling">
+<qgis version="{QGIS_STYLE_VERSION}" styleCategories="Symbology|Labeling">
   <renderer-v2 type="singleSymbol" symbollevels="0" enableorderby="0" forceraster="0">
     <symbols>
       <symbol type="{sym_type}" name="0" alpha="1" clip_to_extent="1" force_rhr="0">
@@ -236,7 +218,7 @@ def vector_qml(geometry: str, rgb, label_field: str | None = None) -> str:
 
 def layer_styles(world_feature_classes=POLYGON_LAYERS):
     """QML per reference layer name."""
-    out = {name: vector_qml("polygon", CLASS_COLOURS[CLASS_CODES[name]])
+    out = {name: vector_qml("polygon", CLASS_COLORS[CLASS_CODES[name]])
            for name in world_feature_classes}
     out["landmarks"] = vector_qml("point", (230, 40, 160), label_field="name")
     out["trees"] = vector_qml("point", (30, 110, 30))
@@ -378,7 +360,7 @@ def write_world(world: World, folder: str, season: str = "summer") -> dict:
     paths["orthophoto"] = _write_raster(os.path.join(folder, "orthophoto.tif"),
                                         np.moveaxis(ortho, -1, 0), world,
                                         photometric="RGB", description=["red", "green", "blue"])
-    cmap = {code: rgb + (255,) for code, rgb in CLASS_COLOURS.items()}
+    cmap = {code: rgb + (255,) for code, rgb in CLASS_COLORS.items()}
     paths["classes"] = _write_raster(os.path.join(folder, "classes.tif"),
                                      world.ground_class.astype(np.uint8), world, nodata=NODATA,
                                      resampling=Resampling.mode, colormap=cmap,

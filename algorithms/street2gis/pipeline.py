@@ -148,7 +148,7 @@ def _write_rasters(mosaic, transform, crs, paths, progress, block_rows=512):
     """Write classes / confidence / elevation GeoTIFFs to temporary names; returns them."""
     import rasterio
     from rasterio.enums import Resampling
-    from ..simulation.world_files import CLASS_COLOURS
+    from ..simulation.world_model import CLASS_COLORS
     tmps = {k: _tmp_name(v) for k, v in paths.items() if v}
     profile = dict(driver="GTiff", width=mosaic.cols, height=mosaic.rows, count=1, crs=crs,
                    transform=transform, tiled=True, blockxsize=256, blockysize=256, compress="deflate",
@@ -160,7 +160,7 @@ def _write_rasters(mosaic, transform, crs, paths, progress, block_rows=512):
         if "elevation" in tmps:
             opened["elevation"] = rasterio.open(tmps["elevation"], "w", dtype="float32", nodata=ELEV_NODATA,
                                                 **profile)
-        opened["classes"].write_colormap(1, {c: rgb + (255,) for c, rgb in CLASS_COLOURS.items()})
+        opened["classes"].write_colormap(1, {c: rgb + (255,) for c, rgb in CLASS_COLORS.items()})
         counts = np.zeros(256, np.int64)
         for r0 in range(0, mosaic.rows, block_rows):
             r1 = min(r0 + block_rows, mosaic.rows)
