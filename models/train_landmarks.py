@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .train_street2sat_generator import CACHE, FRAMES_PER_WORLD, SEEDS, VAL_WORLDS, export
+from .train_street2sat_generator import export, training_setup
 
 NAME = "landmark_segmentation.onnx"
 EVAL_SEEDS = [5, 6, 7]       # held-out worlds for the mAP50 figure
@@ -50,17 +50,10 @@ def evaluate_map50(prob_fn, street, truth):
 
 
 def main(output_dir: Path, quick: bool = False) -> Path:
-    import torch
-    from .street2sat_data import LANDMARK_CLASSES, cached_pairs, make_pairs
+    from .street2sat_data import LANDMARK_CLASSES, make_pairs
     from .street2sat_nets import LandmarkUNet
-    torch.set_num_threads(int(os.environ.get("STREET2SAT_THREADS", "1")))
-    torch.manual_seed(1)
-    rng = np.random.default_rng(1)
-    seeds, frames = (SEEDS[:2], 8) if quick else (SEEDS, FRAMES_PER_WORLD)
-    budget = 12.0 if quick else 60.0 * float(os.environ.get("STREET2SAT_LM_MINUTES", "11"))
-    street, _, marks = cached_pairs(CACHE, seeds, frames)
-    n_val = (len(street) * (1 if quick else VAL_WORLDS)) // len(seeds)
-    tr_s, tr_m, va_s, va_m = street[:-n_val], marks[:-n_val], street[-n_val:], marks[-n_val:]
+    torch, rng, seeds, budget, (tr_s, _, tr_m), (va_s, _, va_m) = training_setup(
+        quick, 1, "STREET2SAT_LM_MINUTES", 11)
     k = len(LANDMARK_CLASSES)
     model = LandmarkUNet(k)
     lr0 = float(os.environ.get("STREET2SAT_LM_LR", "4e-3"))

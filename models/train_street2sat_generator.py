@@ -65,18 +65,29 @@ def generator_contract(info):
         training_data=info, version="1")
 
 
-def main(output_dir: Path, quick: bool = False) -> Path:
+def training_setup(quick, seed, minutes_env, default_minutes):
+    """What both street2sat trainers share: threads, seeds, the wall-clock budget
+    and the cached pairs split into training and validation worlds. Returns
+    (torch, rng, seeds, budget_s, train, val); train/val are (street, satellite,
+    landmarks) tuples of arrays."""
     import torch
     from .street2sat_data import cached_pairs
-    from .street2sat_nets import PatchDiscriminator, UNetGenerator
     torch.set_num_threads(int(os.environ.get("STREET2SAT_THREADS", "1")))
-    torch.manual_seed(0)
-    rng = np.random.default_rng(0)
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
     seeds, frames = (SEEDS[:2], 8) if quick else (SEEDS, FRAMES_PER_WORLD)
-    budget = 12.0 if quick else 60.0 * float(os.environ.get("STREET2SAT_GEN_MINUTES", "21"))
-    street, sat, _ = cached_pairs(CACHE, seeds, frames)
-    n_val = (len(street) * (1 if quick else VAL_WORLDS)) // len(seeds)
-    tr_s, tr_t, va_s, va_t = street[:-n_val], sat[:-n_val], street[-n_val:], sat[-n_val:]
+    budget = 12.0 if quick else 60.0 * float(os.environ.get(minutes_env, str(default_minutes)))
+    arrays = cached_pairs(CACHE, seeds, frames)
+    n_val = (len(arrays[0]) * (1 if quick else VAL_WORLDS)) // len(seeds)
+    train = tuple(a[:-n_val] for a in arrays)
+    val = tuple(a[-n_val:] for a in arrays)
+    return torch, rng, seeds, budget, train, val
+
+
+def main(output_dir: Path, quick: bool = False) -> Path:
+    from .street2sat_nets import PatchDiscriminator, UNetGenerator
+    torch, rng, seeds, budget, (tr_s, tr_t, _), (va_s, va_t, _) = training_setup(
+        quick, 0, "STREET2SAT_GEN_MINUTES", 21)
     gen, disc = UNetGenerator(), PatchDiscriminator()
     opt_g = torch.optim.Adam(gen.parameters(), lr=2e-4, betas=(0.5, 0.999))
     opt_d = torch.optim.Adam(disc.parameters(), lr=2e-4, betas=(0.5, 0.999))
