@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from ..progress import SILENT, UserError
-from .base import NS, ReadReport, datetime_to_ns
+from .base import ReadReport, datetime_to_ns
 
 try:  # the field's libraries; listed in requirements.txt
     import pyubx2
@@ -148,34 +148,30 @@ def _parse_nav_pvt(raw, report):
     return _safe(pyubx2.UBXReader.parse, raw, report)   # another protocol version's length
 
 
-def _nav_pvt_row(msg, offset, week_leap, report):
+def _pvt_row(msg, offset, week_leap, report, fix_type, fix_ok, rtk, num_sv, dop):
+    """One epoch row from a NAV-PVT or HNR-PVT message (same position fields)."""
     utc_ns = _pvt_utc_ns(msg, week_leap)
     if utc_ns is None:
         report.drop("epoch without valid time")
         return None
+    return {"utc_ns": utc_ns, "lat": msg.lat, "lon": msg.lon, "height": msg.height / 1000.0,
+            "fix_type": fix_type, "rtk": rtk, "h_acc": msg.hAcc / 1000.0,
+            "v_acc": msg.vAcc / 1000.0, "speed": msg.gSpeed / 1000.0,
+            "heading": float(msg.headMot) if msg.gSpeed > 0 else np.nan,
+            "num_sv": num_sv, "dop": dop, "offset": offset, "valid": fix_ok}
+
+
+def _nav_pvt_row(msg, offset, week_leap, report):
     fix_type = int(msg.fixType)
     fix_ok = bool(msg.gnssFixOk) and fix_type in (2, 3, 4) and not getattr(msg, "invalidLlh", 0)
-    return {"utc_ns": utc_ns, "lat": msg.lat, "lon": msg.lon, "height": msg.height / 1000.0,
-            "fix_type": fix_type, "rtk": int(getattr(msg, "carrSoln", 0)),
-            "h_acc": msg.hAcc / 1000.0, "v_acc": msg.vAcc / 1000.0,
-            "speed": msg.gSpeed / 1000.0,
-            "heading": float(msg.headMot) if msg.gSpeed > 0 else np.nan,
-            "num_sv": int(msg.numSV), "dop": float(msg.pDOP), "offset": offset,
-            "valid": fix_ok}
+    return _pvt_row(msg, offset, week_leap, report, fix_type, fix_ok,
+                    int(getattr(msg, "carrSoln", 0)), int(msg.numSV), float(msg.pDOP))
 
 
 def _hnr_pvt_row(msg, offset, week_leap, report):
-    utc_ns = _pvt_utc_ns(msg, week_leap)
-    if utc_ns is None:
-        report.drop("epoch without valid time")
-        return None
     fix_type = int(msg.gpsFix)
-    return {"utc_ns": utc_ns, "lat": msg.lat, "lon": msg.lon, "height": msg.height / 1000.0,
-            "fix_type": fix_type, "rtk": 0, "h_acc": msg.hAcc / 1000.0,
-            "v_acc": msg.vAcc / 1000.0, "speed": msg.gSpeed / 1000.0,
-            "heading": float(msg.headMot) if msg.gSpeed > 0 else np.nan,
-            "num_sv": 0, "dop": np.nan, "offset": offset,
-            "valid": bool(msg.GPSfixOK) and fix_type in (2, 3, 4)}
+    fix_ok = bool(msg.GPSfixOK) and fix_type in (2, 3, 4)
+    return _pvt_row(msg, offset, week_leap, report, fix_type, fix_ok, 0, 0, np.nan)
 
 
 # --------------------------------------------------------------- NMEA epochs
