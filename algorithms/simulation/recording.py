@@ -174,13 +174,12 @@ def _simulate_into(root, opt, progress):
                            "stereo_baseline_m": 0.12,
                            "camera_height_m": opt.camera_height_m}
     truth["intrinsics"] = {"stereo": asdict(stereo_k), "camera": asdict(camera_k)}
-    stages = [(0.15, 0.55, "stereo"), (0.55, 0.75, "camera"), (0.75, 0.93, "lidar")]
     _write_stereo(rec, world_dir, manifest, truth, world, albedo, traj, stereo_k, opt, host_ns,
-                  progress.sub(*stages[0][:2]))
+                  progress.sub(0.15, 0.55))
     _write_camera(rec, world_dir, manifest, truth, world, albedo, traj, camera_k, opt,
-                  camera_start_s, camera_minus_host_s, progress.sub(*stages[1][:2]))
+                  camera_start_s, camera_minus_host_s, progress.sub(0.55, 0.75))
     _write_lidar(rec, manifest, truth, world, traj, rotation, translation, lidar_yaw, opt, host_ns,
-                 progress.sub(*stages[2][:2]))
+                 progress.sub(0.75, 0.93))
 
     # --- audio, calibration, truth --------------------------------------------------
     progress(0.93, "audio and calibration scene")
