@@ -1,7 +1,7 @@
 """Street2GIS figures (issue 5) on a held-out simulated district: per-class
 IoU and macro F1 in summer and winter, the ablation with / without the street
-view (thesis Table 16; sidewalks under tree canopy, and an orthophoto with
-cloud / shadow blobs that hide what the street view still sees), and the time per frame
+view (thesis Table 16; sidewalks under tree canopy, and orthophotos with small
+cloud / shadow blobs or large clouds that hide what the street view still sees), and the time per frame
 with the thesis's Table 13 breakdown (depth, cross-view model, feature
 models, other) on this CPU. The ablation's baseline is the same pipeline on
 the satellite tile alone, in the same run. Results also go to
@@ -25,7 +25,8 @@ def evaluate(seed=SEED, spacing=SPACING):
     t = time.time()
     out["summer"] = evaluate_seed(seed, "summer", (True, False), spacing, models)
     out["winter"] = evaluate_seed(seed, "winter", (True, False), spacing, models)
-    out["occluded"] = evaluate_seed(seed, "summer", (True, False), spacing, models, occluded=True)
+    out["occluded"] = evaluate_seed(seed, "summer", (True, False), spacing, models, occluded="blobs")
+    out["clouds"] = evaluate_seed(seed, "summer", (True, False), spacing, models, occluded="clouds")
     out["seconds"] = time.time() - t
     path = Path(__file__).resolve().parents[1] / ".build" / "bench_street2gis.json"
     path.parent.mkdir(exist_ok=True)
@@ -48,6 +49,9 @@ def run():
         figs.append(Figure(f"sidewalk-under-canopy recall ({season})", r["with_street"]["canopy_sidewalk_recall"],
                            "", "without street view", r["without_street"]["canopy_sidewalk_recall"],
                            "street view helps", False))
+        figs.append(Figure(f"sidewalk-under-canopy recall where a street view saw ({season})",
+                           r["with_street"]["canopy_seen_sidewalk_recall"], "", "without street view",
+                           r["without_street"]["canopy_seen_sidewalk_recall"], "street view helps", False))
         figs.append(Figure(f"macro F1 within 25 m of the route ({season})", r["with_street"]["near_route_macro_f1"],
                            "", "without street view", r["without_street"]["near_route_macro_f1"], "", False))
     o = res["occluded"]
@@ -56,6 +60,17 @@ def run():
     figs.append(Figure("macro F1 under the blobs within 25 m of the route", o["with_street"]["hidden_near_route_macro_f1"],
                        "", "without street view", o["without_street"]["hidden_near_route_macro_f1"],
                        "street view helps", False))
+    figs.append(Figure("macro F1 under the blobs where a street view saw", o["with_street"]["hidden_seen_macro_f1"],
+                       "", "without street view", o["without_street"]["hidden_seen_macro_f1"],
+                       "street view helps", False))
+    c = res["clouds"]
+    figs.append(Figure("macro F1 under 25-45 m clouds where a street view saw", c["with_street"]["hidden_seen_macro_f1"],
+                       "", "without street view", c["without_street"]["hidden_seen_macro_f1"],
+                       "street view helps", False))
+    for cls in ("road", "sidewalk", "building", "vegetation"):
+        figs.append(Figure(f"IoU {cls} under 25-45 m clouds where a street view saw",
+                           c["with_street"]["hidden_seen_iou"][cls], "", "without street view",
+                           c["without_street"]["hidden_seen_iou"][cls], "", False))
     t = s["with_street"]["seconds_per_frame"]
     for k in ("depth", "cross_view", "features", "other"):
         figs.append(Figure(f"time per frame: {k}", t[k], "s"))

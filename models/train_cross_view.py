@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..algorithms.street2gis.occlusion import occlude
+from ..algorithms.street2gis.occlusion import hide_where_seen, occlude
 from ..algorithms.street2gis.projection import STREET_CHANNELS, splat
 from .contract import ModelContract
 from .street2gis_data import CAMERA_HEIGHT, FRAME, map_layers, render_frames, sample_poses, world_bundle
@@ -26,8 +26,10 @@ SAT_MEAN, SAT_STD = [0.5, 0.5, 0.5], [0.25, 0.25, 0.25]
 TRAIN_SEEDS = range(1100, 1112)
 BUDGET_S = 780  # training wall-clock seconds after the data (one thread)
 VAL_SEEDS = (1950,)
-STREET_DROPOUT = 0.2
-OCCLUSION = 0.5     # share of tiles whose orthophoto gets cloud/shadow blobs
+STREET_DROPOUT = 0.1
+OCCLUSION = 0.3     # share of tiles whose orthophoto gets random cloud/shadow blobs
+HIDE_SEEN = 0.35    # share of tiles whose orthophoto is hidden wherever the street view reaches
+HIDDEN_WEIGHT = 3.0  # loss weight of the hidden cells: there the street branch must answer
 ELEV_SCALE = 10.0
 
 
@@ -122,6 +124,11 @@ def main(output_dir: Path, quick: bool = False) -> Path:
     sat, street, lab, dsm = make_samples(seeds, 4 if quick else 60, depth_model, rng, ("summer",) if quick else ("summer", "winter"))
     vsat, vstreet, vlab, vdsm = make_samples(VAL_SEEDS, 4 if quick else 40, depth_model, rng, ("winter",) if quick else ("summer", "winter"))
     print(f"data: {len(sat)} train, {len(vsat)} val tiles in {time.time() - t0:.0f} s", flush=True)
+    # validation with the orthophoto hidden where the street view reaches: does the street branch work?
+    vrng = np.random.default_rng(7)
+    vhid = [hide_where_seen(v, st[5] > 0, vrng) for v, st in zip(vsat, vstreet)]
+    vsat_hidden = np.stack([h[0] for h in vhid])
+    vhidden = np.stack([h[1] for h in vhid]) & (vstreet[:, 5] > 0)
     mean = torch.tensor(SAT_MEAN)[None, :, None, None]
     std = torch.tensor(SAT_STD)[None, :, None, None]
 
@@ -144,22 +151,31 @@ def main(output_dir: Path, quick: bool = False) -> Path:
         feats.train()
         idx = rng.integers(0, len(sat), batch)
         sb = sat[idx].copy()
+        drop_np = rng.random(batch) < STREET_DROPOUT
+        pixel_w = np.ones((batch, CROP, CROP), np.float32)
         for j in range(batch):
-            if rng.random() < OCCLUSION:
+            u = rng.random()
+            if u < HIDE_SEEN and not drop_np[j]:
+                # the street view alone must say what lies under this cloud
+                sb[j], hidden = hide_where_seen(sb[j], street[idx[j], 5] > 0, rng)
+                pixel_w[j][hidden & (street[idx[j], 5] > 0)] = HIDDEN_WEIGHT
+            elif u < HIDE_SEEN + OCCLUSION:
                 sb[j] = occlude(sb[j], rng)
         s, st = prep_sat(sb), torch.from_numpy(street[idx].astype(np.float32))
         y = torch.from_numpy(lab[idx].astype(np.int64))
         e = torch.from_numpy(dsm[idx] / ELEV_SCALE)[:, None]
-        drop = torch.from_numpy((rng.random(batch) < STREET_DROPOUT).astype(np.float32))[:, None, None, None]
+        drop = torch.from_numpy(drop_np.astype(np.float32))[:, None, None, None]
         st = st * (1 - drop)
+        pw = torch.from_numpy(pixel_w)
         # random 90-degree rotation and flip of the whole tile (top-down: valid)
         r = int(rng.integers(4))
-        s, st, y, e = (torch.rot90(t, r, (-2, -1)) for t in (s, st, y, e))
+        s, st, y, e, pw = (torch.rot90(t, r, (-2, -1)) for t in (s, st, y, e, pw))
         if rng.random() < 0.5:
-            s, st, y, e = (t.flip(-1) for t in (s, st, y, e))
+            s, st, y, e, pw = (t.flip(-1) for t in (s, st, y, e, pw))
         s = s * float(rng.uniform(0.85, 1.15)) + float(rng.uniform(-0.2, 0.2))
         logits, elev = model(s, st)
-        loss_cls = F.cross_entropy(logits, y, weight=weights)
+        ce = F.cross_entropy(logits, y, weight=weights, reduction="none")
+        loss_cls = (ce * pw).sum() / (weights[y] * pw).sum()
         loss_elev = (elev - e).abs().mean()
         probs = torch.softmax(logits, 1).detach()
         rs, bv = feats(s, probs, elev.detach())
@@ -178,23 +194,25 @@ def main(output_dir: Path, quick: bool = False) -> Path:
         running.append((loss_cls.item(), loss_elev.item(), loss_f.item()))
         if step % (10 if quick else 200) == 0 or sched.done():
             model.eval()
-            with torch.no_grad():
-                preds = []
-                for i in range(0, len(vsat), 16):
-                    lg, _ = model(prep_sat(vsat[i:i + 16]), torch.from_numpy(vstreet[i:i + 16].astype(np.float32)))
-                    preds.append(lg.argmax(1).numpy())
-            pred = np.concatenate(preds)
+
+            def predict(sats):
+                with torch.no_grad():
+                    return np.concatenate([model(prep_sat(sats[i:i + 16]), torch.from_numpy(
+                        vstreet[i:i + 16].astype(np.float32)))[0].argmax(1).numpy() for i in range(0, len(sats), 16)])
+            pred = predict(vsat)
             sc = scores(pred, vlab)
+            hidden_acc = float((predict(vsat_hidden)[vhidden] == vlab[vhidden]).mean())
             run = np.mean(running, axis=0)
             curve.add(step, train_ce=run[0], train_elev_l1=run[1], train_features_ce=run[2],
                       val_macro_f1=np.mean([v[1] for v in sc.values()]),
-                      val_iou_sidewalk=sc[2][0])
+                      val_iou_sidewalk=sc[2][0], val_hidden_accuracy=hidden_acc)
             running = []
     curve.save(quick)
     Path(output_dir).mkdir(parents=True, exist_ok=True)
     info = (f"simulated world seeds {seeds.start}-{seeds.stop - 1}, summer+winter, {len(sat)} tiles of "
             f"{CROP}x{CROP} cells at {CELL} m, street frames 90deg with street_depth.onnx depth; "
-            f"{step} steps Adam batch {batch}, street dropout {STREET_DROPOUT}, orthophoto occlusion {OCCLUSION}; "
+            f"{step} steps Adam batch {batch}, street dropout {STREET_DROPOUT}, orthophoto occlusion {OCCLUSION}, "
+            f"orthophoto hidden where the street view reaches {HIDE_SEEN} (loss x{HIDDEN_WEIGHT:g}); "
             f"val macro F1 {curve.rows[-1]['val_macro_f1']:.3f} (seed {VAL_SEEDS[0]})")
     x = torch.zeros(1, 3, 64, 64)
     out = export(model, [x, torch.zeros(1, len(STREET_CHANNELS), 64, 64)], ["satellite", "street"],

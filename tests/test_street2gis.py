@@ -141,3 +141,28 @@ def test_held_out_district_with_and_without_street_view(tmp_path):
     # orthophoto alone already reaches this (docs/models.md, ablation).
     assert w["canopy_sidewalk_recall"] >= 0.85
     assert w["macro_f1"] >= wo["macro_f1"] - 0.01
+
+
+def test_street_view_maps_what_the_orthophoto_hides():
+    """Where clouds hide the orthophoto, the cross-view model's street branch
+    carries the prediction (held-out seed 7 tiles, orthophoto hidden wherever
+    the street view reached): the class is right far more often with the
+    street view than from the hidden tile alone (measured 0.868 against 0.753)."""
+    from street2gis.algorithms.street2gis.occlusion import hide_where_seen
+    from street2gis.models.runner import OnnxModel, shipped_model
+    from street2gis.models.train_cross_view import make_samples
+    rng = np.random.default_rng(3)
+    depth = OnnxModel(shipped_model("street_depth.onnx"), task="street_depth")
+    sat, street, labels, _ = make_samples([7], 12, depth, rng, ("summer",))
+    hidden = [hide_where_seen(s, st[5] > 0, rng) for s, st in zip(sat, street)]
+    sat_hidden = np.stack([h[0] for h in hidden])
+    where = np.stack([h[1] for h in hidden]) & (street[:, 5] > 0)
+    model = OnnxModel(shipped_model("cross_view.onnx"), task="cross_view_segmentation")
+
+    def accuracy(street_channels):
+        pred = model.run({"satellite": sat_hidden, "street": street_channels.astype(np.float32)},
+                         batch_size=4)["class_logits"].argmax(1)
+        return float((pred[where] == labels[where]).mean())
+    with_street, without = accuracy(street), accuracy(np.zeros_like(street))
+    print("accuracy under the hidden cells: with street view", round(with_street, 3), "without", round(without, 3))
+    assert with_street >= 0.8 and with_street >= without + 0.08

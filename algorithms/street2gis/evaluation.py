@@ -54,8 +54,13 @@ def simulated_frames(seed, season, folder, spacing_m=4.0, loop_length_m=400.0, h
     return frames, world, paths
 
 
-def occluded_orthophoto(orthophoto_tif, out_tif, seed, blobs_per_ha=4.0):
-    """A copy of the orthophoto with cloud / shadow blobs (3-15 m) and the
+# Orthophoto degradations of the ablation: (blobs per hectare, radius range in metres)
+OCCLUSIONS = {"blobs": (4.0, (3.0, 15.0)),     # small cloud / shadow patches: context can fill them
+              "clouds": (0.6, (25.0, 45.0))}   # large clouds (or missing imagery): it cannot
+
+
+def occluded_orthophoto(orthophoto_tif, out_tif, seed, blobs_per_ha=4.0, radius_m=(3.0, 15.0)):
+    """A copy of the orthophoto with cloud / shadow blobs (``radius_m``) and the
     mask of the hidden pixels (same grid)."""
     import rasterio
     from .occlusion import occlude
@@ -66,7 +71,7 @@ def occluded_orthophoto(orthophoto_tif, out_tif, seed, blobs_per_ha=4.0):
     area_ha = rgb.shape[1] * rgb.shape[2] * res * res / 1e4
     n = int(round(blobs_per_ha * area_ha))
     rng = np.random.default_rng([seed, 99])
-    out = occlude(rgb, rng, (n, n), (3.0 / res, 15.0 / res))
+    out = occlude(rgb, rng, (n, n), (radius_m[0] / res, radius_m[1] / res))
     hidden = (out != rgb).any(0)
     with rasterio.open(out_tif, "w", **profile) as dst:
         dst.write(out)
@@ -87,6 +92,14 @@ def reference_on_grid(classes_tif, out_tif):
                       resampling=Resampling.mode)
         transform = dst.transform
     return pred, ref, transform
+
+
+def street_seen(confidence_tif):
+    """Cells that at least one frame's street view reached (band 2 of the confidence raster)."""
+    import rasterio
+    with rasterio.open(confidence_tif) as ds:
+        band = ds.read(2)
+    return (band > 0) & (band != 255)
 
 
 def canopy_sidewalk_mask(world, transform, shape):
@@ -125,10 +138,11 @@ def near_route_mask(frames, transform, shape, crs, within_m):
 
 
 def evaluate_seed(seed, season="summer", use_street_options=(True, False), spacing_m=4.0, models=None,
-                  workdir=None, near_m=25.0, occluded=False, progress=SILENT):
+                  workdir=None, near_m=25.0, occluded=None, progress=SILENT):
     """Map a held-out seed with and without the street view; per-class scores
     over the whole mapped area, near the route (``near_m``) and on sidewalks
-    under canopy. Returns {"with_street": {...}, "without_street": {...}}."""
+    under canopy. ``occluded``: a key of OCCLUSIONS (the orthophoto degraded that way;
+    adds the scores under the hidden cells). Returns {"with_street": {...}, "without_street": {...}}."""
     from ..gis.metrics import class_scores
     from .pipeline import Models, street_to_gis
     if seed >= 1000:
@@ -139,8 +153,11 @@ def evaluate_seed(seed, season="summer", use_street_options=(True, False), spaci
     frames, world, paths = simulated_frames(seed, season, workdir, spacing_m)
     ortho_path, hidden_fine = paths["orthophoto"], None
     if occluded:
-        ortho_path, hidden_fine = occluded_orthophoto(paths["orthophoto"], str(workdir / "occluded.tif"), seed)
+        per_ha, radius = OCCLUSIONS[occluded]
+        ortho_path, hidden_fine = occluded_orthophoto(paths["orthophoto"], str(workdir / "occluded.tif"), seed,
+                                                      per_ha, radius)
     results = {}
+    seen = None   # cells the street views reached (from the run with street view): the same cells for both
     try:
         for use in use_street_options:
             key = "with_street" if use else "without_street"
@@ -148,6 +165,9 @@ def evaluate_seed(seed, season="summer", use_street_options=(True, False), spaci
             r = street_to_gis(frames, ortho_path, str(out / "classes.tif"), str(out / "elevation.tif"),
                               None, models=models, use_street=use, progress=progress)
             pred, ref, transform = reference_on_grid(paths["classes"], r["classes"])
+            if use:
+                seen = street_seen(r["confidence"])
+            observed = seen if seen is not None else np.zeros(pred.shape, bool)
             canopy = canopy_sidewalk_mask(world, transform, pred.shape)
             near = near_route_mask(frames, transform, pred.shape, r["crs"], near_m)
             all_s = class_scores(pred, ref, EVAL_CODES)
@@ -157,7 +177,11 @@ def evaluate_seed(seed, season="summer", use_street_options=(True, False), spaci
             if hidden_fine is not None:
                 hidden = _on_grid(hidden_fine, world, transform, pred.shape)
                 hs = class_scores(np.where(hidden & near, pred, 255), ref, EVAL_CODES)
-                extra = {"hidden_near_route_macro_f1": hs["macro_f1"],
+                ho = class_scores(np.where(hidden & observed, pred, 255), ref, EVAL_CODES)
+                extra = {"hidden_seen_macro_f1": ho["macro_f1"],
+                         "hidden_seen_iou": {n: v["iou"] for n, v in ho["classes"].items()},
+                         "hidden_seen_pixels": int((hidden & observed & (pred != 255)).sum()),
+                         "hidden_near_route_macro_f1": hs["macro_f1"],
                          "hidden_near_route_iou": {n: v["iou"] for n, v in hs["classes"].items()},
                          "hidden_near_route_pixels": int((hidden & near & (pred != 255)).sum())}
             results[key] = {
@@ -168,6 +192,9 @@ def evaluate_seed(seed, season="summer", use_street_options=(True, False), spaci
                 "near_route_macro_f1": near_s["macro_f1"],
                 "canopy_sidewalk_recall": float((pred[under] == 2).mean()) if under.any() else float("nan"),
                 "canopy_sidewalk_pixels": int(under.sum()),
+                "canopy_seen_sidewalk_recall": (float((pred[under & observed] == 2).mean())
+                                                if (under & observed).any() else float("nan")),
+                "canopy_seen_sidewalk_pixels": int((under & observed).sum()),
                 "seconds_per_frame": r["seconds_per_frame"], "frames": r["frames_mapped"], **extra,
             }
     finally:

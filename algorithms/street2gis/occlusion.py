@@ -19,3 +19,19 @@ def occlude(rgb, rng, count=(1, 4), radius=(6, 30)):
         else:
             out[:, m] = (out[:, m] * 0.25).astype(np.uint8)
     return out
+
+
+def hide_where_seen(rgb, seen, rng, grow_cells=(2, 10)):
+    """rgb uint8 (3, H, W) -> a copy whose pixels near the street view's coverage
+    ``seen`` (bool (H, W)) are under one cloud or shadow, so that only the street
+    view tells what lies there (training: the street branch must carry the
+    prediction; the satellite-only prior cannot)."""
+    import cv2
+    g = int(rng.integers(grow_cells[0], grow_cells[1] + 1))
+    mask = cv2.dilate(seen.astype(np.uint8), np.ones((2 * g + 1, 2 * g + 1), np.uint8)) > 0
+    out = rgb.copy()
+    if rng.random() < 0.5:
+        out[:, mask] = np.clip(rng.normal(225, 6, (3, int(mask.sum()))), 0, 255).astype(np.uint8)
+    else:
+        out[:, mask] = (out[:, mask] * rng.uniform(0.15, 0.35)).astype(np.uint8)
+    return out, mask

@@ -31,6 +31,10 @@ from .projection import STREET_CHANNELS, splat
 NODATA = 255
 ELEV_NODATA = -9999.0
 FRAME_SIZE = 128          # street frames are projected at this size
+# Extra vote weight of a frame in the cells its street view reached. 16 chosen on held-out seed 5 under
+# 25-45 m clouds (macro F1 where a street view saw: 0.728 at 16, 0.692 at 4); on a clear orthophoto it
+# costs 0.0006 macro F1.
+OBSERVED_VOTE_WEIGHT = 16.0
 N_CLASSES = 6
 
 
@@ -105,18 +109,22 @@ class Mosaic:
     """Vote accumulators over the output grid, in RAM or memory-mapped."""
     def __init__(self, rows, cols, memory_mb, workdir):
         self.rows, self.cols = rows, cols
-        need = rows * cols * (N_CLASSES + 2) * 4
+        need = rows * cols * (N_CLASSES + 3) * 4
         self.mapped = need > memory_mb * 1024 * 1024
         if self.mapped:
             self._file = tempfile.NamedTemporaryFile(prefix=".street2gis-votes-", dir=workdir)
-            mm = np.memmap(self._file, np.float32, "w+", shape=(N_CLASSES + 2, rows, cols))
-            self.votes, self.elev, self.weight = mm[:N_CLASSES], mm[N_CLASSES], mm[N_CLASSES + 1]
+            mm = np.memmap(self._file, np.float32, "w+", shape=(N_CLASSES + 3, rows, cols))
+            self.votes, self.elev, self.weight, self.seen = (mm[:N_CLASSES], mm[N_CLASSES], mm[N_CLASSES + 1],
+                                                             mm[N_CLASSES + 2])
         else:
             self.votes = np.zeros((N_CLASSES, rows, cols), np.float32)
             self.elev = np.zeros((rows, cols), np.float32)
             self.weight = np.zeros((rows, cols), np.float32)
+            self.seen = np.zeros((rows, cols), np.float32)
 
-    def add(self, r0, c0, probs, elev, mask):
+    def add(self, r0, c0, probs, elev, mask, seen=None):
+        """Votes of one frame's tile at (r0, c0); ``mask`` its per-cell vote weight,
+        ``seen`` (bool) the cells its street view reached."""
         r1, c1 = r0 + probs.shape[1], c0 + probs.shape[2]
         a0, b0 = max(r0, 0), max(c0, 0)
         a1, b1 = min(r1, self.rows), min(c1, self.cols)
@@ -127,6 +135,8 @@ class Mosaic:
         self.votes[:, a0:a1, b0:b1] += probs[(slice(None),) + sl] * m
         self.elev[a0:a1, b0:b1] += elev[sl] * m
         self.weight[a0:a1, b0:b1] += m
+        if seen is not None:
+            self.seen[a0:a1, b0:b1] += seen[sl] & (m > 0)
 
     def block(self, r0, r1):
         w = np.asarray(self.weight[r0:r1])
@@ -136,7 +146,8 @@ class Mosaic:
         cls[w <= 0] = NODATA
         conf = np.where(w > 0, np.round(100 * np.clip(conf, 0, 1)), NODATA).astype(np.uint8)
         elev = np.where(w > 0, np.asarray(self.elev[r0:r1]) / np.maximum(w, 1e-6), ELEV_NODATA)
-        return cls, conf, elev.astype(np.float32)
+        seen = np.where(w > 0, np.minimum(np.asarray(self.seen[r0:r1]), 254), NODATA).astype(np.uint8)
+        return cls, conf, elev.astype(np.float32), seen
 
 
 def _tmp_name(path):
@@ -156,7 +167,8 @@ def _write_rasters(mosaic, transform, crs, paths, progress, block_rows=512):
     opened = {}
     try:
         opened["classes"] = rasterio.open(tmps["classes"], "w", dtype="uint8", nodata=NODATA, **profile)
-        opened["confidence"] = rasterio.open(tmps["confidence"], "w", dtype="uint8", nodata=NODATA, **profile)
+        opened["confidence"] = rasterio.open(tmps["confidence"], "w", dtype="uint8", nodata=NODATA,
+                                             **{**profile, "count": 2})
         if "elevation" in tmps:
             opened["elevation"] = rasterio.open(tmps["elevation"], "w", dtype="float32", nodata=ELEV_NODATA,
                                                 **profile)
@@ -164,16 +176,18 @@ def _write_rasters(mosaic, transform, crs, paths, progress, block_rows=512):
         counts = np.zeros(256, np.int64)
         for r0 in range(0, mosaic.rows, block_rows):
             r1 = min(r0 + block_rows, mosaic.rows)
-            cls, conf, elev = mosaic.block(r0, r1)
+            cls, conf, elev, seen = mosaic.block(r0, r1)
             counts += np.bincount(cls.ravel(), minlength=256)
             win = rasterio.windows.Window(0, r0, mosaic.cols, r1 - r0)
             opened["classes"].write(cls, 1, window=win)
             opened["confidence"].write(conf, 1, window=win)
+            opened["confidence"].write(seen, 2, window=win)
             if "elevation" in opened:
                 opened["elevation"].write(elev, 1, window=win)
             progress(r1 / mosaic.rows, "writing rasters")
         opened["classes"].set_band_description(1, "class code")
         opened["confidence"].set_band_description(1, "vote share of the winning class (%)")
+        opened["confidence"].set_band_description(2, "street views that saw the cell (frames)")
         if "elevation" in opened:
             opened["elevation"].set_band_description(1, "surface height above street level (m)")
     finally:
@@ -304,7 +318,9 @@ def street_to_gis(frames, orthophoto, output_classes, output_elevation=None, out
                 probs = combine(probs, _softmax(fo["road_sidewalk"][0]), _softmax(fo["building_vegetation"][0]))
             t4 = time.perf_counter()
             timing["features"] += t4 - t3
-            mosaic.add(r0, c0, probs, elev, mask)
+            # a frame that saw a cell from the street outvotes the frames that only guess it from the tile
+            weight = mask * (1.0 + OBSERVED_VOTE_WEIGHT * street[5])
+            mosaic.add(r0, c0, probs, elev, weight, street[5] > 0)
             timing["other"] += (time.perf_counter() - t4) + (t1 - t0 if not use_street else 0.0)
             inf_progress((count + 1) / n, f"frame {count + 1}/{n}")
         total = time.perf_counter() - t_start
