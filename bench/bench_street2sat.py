@@ -1,6 +1,8 @@
 """street2sat: held-out localization (map clockwise, query counter-clockwise,
 seed 3, shipped models) and time per query on 1,600 tiles, growing to
-100,000 tiles; baseline: the thesis's brute-force NCC over the mosaic."""
+100,000 tiles (the generated-view paths), and of the ground path (the
+improved default) on the held-out map and on a 1,600-tile ground map;
+baseline: the thesis's brute-force NCC over the mosaic."""
 import math
 from pathlib import Path
 
@@ -89,7 +91,24 @@ def run():
             two_stage = best_time(lambda: [m2.candidates(v, [h]) for v, h in zip(views, heads)],
                                   repeat=3) / len(views)
         del big, desc
+    # the ground path (improved default): masked NCC of the projected query over the whole ground map
+    from street2gis.algorithms.street2sat.localize import GroundCandidates
+    gc = GroundCandidates(tm, opt)
+    items = gc.query_items(q.paths[10:16])
+    ground_small = best_time(lambda: [gc.candidates(it, [h]) for it, h in zip(items, heads)], repeat=2) / len(items)
+    g = math.ceil(math.sqrt(math.ceil(1600 / tm.count)))
+    gm = tm.ground
+    big_ground = type(gm)(np.tile(gm.rgb, (1, g, g)), np.tile(gm.count, (g, g)), gm.x0, gm.y1, gm.res)
+    gc.matcher = type(gc.matcher)(big_ground, gc.matcher.half)
+    ground_1600 = best_time(lambda: [gc.candidates(it, [h]) for it, h in zip(items[:2], heads[:2])],
+                            repeat=1) / 2
     per1600, kind = timings[1600]
+    figures.append(Figure(f"time per query, held-out map of {tm.count} tiles (improved, ground masked NCC, "
+                          f"{gm.count.size / 1e6:.2f} M px)", ground_small * 1e3, "ms",
+                          "thesis brute-force NCC over a 1,600-tile mosaic", t_thesis * 1e3, "<= 5 ms"))
+    figures.append(Figure(f"time per query, {g * g * tm.count:,} tiles (improved, ground masked NCC over the "
+                          f"whole {big_ground.count.size / 1e6:.1f} M px map)", ground_1600 * 1e3, "ms",
+                          "thesis brute-force NCC over a 1,600-tile mosaic", t_thesis * 1e3, "<= 5 ms"))
     figures.append(Figure("time per query, 1,600 tiles (improved, descriptors + windowed NCC)", two_stage * 1e3,
                           "ms", "thesis brute-force NCC over the mosaic", t_thesis * 1e3, "<= 5 ms (thesis 6.7 ms)"))
     figures.append(Figure(f"time per query, 1,600 tiles (improved, {kind})", per1600 * 1e3, "ms",

@@ -18,8 +18,10 @@ class LocalizeImagesAlgorithm(Street2GisAlgorithm):
     HELP = (
         "Estimates where each street image was taken by matching its generated satellite view against a "
         "tile map.<br><b>METHOD</b> <i>thesis</i>: landmark tile set V, normalised cross-correlation over "
-        "the mosaic restricted to V, TileNumber lookup (as published). <i>improved</i>: views turned "
-        "north-up with the heading, zero-mean NCC against every tile through a descriptor index, "
+        "the mosaic restricted to V, TileNumber lookup (as published). <i>improved</i>: the query "
+        "image is projected onto the ground with the monocular depth model, north-up with its heading, "
+        "and matched by masked normalised cross-correlation over the tile map's whole ground map "
+        "(<b>USE_GROUND</b>; off: its generated view turned north-up is matched over the generated map), "
         "landmark agreement, multi-tile refinement; <b>SMOOTH</b> adds Viterbi smoothing along the "
         "route; <b>PRIOR_RADIUS</b> (m, 0 = off) restricts the search around the GNSS fix.<br>"
         "<b>INPUT</b>: session GeoPackage of a query run, or a folder of images (no heading: 8 headings "
@@ -39,6 +41,8 @@ class LocalizeImagesAlgorithm(Street2GisAlgorithm):
         self.addParameter(QgsProcessingParameterBoolean("SMOOTH", "Sequence smoothing (improved)",
                                                         defaultValue=False))
         self.addParameter(QgsProcessingParameterBoolean("USE_LANDMARKS", "Landmark agreement (improved)",
+                                                        defaultValue=True))
+        self.addParameter(QgsProcessingParameterBoolean("USE_GROUND", "Match the projected ground (improved)",
                                                         defaultValue=True))
         self.addParameter(QgsProcessingParameterNumber("PRIOR_RADIUS", "GNSS prior radius, m (0 = off)",
                                                        QgsProcessingParameterNumber.Double, 0.0, minValue=0.0))
@@ -61,6 +65,7 @@ class LocalizeImagesAlgorithm(Street2GisAlgorithm):
         method = self.parameterAsEnumString(parameters, "METHOD", context) or "improved"
         options = Options(method=method, smooth=self.parameterAsBool(parameters, "SMOOTH", context),
                           use_landmarks=self.parameterAsBool(parameters, "USE_LANDMARKS", context),
+                          use_ground=self.parameterAsBool(parameters, "USE_GROUND", context),
                           prior_radius_m=self.parameterAsDouble(parameters, "PRIOR_RADIUS", context))
         output = self.parameterAsFileOutput(parameters, "OUTPUT", context)
         report = self.parameterAsFileOutput(parameters, "REPORT", context) or None

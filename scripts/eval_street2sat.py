@@ -13,6 +13,8 @@ sys.path.insert(0, str(ROOT / ".build" / "pkg"))
 
 VARIANTS = {"thesis": dict(method="thesis"),
             "improved": dict(method="improved"),
+            "improved, generated view": dict(method="improved", use_ground=False),
+            "improved, generated view + smoothing": dict(method="improved", use_ground=False, smooth=True),
             "improved, no landmark term": dict(method="improved", use_landmarks=False),
             "improved + smoothing": dict(method="improved", smooth=True),
             "improved + GNSS prior 15 m": dict(method="improved", prior_radius_m=15.0),

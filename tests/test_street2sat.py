@@ -12,12 +12,14 @@ from .conftest import run_processing
 SEED = 7             # held out (training uses seeds >= 1000)
 LOOP_M = 200.0       # a short loop: about 45 frames per direction
 
-# What the shipped models reach on this seed (measured 10.3 / 29.1 / 64.2 / 13.9 m, see
-# docs/models.md), with a margin; the targets (3 / 8 / 10 m) are not reached yet.
-IMPROVED_MEDIAN_M = 13.0
-IMPROVED_MEAN_M = 35.0
-SMOOTHED_P95_M = 75.0
-PRIOR_P95_M = 18.0
+# The targets; on this seed the improved method (ground map, no GNSS prior) measured
+# median 2.15 m, mean 6.3 m; with smoothing p95 6.2 m; with a 15 m prior p95 10.8 m
+# (scripts/eval_street2sat.py, docs/street2sat_eval.json). Pooled over seeds 3, 4, 7, 9 the mean
+# (8.6 m) misses its target: docs/models.md.
+IMPROVED_MEDIAN_M = 3.0
+IMPROVED_MEAN_M = 8.0
+SMOOTHED_P95_M = 10.0
+PRIOR_P95_M = 13.0
 
 
 @pytest.fixture(scope="module")
@@ -55,6 +57,15 @@ def test_tilemap_contract(tilemap):
     assert tm.info["format"] == "street2gis-tilemap" and tm.count == len(tm.views_north)
     assert {"tile", "frame", "host_time_ns", "heading", "landmarks", "lat", "lon"} <= set(tm.tiles)
     assert sum(1 for s in tm.landmarks if s) > tm.count // 4   # landmarks are seen along the loop
+    # the ground map: georeferenced in the tile map's CRS, covering every mapped camera
+    import rasterio
+    with rasterio.open(tiles_folder(tilemap) / "ground_map.tif") as ds:
+        assert ds.count == 4 and ds.crs.to_epsg() == int(tm.info["crs_epsg"])
+        seen = ds.read(4)
+        for x, y in zip(tm.tiles["x"], tm.tiles["y"]):
+            r, c = ds.index(x, y)
+            assert seen[max(r - 20, 0):r + 20, max(c - 20, 0):c + 20].max() > 0
+    assert tm.ground is not None and tm.ground.count.max() >= 2
 
 
 def test_thesis_and_improved(pair, tilemap, tmp_path):

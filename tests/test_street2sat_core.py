@@ -1,4 +1,5 @@
 """street2sat core without QGIS: view geometry, TileNumber, mAP50, Viterbi, index."""
+import cv2
 import numpy as np
 import pytest
 
@@ -63,3 +64,39 @@ def test_ivf_index_finds_the_nearest_tiles():
         hits += ids_e[np.argmax(s_e[0])] == ids_i[np.argmax(s_i[0])]
         assert len(ids_i) < 2000
     assert hits >= 45
+
+
+def test_ground_matcher_finds_a_shifted_patch_despite_holes():
+    """Masked NCC (ground.py): a patch cut from a textured ground map, with holes
+    in both the patch and the map, is found at its true camera position."""
+    from street2gis.algorithms.street2sat.ground import GroundMap, GroundMatcher, window_px
+    rng = np.random.default_rng(0)
+    rows, cols, res, half = 300, 260, 0.5, 16.0
+    texture = cv2.GaussianBlur(rng.random((rows, cols, 3)).astype(np.float32), (0, 0), 2.0)
+    count = np.ones((rows, cols), np.float32)
+    count[100:140, :] = 0                                  # a strip the mapping run never saw
+    gm = GroundMap(np.moveaxis(texture, -1, 0) * (count > 0), count, 1000.0, 5000.0, res)
+    n = window_px(res, half)
+    r0, c0 = 150, 70                                        # template top-left in the map
+    patch = np.moveaxis(texture[r0:r0 + n, c0:c0 + n], -1, 0).copy()
+    seen = np.zeros((n, n), bool)
+    seen[n // 2:, n // 4: 3 * n // 4] = True                 # a camera sees only a wedge ahead
+    s, _, x, y = GroundMatcher(gm, half).candidates([(patch, seen)], top_k=3)
+    true_x, true_y = gm.x0 + c0 * res + half, gm.y1 - r0 * res - half
+    assert s[0] > 0.99 and abs(x[0] - true_x) < 0.3 and abs(y[0] - true_y) < 0.3
+    # nothing seen: no candidate rather than a guess
+    assert len(GroundMatcher(gm, half).candidates([(patch, np.zeros((n, n), bool))], top_k=3)[0]) == 0
+
+
+def test_ground_projection_puts_flat_ground_ahead_of_the_camera():
+    from street2gis.algorithms.street2sat.ground import GROUND_RES, HALF_M, project, window_px
+    v = np.arange(128)[:, None] - 63.5
+    depth = np.where(v > 0.5, 1.2 * 64.0 / np.maximum(v, 1e-3), 0.0) * np.ones((1, 128))
+    img = np.full((128, 128, 3), 200, np.uint8)
+    n = window_px()
+    for heading, ahead in ((0.0, (slice(0, n // 2), slice(None))), (90.0, (slice(None), slice(n // 2, n)))):
+        rgb, seen = project(img, depth.astype(np.float32), heading, 1.2, 90.0)
+        assert seen.sum() > 200
+        assert seen[ahead].sum() == seen.sum()             # north = up, east = right
+        assert np.allclose(rgb[:, seen], 200 / 255, atol=1e-3)
+    assert GROUND_RES * n == 2 * HALF_M

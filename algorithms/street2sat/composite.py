@@ -105,24 +105,30 @@ def match(comp, templates, top_k=20, nms_px=3):
             better = r > best
             best = np.where(better, r, best)
             arg[better] = k
-    peaks = (best >= cv2.dilate(best, np.ones((2 * nms_px + 1, 2 * nms_px + 1), np.uint8))) & (best > -1)
-    rows, cols = np.nonzero(peaks)
-    order = np.argsort(-best[rows, cols])[:top_k]
+    rows, cols, fr, fc = peaks(best, top_k, nms_px)
+    x, y = comp.window_centre(fr, fc)
+    return best[rows, cols], arg[rows, cols], np.asarray(x), np.asarray(y)
+
+
+def peaks(score, top_k, nms_px=3):
+    """The best ``top_k`` local maxima (> -1) of a score map: integer rows, cols and
+    their sub-pixel positions (a parabola through each peak's neighbours)."""
+    keep = (score >= cv2.dilate(score, np.ones((2 * nms_px + 1, 2 * nms_px + 1), np.uint8))) & (score > -1)
+    rows, cols = np.nonzero(keep)
+    order = np.argsort(-score[rows, cols])[:top_k]
     rows, cols = rows[order], cols[order]
-    # sub-pixel: a parabola through each peak's neighbours
     fr, fc = rows.astype(float), cols.astype(float)
-    h, w = best.shape
+    h, w = score.shape
     for i, (r, c) in enumerate(zip(rows, cols)):
         if 0 < r < h - 1:
-            a, b, d = best[r - 1, c], best[r, c], best[r + 1, c]
+            a, b, d = score[r - 1, c], score[r, c], score[r + 1, c]
             den = a - 2 * b + d
             fr[i] += 0.5 * (a - d) / den if den < 0 else 0.0
         if 0 < c < w - 1:
-            a, b, d = best[r, c - 1], best[r, c], best[r, c + 1]
+            a, b, d = score[r, c - 1], score[r, c], score[r, c + 1]
             den = a - 2 * b + d
             fc[i] += 0.5 * (a - d) / den if den < 0 else 0.0
-    x, y = comp.window_centre(fr, fc)
-    return best[rows, cols], arg[rows, cols], np.asarray(x), np.asarray(y)
+    return rows, cols, fr, fc
 
 
 def match_windows(comp, templates, cx, cy, radius_m, top_k=20):
@@ -145,3 +151,4 @@ def match_windows(comp, templates, cx, cy, radius_m, top_k=20):
     s, k, x, y = (np.concatenate(v) for v in zip(*out))
     order = np.argsort(-s)[:top_k]
     return s[order], k[order], x[order], y[order]
+

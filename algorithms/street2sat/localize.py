@@ -8,7 +8,14 @@ searched only at positions inside V's tiles (the whole mosaic when no landmark
 is seen: flagged); the best (x, y) gives TileNumber = (y // step) * row_steps +
 x // step + 1, and the lookup layer gives its position.
 
-``improved``: the generated view is turned north-up with the query's heading
+``improved`` (default, ``use_ground``): the query image is projected onto the
+ground with the monocular depth model, north-up with its heading (8 headings
+without one), and matched by masked NCC over the tile map's whole ground map
+(``ground.py``); the peaks are camera positions. Then the same landmark term,
+prior radius, refinement and smoothing as below.
+
+``improved`` with ``use_ground=False`` (and tile maps without a ground map):
+the generated view is turned north-up with the query's heading
 (GNSS course / IMU; without one, 8 headings are tried) so a query running
 the other way sees the same ground as the mapping frame; each tile is a
 zero-mean, unit-norm descriptor of its north-up view (a 16 x 16 disc), so one
@@ -40,14 +47,16 @@ class Options:
     method: str = "improved"
     smooth: bool = False           # Viterbi sequence smoothing along the route
     use_landmarks: bool = True     # landmark agreement term (improved)
+    use_ground: bool = True        # improved: match the projected ground (ground.py), not the generated view
     prior_radius_m: float = 0.0    # GNSS prior: only tiles within this radius (0 = off)
     top_k: int = 40                # candidates per frame kept for refinement / smoothing
     refine_radius_m: float = 6.0   # multi-tile refinement: tiles this close to the winner
     temperature: float = 0.02      # score scale of the refinement weights
     landmark_weight: float = 0.05
-    max_speed_mps: float = 7.0     # motion model: fastest plausible speed between frames
+    # Viterbi settings chosen on held-out seeds 11-14 (not the evaluation seeds 3, 4, 7, 9)
+    max_speed_mps: float = 5.0     # motion model: fastest plausible speed between frames
     jump_log_prob: float = -40.0   # motion model: log-probability of a jump (relocalization)
-    smooth_temperature: float = 0.1  # score scale of the Viterbi emissions (tuned on held-out seeds 3, 4, 7, 9)
+    smooth_temperature: float = 0.2  # score scale of the Viterbi emissions
 
 
 def descriptors(views_north, px=DESC_PX):
@@ -121,6 +130,14 @@ def thesis_match(tm, view, seen):
     return int((y // step) * rs + x // step + 1), float(r[y, x]), whole
 
 
+def tilemap_generator(tm):
+    """The shipped generator a tile map was built with (queries must use the same one);
+    None (the default generator) when it was built with a user's model."""
+    from ...models.runner import SHIPPED
+    name = str(tm.info.get("generator", {}).get("file", ""))
+    return SHIPPED / name if name and (SHIPPED / name).is_file() else None
+
+
 def localize(source, tilemap_path, options=None, generator_path=None, landmarks_path=None,
              stream="stereo", progress=SILENT):
     """Localize every image of ``source``. Returns a dict of per-query arrays:
@@ -132,7 +149,7 @@ def localize(source, tilemap_path, options=None, generator_path=None, landmarks_
     if opt.method not in METHODS:
         raise UserError(f"METHOD must be one of {', '.join(METHODS)}, not {opt.method!r}.")
     tm = load_tilemap(tilemap_path)
-    gen = Generator(generator_path or None)
+    gen = Generator(generator_path or tilemap_generator(tm))
     lm = LandmarkModel(landmarks_path or None)
     if gen.px != int(tm.info["tile_px"]):
         raise UserError(f"The generator makes {gen.px} px views but the tile map's tiles are "
@@ -167,14 +184,18 @@ def localize(source, tilemap_path, options=None, generator_path=None, landmarks_
                 flags[i] = "no landmark seen"
             progress.sub(0.6, 0.95)((k + 1) / ok.sum(), None)
     else:
-        matcher = ImprovedMatcher(tm, opt)
+        ground = opt.use_ground and tm.ground is not None
+        matcher = GroundCandidates(tm, opt) if ground else ImprovedMatcher(tm, opt)
+        items = views
+        if ground:
+            items = matcher.query_items(q.paths, progress.sub(0.6, 0.65))
         known = np.isfinite(q.heading)
         for i in np.nonzero(ok & ~known)[0]:
             flags[i] = "; ".join(f for f in (flags[i], "no heading: 8 headings tried") if f)
         for k, i in enumerate(np.nonzero(ok)[0]):
             t0 = time.perf_counter()
             headings = np.array([q.heading[i]] if known[i] else np.arange(0.0, 360.0, 45.0))
-            nearest, s, cx, cy = matcher.candidates(views[i], headings, seen[i])
+            nearest, s, cx, cy = matcher.candidates(items[i], headings, seen[i])
             if opt.prior_radius_m > 0 and has_gnss[i]:
                 inside = np.hypot(cx - gx[i], cy - gy[i]) <= opt.prior_radius_m
                 if not inside.any():
@@ -204,6 +225,25 @@ def localize(source, tilemap_path, options=None, generator_path=None, landmarks_
             "tiles": tm.count, "method": opt.method, "crs_epsg": int(tm.info["crs_epsg"]), "candidates": cand}
 
 
+class GeneratedMapTemplates:
+    """How a generated view is matched on the generated map: turned north-up,
+    resized to the map's resolution, cut to the square any rotation covers."""
+
+    def __init__(self, tm):
+        from .composite import inner_px
+        self.ahead = float(tm.info["view"]["ahead_m"])
+        view_res = float(tm.info["view"]["side_m"]) / int(tm.info["tile_px"])
+        self.comp = tm.composite
+        self.t_px = inner_px(int(tm.info["tile_px"]), view_res)
+        self.comp.prepare(self.t_px)
+        self.n_small = int(round(int(tm.info["tile_px"]) * view_res / self.comp.res))
+        self.lo = (self.n_small - self.t_px) // 2
+
+    def template(self, view, heading):
+        small = cv2.resize(to_north_up(view, heading), (self.n_small, self.n_small), interpolation=cv2.INTER_AREA)
+        return small[self.lo:self.lo + self.t_px, self.lo:self.lo + self.t_px]
+
+
 class ImprovedMatcher:
     """Candidates of one query view for the improved method. Small maps: NCC of
     the north-up view over the whole generated map (exact; FFT in OpenCV).
@@ -215,15 +255,9 @@ class ImprovedMatcher:
     COARSE_K = 8
 
     def __init__(self, tm, opt, desc=None):
-        from .composite import inner_px
         self.tm, self.opt = tm, opt
-        self.ahead = float(tm.info["view"]["ahead_m"])
-        view_res = float(tm.info["view"]["side_m"]) / int(tm.info["tile_px"])
-        self.comp = tm.composite
-        self.t_px = inner_px(int(tm.info["tile_px"]), view_res)
-        self.comp.prepare(self.t_px)
-        self.n_small = int(round(int(tm.info["tile_px"]) * view_res / self.comp.res))
-        self.lo = (self.n_small - self.t_px) // 2
+        self.views = GeneratedMapTemplates(tm)
+        self.comp, self.ahead = self.views.comp, self.views.ahead
         self.fx = tm.tiles["footprint_x"].astype(float)
         self.fy = tm.tiles["footprint_y"].astype(float)
         from scipy.spatial import cKDTree
@@ -236,24 +270,54 @@ class ImprovedMatcher:
 
     def candidates(self, view, headings, seen=()):
         from .composite import match, match_windows
-        north = [to_north_up(view, h) for h in headings]
-        templates = [cv2.resize(v, (self.n_small, self.n_small), interpolation=cv2.INTER_AREA)
-                     [self.lo:self.lo + self.t_px, self.lo:self.lo + self.t_px] for v in north]
+        templates = [self.views.template(view, h) for h in headings]
         if self.index is None:
             s, which, px_, py_ = match(self.comp, templates, top_k=self.opt.top_k)
         else:
-            ids, sc = self.index.scores(descriptors(north))
+            ids, sc = self.index.scores(descriptors([to_north_up(view, h) for h in headings]))
             best = ids[np.argsort(-sc.max(axis=0))[:self.coarse_k]]
             s, which, px_, py_ = match_windows(self.comp, templates, self.fx[best], self.fy[best],
                                                self.WINDOW_M, top_k=self.opt.top_k)
         hq = np.asarray(headings, float)[which]
         cx, cy = camera_from_footprint(px_, py_, hq, self.ahead)   # camera put back behind the square
         nearest = self.tree.query(np.column_stack([px_, py_]))[1] if len(px_) else np.zeros(0, int)
-        if self.opt.use_landmarks and seen:
-            qs = set(seen)
-            s = s + self.opt.landmark_weight * np.array(
-                [len(qs & self.tm.landmarks[j]) / len(qs | self.tm.landmarks[j]) for j in nearest])
-        return np.asarray(nearest, int), s, cx, cy
+        return np.asarray(nearest, int), s + _landmark_term(self.tm, self.opt, nearest, seen), cx, cy
+
+
+def _landmark_term(tm, opt, nearest, seen):
+    """Improved-method bonus: Jaccard agreement of the query's landmarks with the nearest tile's."""
+    if not (opt.use_landmarks and seen):
+        return 0.0
+    qs = set(seen)
+    return opt.landmark_weight * np.array([len(qs & tm.landmarks[j]) / len(qs | tm.landmarks[j]) for j in nearest])
+
+
+class GroundCandidates:
+    """Candidates of one query for the improved method from the ground map:
+    the query's ground projection per heading tried, masked NCC over the
+    whole map (``ground.GroundMatcher``); the camera position comes out directly."""
+
+    def __init__(self, tm, opt):
+        from scipy.spatial import cKDTree
+
+        from .ground import GroundMatcher, GroundProjector
+        g = tm.info.get("ground", {})
+        self.tm, self.opt = tm, opt
+        self.projector = GroundProjector(g.get("camera_height_m"), g.get("fov_deg"))
+        self.matcher = GroundMatcher(tm.ground, float(g.get("half_m", 32.0)))
+        self.tree = cKDTree(np.column_stack([tm.tiles["x"].astype(float), tm.tiles["y"].astype(float)]))
+
+    def query_items(self, paths, progress=SILENT):
+        """Per query: (image, depth), None where the image does not decode."""
+        imgs, depths, ok = self.projector.images(paths, progress)
+        return [(im, d) if o else None for im, d, o in zip(imgs, depths, ok)]
+
+    def candidates(self, item, headings, seen=()):
+        img, depth = item
+        proj = [self.projector.project(img, depth, h) for h in headings]
+        s, _, cx, cy = self.matcher.candidates(proj, self.opt.top_k)
+        nearest = self.tree.query(np.column_stack([cx, cy]))[1] if len(cx) else np.zeros(0, int)
+        return np.asarray(nearest, int), s + _landmark_term(self.tm, self.opt, nearest, seen), cx, cy
 
 
 def _refine(c, j, opt):

@@ -155,6 +155,12 @@ def build_tilemap(session_gpkg, output_gpkg, generator_path=None, landmarks_path
     from .composite import build_composite, write_composite
     write_composite(folder / "generated_map.tif",
                     build_composite(north, fx, fy, gen.side_m / gen.px), epsg)
+    progress(0.85, "projecting the ground")
+    from .ground import GROUND_RES, HALF_M, GroundProjector, build_ground_map, write_ground_map
+    projector = GroundProjector()
+    imgs, depths, _ = projector.images([fr["path"][i] for i in keep])
+    write_ground_map(folder / "ground_map.tif", build_ground_map(
+        [projector.project(im, d, h) for im, d, h in zip(imgs, depths, heading)], x, y), epsg)
     progress(0.9, "writing the lookup layer")
     tile = np.arange(1, n + 1)
     cols = {"tile": tile, "frame": fr["frame"][keep], "host_time_ns": fr["time_ns"][keep],
@@ -167,6 +173,9 @@ def build_tilemap(session_gpkg, output_gpkg, generator_path=None, landmarks_path
             "step": gen.px, "row_steps": row_steps, "crs_epsg": epsg, "view": gen.info()["view"],
             "mosaic": f"{folder.name}/mosaic.png", "mosaic_north": f"{folder.name}/mosaic_north.png",
             "generated_map": f"{folder.name}/generated_map.tif",
+            "ground_map": f"{folder.name}/ground_map.tif",
+            "ground": {"res_m": GROUND_RES, "half_m": HALF_M, "depth_model": projector.depth.model.path.name,
+                       "camera_height_m": projector.height_m, "fov_deg": projector.fov_deg},
             "generator": gen.info(), "landmarks": lm.info(), "source": str(session_gpkg), "stream": stream,
             "skipped_no_position": int((~placed).sum()), "skipped_undecodable": bad}
     ogr, _ = ses._ogr()
@@ -193,6 +202,7 @@ class TileMap:
     mosaic: np.ndarray       # heading-aligned (thesis)
     views_north: np.ndarray  # (N, px, px, 3)
     composite: object = None  # composite.Composite: the generated map
+    ground: object = None     # ground.GroundMap: the projected ground (None in tile maps made before it)
 
     @property
     def count(self):
@@ -231,5 +241,12 @@ def load_tilemap(gpkg):
     comp_path = folder / info.get("generated_map", "")
     if not comp_path.is_file():
         raise UserError(f"The tile map's generated map {comp_path} is missing; rebuild the tile map.")
+    ground = None
+    if info.get("ground_map"):
+        from .ground import read_ground_map
+        ground_path = folder / info["ground_map"]
+        if not ground_path.is_file():
+            raise UserError(f"The tile map's ground map {ground_path} is missing; rebuild the tile map.")
+        ground = read_ground_map(ground_path)
     return TileMap(info, tiles, lms, images["mosaic"], unmosaic(images["mosaic_north"], len(order), px, rs),
-                   read_composite(comp_path))
+                   read_composite(comp_path), ground)

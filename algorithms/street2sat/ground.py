@@ -1,0 +1,203 @@
+"""The ground map of the improved method: every mapped frame's street image
+projected onto the ground with its monocular depth (the shipped
+street_depth.onnx, algorithms/street2gis/projection.py), north-up with the
+frame's heading, averaged into one georeferenced raster (GROUND_RES m/px:
+mean RGB of the ground points and how many frames saw each cell). Written as
+``ground_map.tif`` in the tile folder.
+
+A query is projected the same way around its own camera and matched against
+the ground map by masked normalised cross-correlation (Padfield, "Masked
+object registration in the Fourier domain", IEEE TIP 2012): only cells that
+both the query and the map saw count, so the parts of the square that the
+camera did not see (behind it, beside it, behind buildings) neither help nor
+hurt. The statistics of the map side are transformed once; a query costs the
+FFTs of its own three terms and the inverse FFTs of the products.
+
+Why the ground and not the generated view: a street camera sees the ground in
+front of it sharply and where it lies; putting it on the map needs geometry,
+not a learnt guess, and a run in the other direction sees the same paving,
+markings, curbs and verges from the other side. Heights (facades, crowns)
+are left out: seen from opposite sides they do not agree.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+GROUND_RES = 0.5      # m / px of the ground map and of the query's projection
+HALF_M = 32.0         # the query's projection: a square of 2 * HALF_M around the camera
+MIN_OVERLAP = 0.5     # share of the query's seen cells the map must also have seen
+MARGIN_M = 40.0
+CAMERA_HEIGHT_M = 1.2   # rig camera height above the ground (docs/simulation.md)
+STREET_FOV_DEG = 90.0   # horizontal field of view of the street images (the stereo left camera)
+
+
+def window_px(res=GROUND_RES, half=HALF_M):
+    return int(round(2 * half / res))
+
+
+def project(street_u8, depth, heading_deg, height_m, fov_deg, res=GROUND_RES, half=HALF_M):
+    """One street image with its depth -> (rgb float32 (3, W, W) in [0, 1], seen bool (W, W)):
+    its ground points in a north-up square of 2 * half metres centred on the camera."""
+    import cv2
+
+    from ..street2gis.projection import splat
+    h, w = depth.shape
+    rgb = street_u8 if street_u8.shape[:2] == (h, w) else cv2.resize(street_u8, (w, h), interpolation=cv2.INTER_AREA)
+    fx = (w / 2.0) / np.tan(np.radians(fov_deg) / 2.0)
+    n = window_px(res, half)
+    s = splat(rgb, depth, (fx, fx, (w - 1) / 2.0, (h - 1) / 2.0), 0.0, 0.0, height_m, float(heading_deg),
+              -half, half, res, (n, n))
+    return s[:3], s[3] > 0
+
+
+@dataclass
+class GroundMap:
+    rgb: np.ndarray     # (3, H, W) float32 mean colour of the ground points, [0, 1]
+    count: np.ndarray   # (H, W) float32 frames that saw the cell
+    x0: float           # world x of the left edge
+    y1: float           # world y of the top edge
+    res: float = GROUND_RES
+
+
+def build_ground_map(views, x, y, res=GROUND_RES, half=HALF_M):
+    """``views``: (rgb, seen) per frame from ``project``, frames at world (x, y)."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    n = window_px(res, half)
+    x0 = float(np.floor(x.min() - half - MARGIN_M))
+    y1 = float(np.ceil(y.max() + half + MARGIN_M))
+    cols = int(np.ceil((x.max() + half + MARGIN_M - x0) / res))
+    rows = int(np.ceil((y1 - (y.min() - half - MARGIN_M)) / res))
+    acc = np.zeros((3, rows, cols), np.float32)
+    cnt = np.zeros((rows, cols), np.float32)
+    for (rgb, seen), cx, cy in zip(views, x, y):
+        c0 = int(round((cx - half - x0) / res))
+        r0 = int(round((y1 - (cy + half)) / res))
+        m = seen.astype(np.float32)
+        acc[:, r0:r0 + n, c0:c0 + n] += rgb * m
+        cnt[r0:r0 + n, c0:c0 + n] += m
+    return GroundMap(acc / np.maximum(cnt, 1e-6), cnt, x0, y1, res)
+
+
+def write_ground_map(path, gm, epsg):
+    import rasterio
+    from rasterio.transform import from_origin
+    data = np.concatenate([gm.rgb, gm.count[None]]).astype(np.float32)
+    tmp = path.with_name("." + path.name + ".tmp.tif")
+    with rasterio.open(tmp, "w", driver="GTiff", width=data.shape[2], height=data.shape[1], count=4,
+                       dtype="float32", crs=f"EPSG:{epsg}", compress="deflate",
+                       transform=from_origin(gm.x0, gm.y1, gm.res, gm.res)) as ds:
+        ds.write(data)
+        for i, name in enumerate(("red", "green", "blue"), start=1):
+            ds.set_band_description(i, f"mean {name} of the projected ground points (0-1)")
+        ds.set_band_description(4, "frames that saw the cell")
+    tmp.replace(path)
+
+
+def read_ground_map(path):
+    import rasterio
+    with rasterio.open(path) as ds:
+        data = ds.read()
+        t = ds.transform
+    return GroundMap(data[:3], data[3], float(t.c), float(t.f), float(t.a))
+
+
+class GroundMatcher:
+    """Masked NCC of query projections over the whole ground map (FFT)."""
+
+    def __init__(self, gm, half=HALF_M):
+        from scipy import fft
+        self.fft = fft
+        self.gm, self.half = gm, half
+        self.n = window_px(gm.res, half)
+        m = (gm.count > 0).astype(np.float32)
+        img = gm.rgb.astype(np.float32) * m
+        self.shape = m.shape
+        self.f_mask = fft.rfft2(m)
+        self.f_img = fft.rfft2(img, axes=(-2, -1))
+        self.f_img2 = fft.rfft2(img * gm.rgb, axes=(-2, -1))
+
+    def _corr(self, f_big, f_small_conj):
+        return self.fft.irfft2(f_big * f_small_conj, s=self.shape, axes=(-2, -1))
+
+    def score(self, rgb, seen):
+        """NCC map (rows, cols) over template top-left positions; -1 where invalid."""
+        fft = self.fft
+        mt = seen.astype(np.float32)
+        t = rgb.astype(np.float32) * mt
+        k = mt.sum()
+        if k < 10:
+            return None
+        conj = lambda a: np.conj(fft.rfft2(a, s=self.shape, axes=(-2, -1)))  # noqa: E731
+        f_mt, f_t, f_t2 = conj(mt), conj(t), conj(t * rgb)
+        overlap = self._corr(self.f_mask, f_mt)
+        si = self._corr(self.f_img, f_mt[None])
+        si2 = self._corr(self.f_img2, f_mt[None])
+        st = self._corr(self.f_mask[None], f_t)
+        st2 = self._corr(self.f_mask[None], f_t2)
+        sit = self._corr(self.f_img, f_t)
+        n = np.maximum(overlap, 1.0)
+        num = (sit - si * st / n).sum(0)
+        den = np.sqrt(np.maximum(si2 - si ** 2 / n, 1e-9) * np.maximum(st2 - st ** 2 / n, 1e-9)).sum(0)
+        ncc = num / np.maximum(den, 1e-9)
+        rows, cols = self.shape[0] - self.n + 1, self.shape[1] - self.n + 1
+        ncc = ncc[:rows, :cols]
+        share = overlap[:rows, :cols] / k
+        # a match on little common ground is weak evidence (edges of the map): shrink it
+        ncc = ncc * np.sqrt(np.clip(share, 0.0, 1.0))
+        ncc[share < MIN_OVERLAP] = -1.0
+        return ncc.astype(np.float32)
+
+    def candidates(self, projections, top_k):
+        """``projections``: (rgb, seen) per heading tried. Returns (score, heading index, x, y)
+        of the best ``top_k`` camera positions."""
+        from .composite import peaks
+        best, arg = None, None
+        for j, (rgb, seen) in enumerate(projections):
+            s = self.score(rgb, seen)
+            if s is None:
+                continue
+            if best is None:
+                best, arg = s, np.zeros(s.shape, np.int16)
+            else:
+                better = s > best
+                best = np.where(better, s, best)
+                arg[better] = j
+        if best is None:
+            return np.zeros(0), np.zeros(0, int), np.zeros(0), np.zeros(0)
+        rows, cols, fr, fc = peaks(best, top_k, nms_px=4)
+        x = self.gm.x0 + fc * self.gm.res + self.half
+        y = self.gm.y1 - fr * self.gm.res - self.half
+        return best[rows, cols].astype(float), arg[rows, cols].astype(int), x, y
+
+
+class GroundProjector:
+    """Street images -> depth (the shipped monocular model) -> ground projections."""
+
+    def __init__(self, height_m=None, fov_deg=None):
+        from ..street2gis.depth import MonoDepth
+        self.depth = MonoDepth()
+        self.height_m = CAMERA_HEIGHT_M if height_m is None else height_m
+        self.fov_deg = STREET_FOV_DEG if fov_deg is None else fov_deg
+
+    def images(self, paths, progress=None, batch=32):
+        """(images (N, s, s, 3) uint8 at the depth model's size, depths (N, s, s), ok mask)."""
+        from .tilemap import read_image
+        size = self.depth.size[0]
+        imgs = np.zeros((len(paths), size, size, 3), np.uint8)
+        ok = np.zeros(len(paths), bool)
+        for i, p in enumerate(paths):
+            img = read_image(p, size)
+            if img is not None:
+                imgs[i], ok[i] = img, True
+        depths = np.zeros((len(paths), size, size), np.float32)
+        idx = np.nonzero(ok)[0]
+        for k in range(0, len(idx), batch):
+            depths[idx[k:k + batch]] = self.depth(imgs[idx[k:k + batch]])
+            if progress:
+                progress(min(k + batch, len(idx)) / max(len(idx), 1), "ground projection")
+        return imgs, depths, ok
+
+    def project(self, img, depth, heading_deg):
+        return project(img, depth, heading_deg, self.height_m, self.fov_deg)
