@@ -151,4 +151,3 @@ def match_windows(comp, templates, cx, cy, radius_m, top_k=20):
     s, k, x, y = (np.concatenate(v) for v in zip(*out))
     order = np.argsort(-s)[:top_k]
     return s[order], k[order], x[order], y[order]
-

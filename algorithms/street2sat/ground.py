@@ -175,11 +175,22 @@ class GroundMatcher:
 class GroundProjector:
     """Street images -> depth (the shipped monocular model) -> ground projections."""
 
-    def __init__(self, height_m=None, fov_deg=None):
+    def __init__(self, height_m=CAMERA_HEIGHT_M, fov_deg=STREET_FOV_DEG, half_m=HALF_M):
         from ..street2gis.depth import MonoDepth
         self.depth = MonoDepth()
-        self.height_m = CAMERA_HEIGHT_M if height_m is None else height_m
-        self.fov_deg = STREET_FOV_DEG if fov_deg is None else fov_deg
+        self.height_m, self.fov_deg, self.half_m = height_m, fov_deg, half_m
+
+    def settings(self):
+        """What a tile map records, so that its queries are projected the same way."""
+        return {"res_m": GROUND_RES, "half_m": self.half_m,
+                "depth_model": self.depth.model.path.name, "camera_height_m": self.height_m,
+                "fov_deg": self.fov_deg}
+
+    @classmethod
+    def for_tilemap(cls, info):
+        g = info.get("ground", {})
+        return cls(float(g.get("camera_height_m", CAMERA_HEIGHT_M)), float(g.get("fov_deg", STREET_FOV_DEG)),
+                   float(g.get("half_m", HALF_M)))
 
     def images(self, paths, progress=None, batch=32):
         """(images (N, s, s, 3) uint8 at the depth model's size, depths (N, s, s), ok mask)."""
@@ -200,4 +211,4 @@ class GroundProjector:
         return imgs, depths, ok
 
     def project(self, img, depth, heading_deg):
-        return project(img, depth, heading_deg, self.height_m, self.fov_deg)
+        return project(img, depth, heading_deg, self.height_m, self.fov_deg, GROUND_RES, self.half_m)

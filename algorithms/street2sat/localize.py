@@ -130,14 +130,6 @@ def thesis_match(tm, view, seen):
     return int((y // step) * rs + x // step + 1), float(r[y, x]), whole
 
 
-def tilemap_generator(tm):
-    """The shipped generator a tile map was built with (queries must use the same one);
-    None (the default generator) when it was built with a user's model."""
-    from ...models.runner import SHIPPED
-    name = str(tm.info.get("generator", {}).get("file", ""))
-    return SHIPPED / name if name and (SHIPPED / name).is_file() else None
-
-
 def localize(source, tilemap_path, options=None, generator_path=None, landmarks_path=None,
              stream="stereo", progress=SILENT):
     """Localize every image of ``source``. Returns a dict of per-query arrays:
@@ -149,7 +141,7 @@ def localize(source, tilemap_path, options=None, generator_path=None, landmarks_
     if opt.method not in METHODS:
         raise UserError(f"METHOD must be one of {', '.join(METHODS)}, not {opt.method!r}.")
     tm = load_tilemap(tilemap_path)
-    gen = Generator(generator_path or tilemap_generator(tm))
+    gen = Generator(generator_path or None)
     lm = LandmarkModel(landmarks_path or None)
     if gen.px != int(tm.info["tile_px"]):
         raise UserError(f"The generator makes {gen.px} px views but the tile map's tiles are "
@@ -225,25 +217,6 @@ def localize(source, tilemap_path, options=None, generator_path=None, landmarks_
             "tiles": tm.count, "method": opt.method, "crs_epsg": int(tm.info["crs_epsg"]), "candidates": cand}
 
 
-class GeneratedMapTemplates:
-    """How a generated view is matched on the generated map: turned north-up,
-    resized to the map's resolution, cut to the square any rotation covers."""
-
-    def __init__(self, tm):
-        from .composite import inner_px
-        self.ahead = float(tm.info["view"]["ahead_m"])
-        view_res = float(tm.info["view"]["side_m"]) / int(tm.info["tile_px"])
-        self.comp = tm.composite
-        self.t_px = inner_px(int(tm.info["tile_px"]), view_res)
-        self.comp.prepare(self.t_px)
-        self.n_small = int(round(int(tm.info["tile_px"]) * view_res / self.comp.res))
-        self.lo = (self.n_small - self.t_px) // 2
-
-    def template(self, view, heading):
-        small = cv2.resize(to_north_up(view, heading), (self.n_small, self.n_small), interpolation=cv2.INTER_AREA)
-        return small[self.lo:self.lo + self.t_px, self.lo:self.lo + self.t_px]
-
-
 class ImprovedMatcher:
     """Candidates of one query view for the improved method. Small maps: NCC of
     the north-up view over the whole generated map (exact; FFT in OpenCV).
@@ -255,9 +228,15 @@ class ImprovedMatcher:
     COARSE_K = 8
 
     def __init__(self, tm, opt, desc=None):
+        from .composite import inner_px
         self.tm, self.opt = tm, opt
-        self.views = GeneratedMapTemplates(tm)
-        self.comp, self.ahead = self.views.comp, self.views.ahead
+        self.ahead = float(tm.info["view"]["ahead_m"])
+        view_res = float(tm.info["view"]["side_m"]) / int(tm.info["tile_px"])
+        self.comp = tm.composite
+        self.t_px = inner_px(int(tm.info["tile_px"]), view_res)
+        self.comp.prepare(self.t_px)
+        self.n_small = int(round(int(tm.info["tile_px"]) * view_res / self.comp.res))
+        self.lo = (self.n_small - self.t_px) // 2
         self.fx = tm.tiles["footprint_x"].astype(float)
         self.fy = tm.tiles["footprint_y"].astype(float)
         from scipy.spatial import cKDTree
@@ -270,11 +249,13 @@ class ImprovedMatcher:
 
     def candidates(self, view, headings, seen=()):
         from .composite import match, match_windows
-        templates = [self.views.template(view, h) for h in headings]
+        north = [to_north_up(view, h) for h in headings]
+        templates = [cv2.resize(v, (self.n_small, self.n_small), interpolation=cv2.INTER_AREA)
+                     [self.lo:self.lo + self.t_px, self.lo:self.lo + self.t_px] for v in north]
         if self.index is None:
             s, which, px_, py_ = match(self.comp, templates, top_k=self.opt.top_k)
         else:
-            ids, sc = self.index.scores(descriptors([to_north_up(view, h) for h in headings]))
+            ids, sc = self.index.scores(descriptors(north))
             best = ids[np.argsort(-sc.max(axis=0))[:self.coarse_k]]
             s, which, px_, py_ = match_windows(self.comp, templates, self.fx[best], self.fy[best],
                                                self.WINDOW_M, top_k=self.opt.top_k)
@@ -301,10 +282,9 @@ class GroundCandidates:
         from scipy.spatial import cKDTree
 
         from .ground import GroundMatcher, GroundProjector
-        g = tm.info.get("ground", {})
         self.tm, self.opt = tm, opt
-        self.projector = GroundProjector(g.get("camera_height_m"), g.get("fov_deg"))
-        self.matcher = GroundMatcher(tm.ground, float(g.get("half_m", 32.0)))
+        self.projector = GroundProjector.for_tilemap(tm.info)
+        self.matcher = GroundMatcher(tm.ground, self.projector.half_m)
         self.tree = cKDTree(np.column_stack([tm.tiles["x"].astype(float), tm.tiles["y"].astype(float)]))
 
     def query_items(self, paths, progress=SILENT):

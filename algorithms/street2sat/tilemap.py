@@ -156,11 +156,12 @@ def build_tilemap(session_gpkg, output_gpkg, generator_path=None, landmarks_path
     write_composite(folder / "generated_map.tif",
                     build_composite(north, fx, fy, gen.side_m / gen.px), epsg)
     progress(0.85, "projecting the ground")
-    from .ground import GROUND_RES, HALF_M, GroundProjector, build_ground_map, write_ground_map
+    from .ground import GROUND_RES, GroundProjector, build_ground_map, write_ground_map
     projector = GroundProjector()
     imgs, depths, _ = projector.images([fr["path"][i] for i in keep])
     write_ground_map(folder / "ground_map.tif", build_ground_map(
-        [projector.project(im, d, h) for im, d, h in zip(imgs, depths, heading)], x, y), epsg)
+        [projector.project(im, d, h) for im, d, h in zip(imgs, depths, heading)], x, y, GROUND_RES,
+        projector.half_m), epsg)
     progress(0.9, "writing the lookup layer")
     tile = np.arange(1, n + 1)
     cols = {"tile": tile, "frame": fr["frame"][keep], "host_time_ns": fr["time_ns"][keep],
@@ -174,8 +175,7 @@ def build_tilemap(session_gpkg, output_gpkg, generator_path=None, landmarks_path
             "mosaic": f"{folder.name}/mosaic.png", "mosaic_north": f"{folder.name}/mosaic_north.png",
             "generated_map": f"{folder.name}/generated_map.tif",
             "ground_map": f"{folder.name}/ground_map.tif",
-            "ground": {"res_m": GROUND_RES, "half_m": HALF_M, "depth_model": projector.depth.model.path.name,
-                       "camera_height_m": projector.height_m, "fov_deg": projector.fov_deg},
+            "ground": projector.settings(),
             "generator": gen.info(), "landmarks": lm.info(), "source": str(session_gpkg), "stream": stream,
             "skipped_no_position": int((~placed).sum()), "skipped_undecodable": bad}
     ogr, _ = ses._ogr()
