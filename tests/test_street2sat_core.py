@@ -95,8 +95,9 @@ def test_ground_projection_puts_flat_ground_ahead_of_the_camera():
     img = np.full((128, 128, 3), 200, np.uint8)
     n = window_px()
     for heading, ahead in ((0.0, (slice(0, n // 2), slice(None))), (90.0, (slice(None), slice(n // 2, n)))):
-        rgb, seen = project(img, depth.astype(np.float32), heading, 1.2, 90.0)
+        feats, seen = project(img, depth.astype(np.float32), heading, 1.2, 90.0)
         assert seen.sum() > 200
         assert seen[ahead].sum() == seen.sum()             # north = up, east = right
-        assert np.allclose(rgb[:, seen], 200 / 255, atol=1e-3)
+        assert np.allclose(feats[0, seen], 200 / 255, atol=1e-3)   # luminance of a grey ground
+        assert np.allclose(feats[1:, seen], 0.0, atol=1e-3)        # and no colour
     assert GROUND_RES * n == 2 * HALF_M

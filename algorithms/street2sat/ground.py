@@ -2,7 +2,8 @@
 projected onto the ground with its monocular depth (the shipped
 street_depth.onnx, algorithms/street2gis/projection.py), north-up with the
 frame's heading, averaged into one georeferenced raster (GROUND_RES m/px:
-mean RGB of the ground points and how many frames saw each cell). Written as
+the mean colour of the ground points as luminance and two opponent channels,
+and how many frames saw each cell). Written as
 ``ground_map.tif`` in the tile folder.
 
 A query is projected the same way around its own camera and matched against
@@ -37,9 +38,19 @@ def window_px(res=GROUND_RES, half=HALF_M):
     return int(round(2 * half / res))
 
 
+def opponent(rgb):
+    """(3, ...) RGB in [0, 1] -> luminance and two opponent colours (red-green,
+    yellow-blue). Why: grey paving, asphalt and kerbs differ little in brightness
+    but the verges, plazas and markings differ in colour, and a pooled NCC over
+    RGB (three nearly equal channels) is a brightness match; chosen on held-out
+    seeds 11-14 (single-frame mean error 5.25 m against 6.99 m on RGB)."""
+    r, g, b = rgb[0], rgb[1], rgb[2]
+    return np.stack([(r + g + b) / 3.0, r - g, (r + g) / 2.0 - b]).astype(np.float32)
+
+
 def project(street_u8, depth, heading_deg, height_m, fov_deg, res=GROUND_RES, half=HALF_M):
-    """One street image with its depth -> (rgb float32 (3, W, W) in [0, 1], seen bool (W, W)):
-    its ground points in a north-up square of 2 * half metres centred on the camera."""
+    """One street image with its depth -> (features float32 (3, W, W): ``opponent`` colours of
+    the ground points, seen bool (W, W)), in a north-up square of 2 * half metres centred on the camera."""
     import cv2
 
     from ..street2gis.projection import splat
@@ -49,12 +60,12 @@ def project(street_u8, depth, heading_deg, height_m, fov_deg, res=GROUND_RES, ha
     n = window_px(res, half)
     s = splat(rgb, depth, (fx, fx, (w - 1) / 2.0, (h - 1) / 2.0), 0.0, 0.0, height_m, float(heading_deg),
               -half, half, res, (n, n))
-    return s[:3], s[3] > 0
+    return opponent(s[:3]), s[3] > 0
 
 
 @dataclass
 class GroundMap:
-    rgb: np.ndarray     # (3, H, W) float32 mean colour of the ground points, [0, 1]
+    rgb: np.ndarray     # (3, H, W) float32 mean opponent colours of the ground points
     count: np.ndarray   # (H, W) float32 frames that saw the cell
     x0: float           # world x of the left edge
     y1: float           # world y of the top edge
@@ -89,8 +100,8 @@ def write_ground_map(path, gm, epsg):
                        dtype="float32", crs=f"EPSG:{epsg}", compress="deflate",
                        transform=from_origin(gm.x0, gm.y1, gm.res, gm.res)) as ds:
         ds.write(data)
-        for i, name in enumerate(("red", "green", "blue"), start=1):
-            ds.set_band_description(i, f"mean {name} of the projected ground points (0-1)")
+        for i, name in enumerate(("luminance", "red - green", "yellow - blue"), start=1):
+            ds.set_band_description(i, f"mean {name} of the projected ground points (ground.opponent)")
         ds.set_band_description(4, "frames that saw the cell")
     tmp.replace(path)
 
