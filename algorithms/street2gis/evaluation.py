@@ -104,13 +104,8 @@ def street_seen(confidence_tif):
 
 def canopy_sidewalk_mask(world, transform, shape):
     """Output-grid cells whose truth is sidewalk under a tree crown."""
-    rows, cols = np.mgrid[0:shape[0], 0:shape[1]]
-    x = transform.c + (cols + 0.5) * transform.a
-    y = transform.f + (rows + 0.5) * transform.e
-    r, c = world.to_cell(x, y)
-    r = np.clip(r.astype(int), 0, world.shape[0] - 1)
-    c = np.clip(c.astype(int), 0, world.shape[1] - 1)
-    return (world.ground_class[r, c] == 2) & (world.overhang_class[r, c] == 4) & (world.overhang_top[r, c] > 0)
+    under_crown = (world.ground_class == 2) & (world.overhang_class == 4) & (world.overhang_top > 0)
+    return _on_grid(under_crown, world, transform, shape)
 
 
 def _on_grid(mask_fine, world, transform, shape):

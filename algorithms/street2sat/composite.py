@@ -69,27 +69,39 @@ def build_composite(views_north, fx, fy, view_res):
     return Composite(rgb, cnt, x0, y1)
 
 
-def write_composite(path, comp, epsg):
+def write_map_raster(path, data, epsg, x0, y1, res, descriptions):
+    """A north-up georeferenced map (bands, rows, cols) as a GeoTIFF, written to a
+    temporary name and moved into place (the generated map, the ground map)."""
     import rasterio
     from rasterio.transform import from_origin
-    data = np.concatenate([np.clip(comp.rgb, 0, 255).astype(np.uint8).transpose(2, 0, 1),
-                           np.clip(comp.coverage * 10, 0, 255).astype(np.uint8)[None]])
     tmp = path.with_name("." + path.name + ".tmp.tif")
-    with rasterio.open(tmp, "w", driver="GTiff", width=data.shape[2], height=data.shape[1], count=4,
-                       dtype="uint8", crs=f"EPSG:{epsg}", compress="deflate",
-                       transform=from_origin(comp.x0, comp.y1, comp.res, comp.res)) as ds:
+    with rasterio.open(tmp, "w", driver="GTiff", width=data.shape[2], height=data.shape[1], count=len(data),
+                       dtype=data.dtype.name, crs=f"EPSG:{epsg}", compress="deflate",
+                       transform=from_origin(x0, y1, res, res)) as ds:
         ds.write(data)
-        ds.set_band_description(4, "coverage (summed tile weights x 10)")
+        for band, text in descriptions.items():
+            ds.set_band_description(band, text)
     tmp.replace(path)
 
 
-def read_composite(path):
+def read_map_raster(path):
+    """(data (bands, rows, cols), x0, y1, res) of a map written by ``write_map_raster``."""
     import rasterio
     with rasterio.open(path) as ds:
         data = ds.read()
         t = ds.transform
-    return Composite(data[:3].transpose(1, 2, 0).astype(np.float32), data[3].astype(np.float32) / 10.0,
-                     float(t.c), float(t.f), float(t.a))
+    return data, float(t.c), float(t.f), float(t.a)
+
+
+def write_composite(path, comp, epsg):
+    data = np.concatenate([np.clip(comp.rgb, 0, 255).astype(np.uint8).transpose(2, 0, 1),
+                           np.clip(comp.coverage * 10, 0, 255).astype(np.uint8)[None]])
+    write_map_raster(path, data, epsg, comp.x0, comp.y1, comp.res, {4: "coverage (summed tile weights x 10)"})
+
+
+def read_composite(path):
+    data, x0, y1, res = read_map_raster(path)
+    return Composite(data[:3].transpose(1, 2, 0).astype(np.float32), data[3].astype(np.float32) / 10.0, x0, y1, res)
 
 
 def match(comp, templates, top_k=20, nms_px=3):

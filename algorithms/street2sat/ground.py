@@ -92,26 +92,17 @@ def build_ground_map(views, x, y, res=GROUND_RES, half=HALF_M):
 
 
 def write_ground_map(path, gm, epsg):
-    import rasterio
-    from rasterio.transform import from_origin
-    data = np.concatenate([gm.rgb, gm.count[None]]).astype(np.float32)
-    tmp = path.with_name("." + path.name + ".tmp.tif")
-    with rasterio.open(tmp, "w", driver="GTiff", width=data.shape[2], height=data.shape[1], count=4,
-                       dtype="float32", crs=f"EPSG:{epsg}", compress="deflate",
-                       transform=from_origin(gm.x0, gm.y1, gm.res, gm.res)) as ds:
-        ds.write(data)
-        for i, name in enumerate(("luminance", "red - green", "yellow - blue"), start=1):
-            ds.set_band_description(i, f"mean {name} of the projected ground points (ground.opponent)")
-        ds.set_band_description(4, "frames that saw the cell")
-    tmp.replace(path)
+    from .composite import write_map_raster
+    names = {i: f"mean {name} of the projected ground points (ground.opponent)"
+             for i, name in enumerate(("luminance", "red - green", "yellow - blue"), start=1)}
+    write_map_raster(path, np.concatenate([gm.rgb, gm.count[None]]).astype(np.float32), epsg, gm.x0, gm.y1,
+                     gm.res, {**names, 4: "frames that saw the cell"})
 
 
 def read_ground_map(path):
-    import rasterio
-    with rasterio.open(path) as ds:
-        data = ds.read()
-        t = ds.transform
-    return GroundMap(data[:3], data[3], float(t.c), float(t.f), float(t.a))
+    from .composite import read_map_raster
+    data, x0, y1, res = read_map_raster(path)
+    return GroundMap(data[:3], data[3], x0, y1, res)
 
 
 class GroundMatcher:
