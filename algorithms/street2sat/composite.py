@@ -107,19 +107,30 @@ def read_composite(path):
 def match(comp, templates, top_k=20, nms_px=3):
     """NCC (TM_CCOEFF_NORMED) of each (t, t, 3) template over the composite; the
     best ``top_k`` local maxima over all templates: arrays (score, template index, x, y)."""
+    def scores():
+        for t in templates:
+            r = cv2.matchTemplate(comp.rgb, np.ascontiguousarray(t, dtype=np.float32), cv2.TM_CCOEFF_NORMED)
+            yield np.where(comp.valid & np.isfinite(r), r, -1.0)
+    best, arg = best_of(scores())
+    rows, cols, fr, fc = peaks(best, top_k, nms_px)
+    x, y = comp.window_centre(fr, fc)
+    return best[rows, cols], arg[rows, cols], np.asarray(x), np.asarray(y)
+
+
+def best_of(score_maps):
+    """Per-pixel maximum over score maps of one shape (None entries skipped) and
+    the index of the map that gave it; (None, None) when there is none."""
     best, arg = None, None
-    for k, t in enumerate(templates):
-        r = cv2.matchTemplate(comp.rgb, np.ascontiguousarray(t, dtype=np.float32), cv2.TM_CCOEFF_NORMED)
-        r = np.where(comp.valid & np.isfinite(r), r, -1.0)
+    for k, r in enumerate(score_maps):
+        if r is None:
+            continue
         if best is None:
-            best, arg = r, np.zeros(r.shape, np.int16)
+            best, arg = r, np.full(r.shape, k, np.int16)
         else:
             better = r > best
             best = np.where(better, r, best)
             arg[better] = k
-    rows, cols, fr, fc = peaks(best, top_k, nms_px)
-    x, y = comp.window_centre(fr, fc)
-    return best[rows, cols], arg[rows, cols], np.asarray(x), np.asarray(y)
+    return best, arg
 
 
 def peaks(score, top_k, nms_px=3):

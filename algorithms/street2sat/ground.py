@@ -154,18 +154,8 @@ class GroundMatcher:
     def candidates(self, projections, top_k):
         """``projections``: (rgb, seen) per heading tried. Returns (score, heading index, x, y)
         of the best ``top_k`` camera positions."""
-        from .composite import peaks
-        best, arg = None, None
-        for j, (rgb, seen) in enumerate(projections):
-            s = self.score(rgb, seen)
-            if s is None:
-                continue
-            if best is None:
-                best, arg = s, np.zeros(s.shape, np.int16)
-            else:
-                better = s > best
-                best = np.where(better, s, best)
-                arg[better] = j
+        from .composite import best_of, peaks
+        best, arg = best_of(self.score(rgb, seen) for rgb, seen in projections)
         if best is None:
             return np.zeros(0), np.zeros(0, int), np.zeros(0), np.zeros(0)
         rows, cols, fr, fc = peaks(best, top_k, nms_px=4)
