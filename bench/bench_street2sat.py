@@ -1,8 +1,9 @@
 """street2sat: held-out localization (map clockwise, query counter-clockwise,
 seed 3, shipped models) and time per query on 1,600 tiles, growing to
 100,000 tiles (the generated-view paths), and of the ground path (the
-improved default) on the held-out map and on a 1,600-tile ground map;
-baseline: the thesis's brute-force NCC over the mosaic."""
+improved default: descriptor shortlist + windowed masked NCC) on the
+held-out map, a 1,600-tile ground map and a shortlist index grown to
+100,000 tiles; baseline: the thesis's brute-force NCC over the mosaic."""
 import math
 from pathlib import Path
 
@@ -91,24 +92,10 @@ def run():
             two_stage = best_time(lambda: [m2.candidates(v, [h]) for v, h in zip(views, heads)],
                                   repeat=3) / len(views)
         del big, desc
-    # the ground path (improved default): masked NCC of the projected query over the whole ground map
-    from street2gis.algorithms.street2sat.localize import GroundCandidates
-    gc = GroundCandidates(tm, opt)
-    items = gc.query_items(q.paths[10:16])
-    ground_small = best_time(lambda: [gc.candidates(it, [h]) for it, h in zip(items, heads)], repeat=2) / len(items)
-    g = math.ceil(math.sqrt(math.ceil(1600 / tm.count)))
-    gm = tm.ground
-    big_ground = type(gm)(np.tile(gm.rgb, (1, g, g)), np.tile(gm.count, (g, g)), gm.x0, gm.y1, gm.res)
-    gc.matcher = type(gc.matcher)(big_ground, gc.matcher.half)
-    ground_1600 = best_time(lambda: [gc.candidates(it, [h]) for it, h in zip(items[:2], heads[:2])],
-                            repeat=1) / 2
+    ground = _ground_figures(tm, opt, q.paths[10:16], heads)
     per1600, kind = timings[1600]
-    figures.append(Figure(f"time per query, held-out map of {tm.count} tiles (improved, ground masked NCC, "
-                          f"{gm.count.size / 1e6:.2f} M px)", ground_small * 1e3, "ms",
-                          "thesis brute-force NCC over a 1,600-tile mosaic", t_thesis * 1e3, "<= 5 ms"))
-    figures.append(Figure(f"time per query, {g * g * tm.count:,} tiles (improved, ground masked NCC over the "
-                          f"whole {big_ground.count.size / 1e6:.1f} M px map)", ground_1600 * 1e3, "ms",
-                          "thesis brute-force NCC over a 1,600-tile mosaic", t_thesis * 1e3, "<= 5 ms"))
+    thesis = ("thesis brute-force NCC over a 1,600-tile mosaic", t_thesis * 1e3)
+    figures += [Figure(name, ms, "ms", *(baseline or thesis), target) for name, ms, baseline, target in ground]
     figures.append(Figure("time per query, 1,600 tiles (improved, descriptors + windowed NCC)", two_stage * 1e3,
                           "ms", "thesis brute-force NCC over the mosaic", t_thesis * 1e3, "<= 5 ms (thesis 6.7 ms)"))
     figures.append(Figure(f"time per query, 1,600 tiles (improved, {kind})", per1600 * 1e3, "ms",
@@ -118,6 +105,86 @@ def run():
                               "ms", "1,600 tiles x linear growth", per1600 * 1e3 * n / 1600,
                               "sub-linear growth"))
     return figures
+
+
+def _replicate_ground(tm, n_tiles):
+    """A ground map of about ``n_tiles`` mapped frames: the held-out map's ground map
+    copied side by side on a grid, with the frame positions copied along."""
+    gm = tm.ground
+    copies = math.ceil(n_tiles / tm.count)
+    g = math.ceil(math.sqrt(copies))
+    rows, cols = np.divmod(np.arange(copies), g)
+    h, w = gm.count.shape
+    x = np.concatenate([tm.tiles["x"].astype(float) + c * w * gm.res for c in cols])[:n_tiles]
+    y = np.concatenate([tm.tiles["y"].astype(float) - r * h * gm.res for r in rows])[:n_tiles]
+    gh = math.ceil(copies / g)
+    big = type(gm)(np.tile(gm.rgb, (1, gh, g)), np.tile(gm.count, (gh, g)), gm.x0, gm.y1, gm.res)
+    return big, (x, y)
+
+
+def _with_distractors(search, n_anchors, seed=0):
+    """``search`` whose shortlist index holds ``n_anchors`` descriptors: its own and,
+    as the other places of a bigger city, its own again under a random rotation per
+    copy (same norms and neighbourhoods, unrelated to the query). A distractor that
+    makes the shortlist is verified at the window of the anchor it was copied from, so
+    the verification costs what it would on a real map."""
+    import copy
+
+    from street2gis.algorithms.street2sat.index import DescriptorIndex
+    rng = np.random.default_rng(seed)
+    desc = search.index.desc
+    parts, total = [desc], len(desc)
+    while total < n_anchors:
+        q, _ = np.linalg.qr(rng.standard_normal((desc.shape[1], desc.shape[1])))
+        parts.append((desc @ q).astype(np.float32))
+        total += len(desc)
+    big = copy.copy(search)
+    big.index = DescriptorIndex(np.concatenate(parts)[:n_anchors], ivf=True)
+    big.anchor_rc = np.tile(search.anchor_rc, (len(parts), 1))[:n_anchors]
+    return big
+
+
+def _ground_figures(tm, opt, paths, heads):
+    """Time per query of the ground path (improved default), projection included:
+    two-stage search on the held-out map, on a 1,600-tile map and with the shortlist
+    index grown to 10,000 and 100,000 tiles; the whole-map FFT matcher for comparison."""
+    from dataclasses import replace
+
+    from street2gis.algorithms.street2sat.ground_search import GroundSearch
+    from street2gis.algorithms.street2sat.localize import GroundCandidates
+    out = []
+    search = GroundCandidates(tm, opt)
+    exhaustive = GroundCandidates(tm, replace(opt, exhaustive_ground=True))
+    items = search.query_items(paths)
+
+    def per_query(gc, n=len(items), repeat=3):
+        return best_time(lambda: [gc.candidates(it, [h]) for it, h in zip(items[:n], heads[:n])], repeat) / n * 1e3
+
+    px = tm.ground.count.size / 1e6
+    out.append((f"time per query, held-out map of {tm.count} tiles (improved, ground: shortlist + windowed "
+                f"masked NCC, projection included)", per_query(search), None, "<= 5 ms"))
+    out.append((f"time per query, held-out map of {tm.count} tiles (improved, ground: masked NCC over the whole "
+                f"{px:.2f} M px map)", per_query(exhaustive), None, "for comparison"))
+    big_map, xy = _replicate_ground(tm, 1600)
+    search.matcher = GroundSearch(big_map, xy, search.projector.half_m)
+    anchors_per_tile = len(search.matcher.anchor_rc) / 1600
+    kind = "IVF" if search.matcher.index.ivf else "exact"
+    ms_1600 = per_query(search)
+    out.append((f"time per query, 1,600 tiles (improved, ground: {kind} shortlist of "
+                f"{len(search.matcher.anchor_rc):,} anchors + windowed masked NCC, projection included)",
+                ms_1600, None, "<= 5 ms (thesis 6.7 ms)"))
+    exhaustive.matcher = type(exhaustive.matcher)(big_map, exhaustive.projector.half_m)
+    out.append((f"time per query, 1,600 tiles (improved, ground: masked NCC over the whole "
+                f"{big_map.count.size / 1e6:.1f} M px map)", per_query(exhaustive, n=2, repeat=1), None,
+                "for comparison"))
+    del exhaustive
+    base = search.matcher
+    for n in (10000, 100000):
+        search.matcher = _with_distractors(base, int(round(anchors_per_tile * n)))
+        out.append((f"time per query, {n:,} tiles (improved, ground: IVF shortlist of "
+                    f"{len(search.matcher.anchor_rc):,} anchors + windowed masked NCC)", per_query(search),
+                    ("1,600 tiles x linear growth", ms_1600 * n / 1600), "sub-linear growth"))
+    return out
 
 
 def _views_of(tm, n):

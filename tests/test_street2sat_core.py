@@ -66,26 +66,77 @@ def test_ivf_index_finds_the_nearest_tiles():
     assert hits >= 45
 
 
+def _textured_ground_map(blur_px):
+    """A textured ground map with a strip the mapping run never saw."""
+    from street2gis.algorithms.street2sat.ground import GroundMap
+    rng = np.random.default_rng(0)
+    rows, cols, res = 300, 260, 0.5
+    texture = cv2.GaussianBlur(rng.random((rows, cols, 3)).astype(np.float32), (0, 0), blur_px)
+    texture = (texture - texture.mean((0, 1))) / texture.std((0, 1))
+    count = np.ones((rows, cols), np.float32)
+    count[100:140, :] = 0
+    return GroundMap(np.moveaxis(texture, -1, 0) * (count > 0), count, 1000.0, 5000.0, res), texture
+
+
+def _wedge_patch(texture, r0, c0, n):
+    """The map's window at top-left (r0, c0), seen only in a wedge ahead, as a camera sees it."""
+    patch = np.moveaxis(texture[r0:r0 + n, c0:c0 + n], -1, 0).copy()
+    seen = np.zeros((n, n), bool)
+    seen[n // 2:, n // 4: 3 * n // 4] = True
+    return patch, seen
+
+
 def test_ground_matcher_finds_a_shifted_patch_despite_holes():
     """Masked NCC (ground.py): a patch cut from a textured ground map, with holes
     in both the patch and the map, is found at its true camera position."""
-    from street2gis.algorithms.street2sat.ground import GroundMap, GroundMatcher, window_px
-    rng = np.random.default_rng(0)
-    rows, cols, res, half = 300, 260, 0.5, 16.0
-    texture = cv2.GaussianBlur(rng.random((rows, cols, 3)).astype(np.float32), (0, 0), 2.0)
-    count = np.ones((rows, cols), np.float32)
-    count[100:140, :] = 0                                  # a strip the mapping run never saw
-    gm = GroundMap(np.moveaxis(texture, -1, 0) * (count > 0), count, 1000.0, 5000.0, res)
-    n = window_px(res, half)
+    from street2gis.algorithms.street2sat.ground import GroundMatcher, window_px
+    half = 16.0
+    gm, texture = _textured_ground_map(2.0)
+    n = window_px(gm.res, half)
     r0, c0 = 150, 70                                        # template top-left in the map
-    patch = np.moveaxis(texture[r0:r0 + n, c0:c0 + n], -1, 0).copy()
-    seen = np.zeros((n, n), bool)
-    seen[n // 2:, n // 4: 3 * n // 4] = True                 # a camera sees only a wedge ahead
+    patch, seen = _wedge_patch(texture, r0, c0, n)
     s, _, x, y = GroundMatcher(gm, half).candidates([(patch, seen)], top_k=3)
-    true_x, true_y = gm.x0 + c0 * res + half, gm.y1 - r0 * res - half
+    true_x, true_y = gm.x0 + c0 * gm.res + half, gm.y1 - r0 * gm.res - half
     assert s[0] > 0.99 and abs(x[0] - true_x) < 0.3 and abs(y[0] - true_y) < 0.3
     # nothing seen: no candidate rather than a guess
     assert len(GroundMatcher(gm, half).candidates([(patch, np.zeros((n, n), bool))], top_k=3)[0]) == 0
+
+
+def test_ground_search_finds_the_patch_from_its_shortlist():
+    """Two-stage search (ground_search.py): anchors along a mapped route, the
+    descriptor shortlist, then exact NCC at 1 m; the patch is found at its camera
+    position within a fine cell, among far more anchors than the shortlist keeps."""
+    from street2gis.algorithms.street2sat.ground import window_px
+    from street2gis.algorithms.street2sat.ground_search import FINE_M, SHORTLIST, GroundSearch
+    half = 16.0
+    gm, texture = _textured_ground_map(4.0)
+    n = window_px(gm.res, half)
+    xs = np.arange(gm.x0 + half, gm.x0 + 130 - half, 2.0)        # a mapped route: two east-west streets
+    route = (np.concatenate([xs, xs]), np.concatenate([np.full(len(xs), gm.y1 - 95.0), np.full(len(xs), gm.y1 - 40.0)]))
+    search = GroundSearch(gm, route, half)
+    assert len(search.anchor_rc) > 10 * SHORTLIST
+    for r0, c0 in ((158, 90), (30, 130)):                        # camera 95 m and 31 m south of the top edge
+        patch, seen = _wedge_patch(texture, r0, c0, n)
+        s, _, x, y = search.candidates([(patch, seen)], top_k=3)
+        true_x, true_y = gm.x0 + c0 * gm.res + half, gm.y1 - r0 * gm.res - half
+        assert s[0] > 0.9 and np.hypot(x[0] - true_x, y[0] - true_y) <= FINE_M, (r0, c0, x[0] - true_x, y[0] - true_y)
+    assert len(search.candidates([(patch, np.zeros((n, n), bool))], top_k=3)[0]) == 0
+    # a map with no mapped positions has no anchors: no candidates, no error
+    empty = GroundSearch(gm, (np.zeros(0), np.zeros(0)), half)
+    assert len(empty.candidates([(patch, seen)], top_k=3)[0]) == 0
+
+
+def test_viterbi_coasts_through_a_frame_whose_candidates_all_miss():
+    """Frame 1 has only a far-away candidate: the path skips it (-1) rather than
+    jump there and back, and is still on the track after it."""
+    opt = Options(max_speed_mps=2.0, smooth_temperature=0.05, jump_log_prob=-8.0, coast_score=0.2)
+    near = lambda x: (np.array([0]), np.array([0.9]), np.array([x]), np.zeros(1))   # noqa: E731
+    cands = [near(0.0), (np.array([1]), np.array([0.95]), np.array([100.0]), np.zeros(1)), near(3.0), near(4.0)]
+    t = np.array([1, 2, 3, 4]) * 1_000_000_000
+    assert viterbi(cands, t, opt) == [0, -1, 0, 0]
+    # with a candidate on the track, nothing is skipped
+    cands[1] = near(1.5)
+    assert viterbi(cands, t, opt) == [0, 0, 0, 0]
 
 
 def test_ground_projection_puts_flat_ground_ahead_of_the_camera():

@@ -52,26 +52,54 @@ def splat(rgb, depth, intrinsics, x, y, height, heading_deg, grid_x0, grid_y0, c
     out = np.zeros((6, rows, cols), np.float32)
     if len(pts) == 0:
         return out
-    rng_h = np.hypot(pts[:, 0] - x, pts[:, 1] - y)
-    colour = rgb.reshape(-1, 3)[keep].astype(np.float32) / 255.0
-    c = np.floor((pts[:, 0] - grid_x0) / cell).astype(np.int64)
-    r = np.floor((grid_y0 - pts[:, 1]) / cell).astype(np.int64)
-    inside = (r >= 0) & (r < rows) & (c >= 0) & (c < cols) & (rng_h < POINT_MAX_RANGE) & (pts[:, 2] < 40)
-    flat = r * cols + c
-    n = rows * cols
+    flat, inside, rng_h = _on_grid(pts, x, y, grid_x0, grid_y0, cell, shape)
+    _ground_channels(out, rgb, keep, pts, flat, inside, rng_h)
     # all points: coverage and maximum height
+    n = rows * cols
     idx = flat[inside]
     cover = np.bincount(idx, minlength=n).astype(np.float32)
     hmax = np.full(n, -np.inf, np.float32)
     np.maximum.at(hmax, idx, pts[inside, 2].astype(np.float32))
-    # ground points: mean colour
-    ground = inside & (pts[:, 2] < GROUND_MAX_Z) & (rng_h < GROUND_MAX_RANGE)
-    gidx = flat[ground]
-    gcount = np.bincount(gidx, minlength=n).astype(np.float32)
-    for k in range(3):
-        s = np.bincount(gidx, weights=colour[ground, k], minlength=n).astype(np.float32)
-        out[k].ravel()[:] = np.where(gcount > 0, s / np.maximum(gcount, 1), 0.0)
-    out[3].ravel()[:] = np.minimum(np.log1p(gcount) / np.log(16.0), 1.0)
     out[4].ravel()[:] = np.where(cover > 0, np.clip(hmax, 0, 40) / HEIGHT_SCALE, 0.0)
     out[5].ravel()[:] = np.minimum(np.log1p(cover) / np.log(16.0), 1.0)
     return out
+
+
+def splat_ground(rgb, depth, intrinsics, x, y, height, heading_deg, grid_x0, grid_y0, cell, shape):
+    """The first four channels of ``splat`` only (ground colour and ground coverage),
+    (4, rows, cols): for the street2sat query path, which needs no heights. Pixels
+    above the principal point cannot be ground (a level camera higher than
+    GROUND_MAX_Z sees it only below the horizon), so they are not projected at all."""
+    fx, fy, cx, cy = intrinsics
+    below = depth
+    if height > GROUND_MAX_Z:
+        below = depth.copy()
+        below[:int(np.floor(cy)) + 1] = 0
+    pts, keep = camera_points(below, fx, fy, cx, cy, x, y, height, heading_deg)
+    out = np.zeros((4, *shape), np.float32)
+    if len(pts):
+        _ground_channels(out, rgb, keep, pts, *_on_grid(pts, x, y, grid_x0, grid_y0, cell, shape))
+    return out
+
+
+def _on_grid(pts, x, y, grid_x0, grid_y0, cell, shape):
+    """Flat cell index of every point, whether it falls in the grid (and in range), horizontal range."""
+    rows, cols = shape
+    rng_h = np.hypot(pts[:, 0] - x, pts[:, 1] - y)
+    c = np.floor((pts[:, 0] - grid_x0) / cell).astype(np.int64)
+    r = np.floor((grid_y0 - pts[:, 1]) / cell).astype(np.int64)
+    inside = (r >= 0) & (r < rows) & (c >= 0) & (c < cols) & (rng_h < POINT_MAX_RANGE) & (pts[:, 2] < 40)
+    return r * cols + c, inside, rng_h
+
+
+def _ground_channels(out, rgb, keep, pts, flat, inside, rng_h):
+    """Channels 0-3 of ``out``: mean colour of the ground points per cell, ground coverage."""
+    n = out.shape[1] * out.shape[2]
+    ground = inside & (pts[:, 2] < GROUND_MAX_Z) & (rng_h < GROUND_MAX_RANGE)
+    gidx = flat[ground]
+    colour = rgb.reshape(-1, 3)[keep[ground]].astype(np.float32) / 255.0
+    gcount = np.bincount(gidx, minlength=n).astype(np.float32)
+    for k in range(3):
+        s = np.bincount(gidx, weights=colour[:, k], minlength=n).astype(np.float32)
+        out[k].ravel()[:] = np.where(gcount > 0, s / np.maximum(gcount, 1), 0.0)
+    out[3].ravel()[:] = np.minimum(np.log1p(gcount) / np.log(16.0), 1.0)

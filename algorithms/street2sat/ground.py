@@ -53,12 +53,12 @@ def project(street_u8, depth, heading_deg, height_m, fov_deg, res=GROUND_RES, ha
     the ground points, seen bool (W, W)), in a north-up square of 2 * half metres centred on the camera."""
     import cv2
 
-    from ..street2gis.projection import splat
+    from ..street2gis.projection import splat_ground
     h, w = depth.shape
     rgb = street_u8 if street_u8.shape[:2] == (h, w) else cv2.resize(street_u8, (w, h), interpolation=cv2.INTER_AREA)
     fx = (w / 2.0) / np.tan(np.radians(fov_deg) / 2.0)
     n = window_px(res, half)
-    s = splat(rgb, depth, (fx, fx, (w - 1) / 2.0, (h - 1) / 2.0), 0.0, 0.0, height_m, float(heading_deg),
+    s = splat_ground(rgb, depth, (fx, fx, (w - 1) / 2.0, (h - 1) / 2.0), 0.0, 0.0, height_m, float(heading_deg),
               -half, half, res, (n, n))
     return opponent(s[:3]), s[3] > 0
 
@@ -105,6 +105,43 @@ def read_ground_map(path):
     return GroundMap(data[:3], data[3], x0, y1, res)
 
 
+def masked_ncc(fft, f_mask, f_img, f_img2, rgb, seen, shape):
+    """Masked NCC (Padfield 2012) of one template over map windows of ``shape``, the map
+    side transformed already: ``f_mask`` = rfft2(map seen) (..., H, Wr), ``f_img`` and
+    ``f_img2`` = rfft2 of the seen map values and their squares (..., 3, H, Wr); leading
+    axes are a batch of windows. The three channels are pooled (sums of the numerators
+    and of the denominators). Returns (ncc, share of the template's seen cells the map saw
+    too) over circular shifts of the template's top-left corner, (..., H, W)."""
+    mt = seen.astype(np.float32)
+    t = rgb.astype(np.float32) * mt
+    k = mt.sum()
+
+    def conj(a):
+        return np.conj(fft.rfft2(a, s=shape, axes=(-2, -1), workers=-1))
+
+    def corr(f_big, f_small_conj):
+        return fft.irfft2(f_big * f_small_conj, s=shape, axes=(-2, -1), workers=-1)
+
+    f_mt, f_t, f_t2 = conj(mt), conj(t), conj(t * rgb)
+    f_mask3 = f_mask[..., None, :, :]
+    overlap = corr(f_mask, f_mt)
+    si, si2 = corr(f_img, f_mt), corr(f_img2, f_mt)
+    st, st2 = corr(f_mask3, f_t), corr(f_mask3, f_t2)
+    sit = corr((f_img * f_t).sum(-3), 1.0)     # summed over the channels before the (linear) inverse FFT
+    n = np.maximum(overlap, 1.0)[..., None, :, :]
+    num = sit - (si * st / n).sum(-3)
+    den = np.sqrt(np.maximum(si2 - si ** 2 / n, 1e-9) * np.maximum(st2 - st ** 2 / n, 1e-9)).sum(-3)
+    return num / np.maximum(den, 1e-9), overlap / k
+
+
+def shrink(ncc, share):
+    """A match on little common ground is weak evidence (edges of the map): NCC times
+    sqrt(share); -1 below MIN_OVERLAP."""
+    out = ncc * np.sqrt(np.clip(share, 0.0, 1.0))
+    out[share < MIN_OVERLAP] = -1.0
+    return out.astype(np.float32)
+
+
 class GroundMatcher:
     """Masked NCC of query projections over the whole ground map (FFT)."""
 
@@ -120,36 +157,13 @@ class GroundMatcher:
         self.f_img = fft.rfft2(img, axes=(-2, -1))
         self.f_img2 = fft.rfft2(img * gm.rgb, axes=(-2, -1))
 
-    def _corr(self, f_big, f_small_conj):
-        return self.fft.irfft2(f_big * f_small_conj, s=self.shape, axes=(-2, -1))
-
     def score(self, rgb, seen):
         """NCC map (rows, cols) over template top-left positions; -1 where invalid."""
-        fft = self.fft
-        mt = seen.astype(np.float32)
-        t = rgb.astype(np.float32) * mt
-        k = mt.sum()
-        if k < 10:
+        if seen.sum() < 10:
             return None
-        conj = lambda a: np.conj(fft.rfft2(a, s=self.shape, axes=(-2, -1)))  # noqa: E731
-        f_mt, f_t, f_t2 = conj(mt), conj(t), conj(t * rgb)
-        overlap = self._corr(self.f_mask, f_mt)
-        si = self._corr(self.f_img, f_mt[None])
-        si2 = self._corr(self.f_img2, f_mt[None])
-        st = self._corr(self.f_mask[None], f_t)
-        st2 = self._corr(self.f_mask[None], f_t2)
-        sit = self._corr(self.f_img, f_t)
-        n = np.maximum(overlap, 1.0)
-        num = (sit - si * st / n).sum(0)
-        den = np.sqrt(np.maximum(si2 - si ** 2 / n, 1e-9) * np.maximum(st2 - st ** 2 / n, 1e-9)).sum(0)
-        ncc = num / np.maximum(den, 1e-9)
+        ncc, share = masked_ncc(self.fft, self.f_mask, self.f_img, self.f_img2, rgb, seen, self.shape)
         rows, cols = self.shape[0] - self.n + 1, self.shape[1] - self.n + 1
-        ncc = ncc[:rows, :cols]
-        share = overlap[:rows, :cols] / k
-        # a match on little common ground is weak evidence (edges of the map): shrink it
-        ncc = ncc * np.sqrt(np.clip(share, 0.0, 1.0))
-        ncc[share < MIN_OVERLAP] = -1.0
-        return ncc.astype(np.float32)
+        return shrink(ncc[:rows, :cols], share[:rows, :cols])
 
     def candidates(self, projections, top_k):
         """``projections``: (rgb, seen) per heading tried. Returns (score, heading index, x, y)

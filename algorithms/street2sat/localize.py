@@ -10,8 +10,10 @@ x // step + 1, and the lookup layer gives its position.
 
 ``improved`` (default, ``use_ground``): the query image is projected onto the
 ground with the monocular depth model, north-up with its heading (8 headings
-without one), and matched by masked NCC over the tile map's whole ground map
-(``ground.py``); the peaks are camera positions. Then the same landmark term,
+without one), and matched by masked NCC against the tile map's ground map
+(``ground.py``): a descriptor shortlist of places near the mapped route, then
+exact NCC around them (``ground_search.py``; ``exhaustive_ground``: over the
+whole map); the peaks are camera positions. Then the same landmark term,
 prior radius, refinement and smoothing as below.
 
 ``improved`` with ``use_ground=False`` (and tile maps without a ground map):
@@ -24,7 +26,8 @@ it sub-linear on big maps, see ``index.py``); optional landmark agreement
 and GNSS prior radius; multi-tile refinement (score-weighted mean of the
 best tiles near the winner); optional sequence smoothing: Viterbi over the
 best candidates of each frame with a motion model (speed limit between
-frames). The position of a tile is the centre of the ground square it shows,
+frames), where a frame whose candidates all miss can be skipped and its
+position interpolated. The position of a tile is the centre of the ground square it shows,
 so the camera is put back VIEW_AHEAD_M behind it along the query heading.
 """
 from __future__ import annotations
@@ -57,6 +60,8 @@ class Options:
     max_speed_mps: float = 5.0     # motion model: fastest plausible speed between frames
     jump_log_prob: float = -40.0   # motion model: log-probability of a jump (relocalization)
     smooth_temperature: float = 0.2  # score scale of the Viterbi emissions
+    coast_score: float = 0.2       # Viterbi emission of a frame the path skips (its position interpolated)
+    exhaustive_ground: bool = False  # ground match over the whole map (ground.GroundMatcher), not the two-stage search
 
 
 def descriptors(views_north, px=DESC_PX):
@@ -203,9 +208,11 @@ def localize(source, tilemap_path, options=None, generator_path=None, landmarks_
         if opt.smooth:
             progress(0.9, "sequence smoothing")
             order = [i for i in np.nonzero(ok)[0] if cand[i] is not None and len(cand[i][0])]
-            path = viterbi([cand[i] for i in order], q.time_ns[order], opt)
+            path = np.array(viterbi([cand[i] for i in order], q.time_ns[order], opt), int)
             for i, j in zip(order, path):
-                est_x[i], est_y[i], tile[i], score[i] = _refine(cand[i], j, opt)
+                if j >= 0:
+                    est_x[i], est_y[i], tile[i], score[i] = _refine(cand[i], j, opt)
+            _interpolate_skipped(np.array(order, int), path, q.time_ns, est_x, est_y, tile, score, flags, tx, ty)
     lat, lon = _to_wgs84(tm, np.nan_to_num(est_x), np.nan_to_num(est_y))
     failed = ~np.isfinite(est_x)
     lat[failed], lon[failed] = np.nan, np.nan
@@ -275,17 +282,24 @@ def _landmark_term(tm, opt, nearest, seen):
 
 class GroundCandidates:
     """Candidates of one query for the improved method from the ground map:
-    the query's ground projection per heading tried, masked NCC over the
-    whole map (``ground.GroundMatcher``); the camera position comes out directly."""
+    the query's ground projection per heading tried, matched by masked NCC:
+    two-stage search (``ground_search.GroundSearch``: a descriptor shortlist
+    near the mapped route, exact NCC around it), or with ``exhaustive_ground``
+    over the whole map (``ground.GroundMatcher``); the camera position comes out directly."""
 
     def __init__(self, tm, opt):
         from scipy.spatial import cKDTree
 
         from .ground import GroundMatcher, GroundProjector
+        from .ground_search import GroundSearch
         self.tm, self.opt = tm, opt
         self.projector = GroundProjector.for_tilemap(tm.info)
-        self.matcher = GroundMatcher(tm.ground, self.projector.half_m)
-        self.tree = cKDTree(np.column_stack([tm.tiles["x"].astype(float), tm.tiles["y"].astype(float)]))
+        xy = (tm.tiles["x"].astype(float), tm.tiles["y"].astype(float))
+        if opt.exhaustive_ground:
+            self.matcher = GroundMatcher(tm.ground, self.projector.half_m)
+        else:
+            self.matcher = GroundSearch(tm.ground, xy, self.projector.half_m)
+        self.tree = cKDTree(np.column_stack(xy))
 
     def query_items(self, paths, progress=SILENT):
         """Per query: (image, depth), None where the image does not decode."""
@@ -310,27 +324,57 @@ def _refine(c, j, opt):
 
 
 def viterbi(cands, time_ns, opt):
-    """Best candidate index per frame: emissions score / smooth_temperature, transitions
-    free up to max_speed * dt, Gaussian beyond (sigma 3 m), floored at jump_log_prob."""
+    """Best candidate index per frame, -1 where the path coasts. Emissions score /
+    smooth_temperature; transitions free up to max_speed * dt, Gaussian beyond (sigma
+    3 m), floored at jump_log_prob. A frame whose candidates all miss the true place
+    (the shortlist of ``ground_search`` can miss it) would force a jump or a wrong
+    track, so every frame also offers "coast" states: the previous frame's best
+    states carried over with their position and time and the emission coast_score,
+    so the path skips the frame and the speed limit counts from the carried time."""
     if not cands:
         return []
     t = np.asarray(time_ns, float) / 1e9
-    dt = np.diff(t) if np.all(t > 0) else np.ones(len(cands) - 1)
-    delta = cands[0][1] / opt.smooth_temperature
-    back = []
+    if not np.all(t > 0):
+        t = np.arange(len(cands), dtype=float)
+    _, s, x, y = cands[0]
+    # the states of the current frame: position, time of their frame, candidate (-1: coasting), score
+    x, y, ts, ref, delta = x, y, np.full(len(s), t[0]), np.arange(len(s)), s / opt.smooth_temperature
+    steps = [(ref, None)]
     for k in range(1, len(cands)):
         _, s, cx, cy = cands[k]
-        _, _, px, py = cands[k - 1]
-        d = np.hypot(cx[None, :] - px[:, None], cy[None, :] - py[:, None])
-        excess = np.maximum(d - opt.max_speed_mps * max(float(dt[k - 1]), 1e-3), 0.0)
-        logt = np.maximum(-0.5 * (excess / 3.0) ** 2, opt.jump_log_prob)
-        total = delta[:, None] + logt
-        back.append(np.argmax(total, axis=0))
-        delta = total[back[-1], np.arange(len(s))] + s / opt.smooth_temperature
-    path = [int(np.argmax(delta))]
-    for b in reversed(back):
-        path.append(int(b[path[-1]]))
+        d = np.hypot(cx[None, :] - x[:, None], cy[None, :] - y[:, None])
+        excess = np.maximum(d - opt.max_speed_mps * np.maximum(t[k] - ts, 1e-3)[:, None], 0.0)
+        total = delta[:, None] + np.maximum(-0.5 * (excess / 3.0) ** 2, opt.jump_log_prob)
+        back = np.argmax(total, axis=0)
+        carried = np.argsort(-delta)[:opt.top_k]
+        x, y = np.concatenate([cx, x[carried]]), np.concatenate([cy, y[carried]])
+        ts = np.concatenate([np.full(len(s), t[k]), ts[carried]])
+        ref = np.concatenate([np.arange(len(s)), np.full(len(carried), -1)])
+        delta = np.concatenate([total[back, np.arange(len(s))] + s / opt.smooth_temperature,
+                                delta[carried] + opt.coast_score / opt.smooth_temperature])
+        steps.append((ref, np.concatenate([back, carried])))
+    j, path = int(np.argmax(delta)), []
+    for ref, back in reversed(steps):
+        path.append(int(ref[j]))
+        if back is not None:
+            j = int(back[j])
     return path[::-1]
+
+
+def _interpolate_skipped(order, path, time_ns, est_x, est_y, tile, score, flags, tx, ty):
+    """Frames the smoothed path coasted through: position interpolated in time between
+    the frames it kept, the nearest tile, no score, flagged."""
+    skipped, kept = order[path < 0], order[path >= 0]
+    if not len(skipped) or not len(kept):
+        return
+    t = np.asarray(time_ns, float)
+    t = t if np.all(t[order] > 0) else np.arange(len(t), dtype=float)
+    for est in (est_x, est_y):
+        est[skipped] = np.interp(t[skipped], t[kept], est[kept])
+    tile[skipped] = np.argmin(np.hypot(tx[None] - est_x[skipped, None], ty[None] - est_y[skipped, None]), axis=1) + 1
+    score[skipped] = np.nan
+    for i in skipped:
+        flags[i] = "; ".join(f for f in (flags[i], "smoothing: interpolated between neighbouring frames") if f)
 
 
 def write_points(path, result, ref_lat, ref_lon, errors):

@@ -1,0 +1,225 @@
+"""Two-stage search of the ground map, so that a query's cost does not grow
+with the map's area (``ground.GroundMatcher`` transforms the whole map: fine
+on one street loop, 0.6 s on a 1,600-tile map).
+
+1. Shortlist. Camera positions ("anchors") on a COARSE_M grid within
+   ANCHOR_REACH_M of a mapped frame (a query is on a street the map run rode;
+   farther away it could not share half its ground with the map anyway). Each
+   anchor's descriptor is the north-up window of the ground map around it at
+   COARSE_M cells, centred per channel over the cells the map saw and unit
+   norm, compressed to PCA_DIMS by a PCA of the map's own windows. The query's
+   projection gets the same descriptor (zero where it saw nothing, so the
+   inner product only sums the cells it saw), and the inner products with every
+   anchor (``index.DescriptorIndex``: exact, or IVF on big maps) pick the
+   SHORTLIST best, at least SEARCH_M apart.
+2. Verification. The exact masked NCC of ``ground.py`` at FINE_M cells in
+   windows of +-SEARCH_M around each shortlisted anchor, all windows in one
+   batch of small FFTs, then the same shrink by common ground and peaks.
+
+Memory and work per query grow with the length of street mapped (the anchors),
+not with the map's bounding box; the IVF index makes the shortlist grow as the
+square root of the anchors.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .ground import HALF_M, masked_ncc, shrink, window_px
+
+# chosen on held-out seeds 11-14 (1 m coarse cells: 5 s of PCA per map load for no gain)
+COARSE_M = 2.0          # m, cells of the shortlist descriptors
+ANCHOR_STEP_M = 2.0     # m, grid of the anchors
+FINE_M = 1.0            # m, cells of the verification NCC
+ANCHOR_REACH_M = 10.0   # m, anchors this close to a mapped frame's position
+PCA_DIMS = 256
+PCA_SAMPLE = 4000       # windows the PCA is fitted on
+SHORTLIST = 10     # chosen on held-out seeds 11-14 (8, 10, 12 tried: 10 best, smoothing p95 5.6 m)
+SHORTLIST_POOL = 512   # best anchors the shortlist is picked from, at least SEARCH_M apart
+SEARCH_M = 4.0          # m, verification window around a shortlisted anchor (half its grid and more)
+NMS_M = 2.0            # candidates at least this far apart (as ground.GroundMatcher's peaks)
+MIN_CELL_SHARE = 0.5    # a coarse or fine cell counts as seen when this share of its cells was
+
+
+def block_mean(values, weight, f):
+    """(C, H, W) values with (H, W) weights -> weighted means over f x f blocks
+    (the last partial block dropped) and each block's mean weight."""
+    c, h, w = values.shape
+    h, w = h // f, w // f
+    wt = weight[:h * f, :w * f].astype(np.float32)
+    sw = wt.reshape(h, f, w, f).sum((1, 3))
+    sv = (values[:, :h * f, :w * f] * wt).reshape(c, h, f, w, f).sum((2, 4))
+    return (sv / np.maximum(sw, 1e-6)).astype(np.float32), sw / (f * f)
+
+
+def centred(values, seen):
+    """(..., C, n, n) values and (..., n, n) seen -> (..., C*n*n) per channel centred over
+    the seen cells, zero elsewhere, unit norm (zero vectors stay zero)."""
+    s = seen[..., None, :, :].astype(np.float32)
+    k = np.maximum(s.sum((-2, -1), keepdims=True), 1.0)
+    v = (values - (values * s).sum((-2, -1), keepdims=True) / k) * s
+    v = v.reshape(*v.shape[:-3], -1)
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-6)
+
+
+def principal_axes(d, dims, oversample=16, power=2, seed=0):
+    """(D, dims) orthonormal leading right singular vectors of (N, D) rows ``d``, not
+    centred (the inner products of the rows are what is kept). Randomized range finder
+    with power iterations (Halko, Martinsson & Tropp 2011): a full SVD of a few thousand
+    windows of 12,288 values takes minutes on two cores, this takes seconds."""
+    n, dim = d.shape
+    k = min(dims + oversample, n, dim)
+    if k == 0:
+        return np.zeros((dim, 0), np.float32)
+    omega = np.random.default_rng(seed).standard_normal((dim, k)).astype(np.float32)
+    y = d @ omega
+    for _ in range(power):
+        y, _ = np.linalg.qr(y)
+        y = d @ (d.T @ y)
+    q, _ = np.linalg.qr(y)
+    _, _, vt = np.linalg.svd(q.T @ d, full_matrices=False)
+    return np.ascontiguousarray(vt[:dims].T, np.float32)
+
+
+class GroundSearch:
+    """Same ``candidates`` as ``ground.GroundMatcher``, in two stages."""
+
+    def __init__(self, gm, positions, half=HALF_M, ivf=None):
+        from scipy import fft
+        from scipy.ndimage import distance_transform_edt
+
+        from .index import DescriptorIndex
+        self.fft, self.gm, self.half = fft, gm, half
+        seen = (gm.count > 0).astype(np.float32)
+        # coarse map and anchors (coarse top-left corners of the camera's window)
+        fc = int(round(COARSE_M / gm.res))
+        self.coarse, share = block_mean(gm.rgb, seen, fc)
+        self.coarse_seen = share >= MIN_CELL_SHARE
+        self.nc = window_px(COARSE_M, half)
+        x, y = np.asarray(positions[0], float), np.asarray(positions[1], float)
+        rows_c, cols_c = self.coarse.shape[1] - self.nc + 1, self.coarse.shape[2] - self.nc + 1
+        near = np.ones((rows_c, cols_c), bool)
+        r = np.round((gm.y1 - y - half) / COARSE_M).astype(int)
+        c = np.round((x - half - gm.x0) / COARSE_M).astype(int)
+        inside = (r >= 0) & (r < rows_c) & (c >= 0) & (c < cols_c)
+        near[r[inside], c[inside]] = False
+        if near.all():     # no mapped position on the map: no anchors (edt has no zero to measure from)
+            ar = ac = np.zeros(0, int)
+        else:
+            ar, ac = np.nonzero(distance_transform_edt(near) * COARSE_M <= ANCHOR_REACH_M)
+        step = max(int(round(ANCHOR_STEP_M / COARSE_M)), 1)
+        on_grid = (ar % step == 0) & (ac % step == 0)
+        ar, ac = ar[on_grid], ac[on_grid]
+        self.anchor_rc = np.column_stack([ar, ac])
+        self._fit_descriptors(ivf, DescriptorIndex)
+        # fine map, padded so every anchor's search window fits
+        self.ff = int(round(FINE_M / gm.res))
+        fine, fshare = block_mean(gm.rgb, seen, self.ff)
+        self.nf = window_px(FINE_M, half)
+        self.pad = int(round(SEARCH_M / FINE_M))
+        p = self.pad
+        self.fine = np.pad(fine, ((0, 0), (p, p + self.nf), (p, p + self.nf)))
+        self.fine_seen = np.pad((fshare >= MIN_CELL_SHARE).astype(np.float32), ((p, p + self.nf), (p, p + self.nf)))
+
+    def _windows(self, rc):
+        r, c = rc[:, 0], rc[:, 1]
+        idx = np.arange(self.nc)
+        rr = (r[:, None] + idx)[:, :, None]
+        cc = (c[:, None] + idx)[:, None, :]
+        return self.coarse[:, rr, cc].transpose(1, 0, 2, 3), self.coarse_seen[rr, cc]
+
+    def _fit_descriptors(self, ivf, index_cls):
+        rng = np.random.default_rng(0)
+        n = len(self.anchor_rc)
+        sample = self.anchor_rc[rng.choice(n, min(n, PCA_SAMPLE), replace=False)] if n else self.anchor_rc
+        d = centred(*self._windows(sample)) if n else np.zeros((0, 3 * self.nc ** 2), np.float32)
+        self.basis = principal_axes(d, PCA_DIMS)      # (D, dims)
+        desc = np.zeros((n, self.basis.shape[1]), np.float32)
+        for s in range(0, n, 2048):
+            desc[s:s + 2048] = centred(*self._windows(self.anchor_rc[s:s + 2048])) @ self.basis
+        desc /= np.maximum(np.linalg.norm(desc, axis=1, keepdims=True), 1e-6)
+        self.index = index_cls(desc, ivf=ivf)
+
+    def _shortlist(self, rgb, seen):
+        fc = int(round(COARSE_M / self.gm.res))
+        v, share = block_mean(rgb, seen, fc)
+        q = centred(v, share >= MIN_CELL_SHARE) @ self.basis
+        ids, sc = self.index.scores(q[None])
+        if not len(ids):
+            return np.zeros((0, 2), int)
+        top = np.argpartition(-sc[0], min(SHORTLIST_POOL, len(ids) - 1))[:SHORTLIST_POOL]
+        rc = self.anchor_rc[ids[top]]
+        keep = _nms(sc[0, top], rc[:, 0], rc[:, 1], int(SEARCH_M / COARSE_M), SHORTLIST)
+        return rc[keep]
+
+    def scores(self, rgb, seen):
+        """Masked NCC at FINE_M in the windows around the shortlisted anchors:
+        (scores (K, 2p+1, 2p+1), fine top-left row and col of each window's first shift)."""
+        if seen.sum() < 10 or not len(self.anchor_rc):
+            return None
+        anchors = self._shortlist(rgb, seen)
+        if not len(anchors):
+            return None
+        t, tshare = block_mean(rgb, seen, self.ff)
+        tseen = tshare >= MIN_CELL_SHARE
+        # only the bounding box of what the query saw is correlated (a quarter to a half of the square)
+        rows, cols = np.nonzero(tseen)
+        if not len(rows):
+            return None
+        r0, r1, c0, c1 = rows.min(), rows.max() + 1, cols.min(), cols.max() + 1
+        # a coarse anchor's camera window starts at fine cell anchor * (COARSE_M / FINE_M)
+        top = np.round(anchors * (COARSE_M / FINE_M)).astype(int) + (r0, c0)
+        shape = (r1 - r0 + 2 * self.pad, c1 - c0 + 2 * self.pad)
+        rr = (top[:, 0, None] + np.arange(shape[0]))[:, :, None]
+        cc = (top[:, 1, None] + np.arange(shape[1]))[:, None, :]
+        m = self.fine_seen[rr, cc]
+        values = self.fine[:, rr, cc].transpose(1, 0, 2, 3)
+        img = values * m[:, None]
+        # zero padding to FFT-friendly sizes leaves the shifts kept below (no wrap-around) exact
+        f = self.fft
+        fast = tuple(f.next_fast_len(int(k), real=True) for k in shape)
+
+        def rfft(a):
+            return f.rfft2(a, s=fast, workers=-1)
+        ncc, share = masked_ncc(f, rfft(m), rfft(img), rfft(img * values), t[:, r0:r1, c0:c1], tseen[r0:r1, c0:c1],
+                                fast)
+        n = 2 * self.pad + 1
+        return shrink(ncc[:, :n, :n], share[:, :n, :n]), top - (r0, c0) - self.pad
+
+    def candidates(self, projections, top_k):
+        """``projections``: (rgb, seen) per heading tried. Returns (score, heading index, x, y)
+        of the best ``top_k`` camera positions, at least NMS_M apart."""
+        from scipy.ndimage import maximum_filter
+        s_all, h_all, r_all, c_all = [], [], [], []
+        nms = int(round(NMS_M / FINE_M))
+        for h, (rgb, seen) in enumerate(projections):
+            out = self.scores(rgb, seen)
+            if out is None:
+                continue
+            sc, start = out
+            peak = (sc >= maximum_filter(sc, size=(1, 2 * nms + 1, 2 * nms + 1), mode="constant", cval=-1.0)) & (sc > -1)
+            k, dr, dc = np.nonzero(peak)
+            s_all.append(sc[k, dr, dc])
+            h_all.append(np.full(len(k), h))
+            r_all.append(start[k, 0] + dr)
+            c_all.append(start[k, 1] + dc)
+        if not s_all:
+            return np.zeros(0), np.zeros(0, int), np.zeros(0), np.zeros(0)
+        s, h, r, c = (np.concatenate(a) for a in (s_all, h_all, r_all, c_all))
+        keep = _nms(s, r, c, nms, top_k)   # windows overlap: the same peak can come twice
+        # fine top-left (row, col) -> camera at the window's centre
+        x = self.gm.x0 + c[keep] * FINE_M + self.half
+        y = self.gm.y1 - r[keep] * FINE_M - self.half
+        return s[keep].astype(float), h[keep].astype(int), x, y
+
+
+def _nms(score, r, c, radius, top_k):
+    """Indices of the best scores, greedily, none within ``radius`` cells (Chebyshev) of a better one."""
+    order = np.argsort(-score)
+    r, c = r[order], c[order]
+    free = np.ones(len(order), bool)
+    keep = []
+    while len(keep) < top_k and free.any():
+        j = int(np.argmax(free))
+        keep.append(order[j])
+        free &= (np.abs(r - r[j]) > radius) | (np.abs(c - c[j]) > radius)
+    return np.array(keep, int)
