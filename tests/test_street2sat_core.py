@@ -133,7 +133,16 @@ def test_viterbi_coasts_through_a_frame_whose_candidates_all_miss():
     near = lambda x: (np.array([0]), np.array([0.9]), np.array([x]), np.zeros(1))   # noqa: E731
     cands = [near(0.0), (np.array([1]), np.array([0.95]), np.array([100.0]), np.zeros(1)), near(3.0), near(4.0)]
     t = np.array([1, 2, 3, 4]) * 1_000_000_000
-    assert viterbi(cands, t, opt) == [0, -1, 0, 0]
+    path = viterbi(cands, t, opt)
+    assert path == [0, -1, 0, 0]
+    # the skipped frame's position is interpolated in time between the kept ones, and flagged
+    from street2gis.algorithms.street2sat.localize import _interpolate_skipped
+    est_x, est_y = np.array([0.0, np.nan, 3.0, 4.0]), np.zeros(4)
+    tile, score, flags = np.ones(4, int), np.ones(4), [""] * 4
+    _interpolate_skipped(np.arange(4), np.array(path), t, est_x, est_y, tile, score, flags,
+                         np.array([0.0, 1.5, 100.0]), np.zeros(3))
+    assert est_x[1] == pytest.approx(1.5) and tile[1] == 2 and np.isnan(score[1])   # tile numbers from 1
+    assert "interpolated" in flags[1] and not flags[0]
     # with a candidate on the track, nothing is skipped
     cands[1] = near(1.5)
     assert viterbi(cands, t, opt) == [0, 0, 0, 0]
