@@ -3,7 +3,8 @@ seed 3, shipped models) and time per query on 1,600 tiles, growing to
 100,000 tiles (the generated-view paths), and of the ground path (the
 improved default: descriptor shortlist + windowed masked NCC) on the
 held-out map, a 1,600-tile ground map and a shortlist index grown to
-100,000 tiles; baseline: the thesis's brute-force NCC over the mosaic."""
+100,000 tiles; baseline: the thesis's brute-force NCC over the mosaic. And the
+landmark model's mask mAP50 on held-out frames."""
 import math
 from pathlib import Path
 
@@ -94,6 +95,7 @@ def run():
         del big, desc
     ground = _ground_figures(tm, opt, q.paths[10:16], heads)
     per1600, kind = timings[1600]
+    figures.append(_landmark_map50())
     thesis = ("thesis brute-force NCC over a 1,600-tile mosaic", t_thesis * 1e3)
     figures += [Figure(name, ms, "ms", *(baseline or thesis), target) for name, ms, baseline, target in ground]
     figures.append(Figure("time per query, 1,600 tiles (improved, descriptors + windowed NCC)", two_stage * 1e3,
@@ -105,6 +107,18 @@ def run():
                               "ms", "1,600 tiles x linear growth", per1600 * 1e3 * n / 1600,
                               "sub-linear growth"))
     return figures
+
+
+def _landmark_map50():
+    """Mask mAP50 of the shipped landmark model on frames of held-out worlds, as its trainer measures it."""
+    from street2gis.algorithms.street2sat.models import LandmarkModel
+    from street2gis.models.street2sat_data import make_pairs
+    from street2gis.models.train_landmarks import EVAL_FRAMES, EVAL_SEEDS, evaluate_map50
+    street, _, truth = make_pairs(EVAL_SEEDS, EVAL_FRAMES, progress=lambda *_: None, evaluation=True)
+    m50 = evaluate_map50(LandmarkModel().probabilities, street, truth)[0]
+    return Figure(f"landmark model mask mAP50, held-out seeds {EVAL_SEEDS[0]}-{EVAL_SEEDS[-1]} ({len(street)} "
+                  f"frames)", m50, "", "thesis paper (YOLOv8-seg, real images)", 0.75, "thesis 0.75",
+                  lower_is_better=False)
 
 
 def _replicate_ground(tm, n_tiles):

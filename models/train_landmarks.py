@@ -53,7 +53,7 @@ def main(output_dir: Path, quick: bool = False) -> Path:
     from .street2sat_data import LANDMARK_CLASSES, make_pairs
     from .street2sat_nets import LandmarkUNet
     torch, rng, seeds, budget, (tr_s, _, tr_m), (va_s, _, va_m) = training_setup(
-        quick, 1, "STREET2SAT_LM_MINUTES", 11)
+        quick, 1, "STREET2SAT_LM_MINUTES", 28, default_threads=2)   # the issue's size: ~30 min on two cores
     k = len(LANDMARK_CLASSES)
     model = LandmarkUNet(k)
     lr0 = float(os.environ.get("STREET2SAT_LM_LR", "4e-3"))
@@ -118,4 +118,15 @@ def main(output_dir: Path, quick: bool = False) -> Path:
          "heldout": {"seeds": ev_seeds, "frames": len(ev_s), "mask_map50": m50, "mask_precision": precision,
                      "mask_recall": recall, "ap50_per_class": {LANDMARK_CLASSES[c]: a for c, a in per_class.items()}}},
         indent=1))
+    plot_curves(curves, quick)
     return path
+
+
+def plot_curves(curves, quick=False):
+    """docs/curve_landmark_segmentation.png (and .json) through the trainers' shared Curve."""
+    from .street2gis_train_common import Curve
+    curve = Curve("landmark_segmentation")
+    curve.rows = [{"step": r["round"], "seconds": r["seconds"], "train_ce": r["train_ce"],
+                   "val_pixel_acc_landmarks": r["val_pixel_acc_landmarks"],
+                   "val_false_landmark_px": r["val_false_landmark_px"]} for r in curves]
+    curve.save(quick)

@@ -65,14 +65,14 @@ def generator_contract(info):
         training_data=info, version="1")
 
 
-def training_setup(quick, seed, minutes_env, default_minutes):
+def training_setup(quick, seed, minutes_env, default_minutes, default_threads=1):
     """What both street2sat trainers share: threads, seeds, the wall-clock budget
     and the cached pairs split into training and validation worlds. Returns
     (torch, rng, seeds, budget_s, train, val); train/val are (street, satellite,
     landmarks) tuples of arrays."""
     import torch
     from .street2sat_data import cached_pairs
-    torch.set_num_threads(int(os.environ.get("STREET2SAT_THREADS", "1")))
+    torch.set_num_threads(int(os.environ.get("STREET2SAT_THREADS", str(default_threads))))
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     seeds, frames = (SEEDS[:2], 8) if quick else (SEEDS, FRAMES_PER_WORLD)

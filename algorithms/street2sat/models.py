@@ -59,8 +59,17 @@ class LandmarkModel:
         return {"file": self.model.path.name, "task": c.task, "version": c.version,
                 "classes": {str(k): v for k, v in self.classes.items()}}
 
+    def logits(self, street_u8):
+        """(N, H, W, 3) uint8 -> (N, classes, H, W) float32 logits."""
+        out = self.model.run({self.model.input_spec()["name"]: street_u8}, batch_size=16)
+        return next(iter(out.values()))
+
+    def probabilities(self, street_u8):
+        """(N, H, W, 3) uint8 -> (N, classes, H, W) softmax probabilities."""
+        z = self.logits(street_u8)
+        e = np.exp(z - z.max(1, keepdims=True))
+        return e / e.sum(1, keepdims=True)
+
     def __call__(self, street_u8):
         """(N, H, W, 3) uint8 -> (N, H, W) uint8 class maps."""
-        out = self.model.run({self.model.input_spec()["name"]: street_u8}, batch_size=16)
-        logits = next(iter(out.values()))
-        return logits.argmax(1).astype(np.uint8)
+        return self.logits(street_u8).argmax(1).astype(np.uint8)
