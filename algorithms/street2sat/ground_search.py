@@ -1,6 +1,6 @@
 """Two-stage search of the ground map, so that a query's cost does not grow
 with the map's area (``ground.GroundMatcher`` transforms the whole map: fine
-on one street loop, 0.6 s on a 1,600-tile map).
+on one street loop, about 0.5 s on a 1,600-tile map).
 
 1. Shortlist. Camera positions ("anchors") on a COARSE_M grid within
    ANCHOR_REACH_M of a mapped frame (a query is on a street the map run rode;
@@ -26,7 +26,7 @@ import numpy as np
 
 from .ground import HALF_M, masked_ncc, shrink, window_px
 
-# chosen on held-out seeds 11-14 (1 m coarse cells: 5 s of PCA per map load for no gain)
+# chosen on held-out seeds 11-14 (1 m coarse cells: better shortlist recall, but 5 s of PCA per map load)
 COARSE_M = 2.0          # m, cells of the shortlist descriptors
 ANCHOR_STEP_M = 2.0     # m, grid of the anchors
 FINE_M = 1.0            # m, cells of the verification NCC
