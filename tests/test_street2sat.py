@@ -13,9 +13,9 @@ SEED = 7             # held out (training uses seeds >= 1000)
 LOOP_M = 200.0       # a short loop: about 45 frames per direction
 
 # The targets; on this seed the improved method (ground map, no GNSS prior) measured
-# median 1.93 m, mean 5.1 m; with smoothing p95 5.4 m; with a 15 m prior p95 7.7 m
-# (scripts/eval_street2sat.py, docs/street2sat_eval.json). Pooled over seeds 3, 4, 7, 9 the mean
-# (8.15 m) misses its target: docs/models.md.
+# median 1.85 m, mean 4.8 m; with smoothing p95 5.0 m; with a 15 m prior p95 8.3 m
+# (scripts/eval_street2sat.py, docs/street2sat_eval.json). Pooled over seeds 3, 4, 7, 9: mean 6.11 m,
+# median 1.85 m, smoothed p95 8.97 m (docs/models.md).
 IMPROVED_MEDIAN_M = 3.0
 IMPROVED_MEAN_M = 8.0
 SMOOTHED_P95_M = 10.0
