@@ -171,7 +171,7 @@ def _ground_figures(tm, opt, paths, heads):
     exhaustive = GroundCandidates(tm, replace(opt, exhaustive_ground=True))
     items = search.query_items(paths)
 
-    def per_query(gc, n=len(items), repeat=3):
+    def per_query(gc, n=len(items), repeat=5):
         return best_time(lambda: [gc.candidates(it, [h]) for it, h in zip(items[:n], heads[:n])], repeat) / n * 1e3
 
     px = tm.ground.count.size / 1e6
