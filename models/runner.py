@@ -14,6 +14,12 @@ from .contract import ModelContract
 SHIPPED = Path(__file__).resolve().parent
 
 
+def softmax(logits, axis=0):
+    """Class probabilities from a model's logits along ``axis``."""
+    e = np.exp(logits - logits.max(axis, keepdims=True))
+    return e / e.sum(axis, keepdims=True)
+
+
 def shipped_model(name):
     """Path of a model shipped in models/ (e.g. "street_depth.onnx")."""
     path = SHIPPED / name

@@ -51,12 +51,17 @@ class Curve:
             return
         DOCS.mkdir(exist_ok=True)
         (DOCS / f"curve_{self.name}.json").write_text(json.dumps(self.rows, indent=1))
+        self.plot()
+
+    def plot(self):
+        """docs/curve_<name>.png: one panel per logged value (nothing without matplotlib)."""
         try:
             import matplotlib
             matplotlib.use("Agg")
             import matplotlib.pyplot as plt
         except ImportError:
             return
+        DOCS.mkdir(exist_ok=True)
         keys = [k for k in self.rows[0] if k not in ("step", "seconds")]
         fig, axes = plt.subplots(1, len(keys), figsize=(4 * len(keys), 3))
         axes = np.atleast_1d(axes)

@@ -118,15 +118,17 @@ def main(output_dir: Path, quick: bool = False) -> Path:
          "heldout": {"seeds": ev_seeds, "frames": len(ev_s), "mask_map50": m50, "mask_precision": precision,
                      "mask_recall": recall, "ap50_per_class": {LANDMARK_CLASSES[c]: a for c, a in per_class.items()}}},
         indent=1))
-    plot_curves(curves, quick)
+    if not quick:
+        plot_curves(curves)
     return path
 
 
-def plot_curves(curves, quick=False):
-    """docs/curve_landmark_segmentation.png (and .json) through the trainers' shared Curve."""
+def plot_curves(curves):
+    """docs/curve_landmark_segmentation.png through the trainers' shared Curve (the
+    numbers stay in models/landmark_segmentation.curves.json)."""
     from .street2gis_train_common import Curve
     curve = Curve("landmark_segmentation")
     curve.rows = [{"step": r["round"], "seconds": r["seconds"], "train_ce": r["train_ce"],
                    "val_pixel_acc_landmarks": r["val_pixel_acc_landmarks"],
                    "val_false_landmark_px": r["val_false_landmark_px"]} for r in curves]
-    curve.save(quick)
+    curve.plot()

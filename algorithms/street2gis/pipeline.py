@@ -26,6 +26,7 @@ from ..progress import SILENT, UserError
 from .depth import DEPTH_SOURCES, MonoDepth, downsample_sparse, lidar_depth, stereo_depth
 from .frames import read_rgb
 from .ortho import Orthophoto
+from ...models.runner import softmax
 from .projection import STREET_CHANNELS, splat
 
 NODATA = 255
@@ -98,11 +99,6 @@ def combine(class_probs, road_sidewalk, building_vegetation):
     f[0] = np.clip(1.0 - f[1:].sum(0), 0, None)
     f /= f.sum(0, keepdims=True) + 1e-6
     return 0.5 * (q + f)
-
-
-def _softmax(x, axis=0):
-    e = np.exp(x - x.max(axis, keepdims=True))
-    return e / e.sum(axis, keepdims=True)
 
 
 class Mosaic:
@@ -311,11 +307,11 @@ def street_to_gis(frames, orthophoto, output_classes, output_elevation=None, out
             out = cross.run({"satellite": sat[None], "street": street[None]})
             t3 = time.perf_counter()
             timing["cross_view"] += t3 - t1
-            probs = _softmax(out["class_logits"][0])
+            probs = softmax(out["class_logits"][0])
             elev = out["elevation"][0, 0] * 10.0
             if feats is not None:
                 fo = feats.run({"satellite": sat[None], "classes": probs[None], "elevation": elev[None, None] / 10.0})
-                probs = combine(probs, _softmax(fo["road_sidewalk"][0]), _softmax(fo["building_vegetation"][0]))
+                probs = combine(probs, softmax(fo["road_sidewalk"][0]), softmax(fo["building_vegetation"][0]))
             t4 = time.perf_counter()
             timing["features"] += t4 - t3
             # a frame that saw a cell from the street outvotes the frames that only guess it from the tile

@@ -91,8 +91,8 @@ class GroundSearch:
         self.fft, self.gm, self.half = fft, gm, half
         seen = (gm.count > 0).astype(np.float32)
         # coarse map and anchors (coarse top-left corners of the camera's window)
-        fc = int(round(COARSE_M / gm.res))
-        self.coarse, share = block_mean(gm.rgb, seen, fc)
+        self.fc = int(round(COARSE_M / gm.res))
+        self.coarse, share = block_mean(gm.rgb, seen, self.fc)
         self.coarse_seen = share >= MIN_CELL_SHARE
         self.nc = window_px(COARSE_M, half)
         x, y = np.asarray(positions[0], float), np.asarray(positions[1], float)
@@ -140,8 +140,7 @@ class GroundSearch:
         self.index = index_cls(desc, ivf=ivf)
 
     def _shortlist(self, rgb, seen):
-        fc = int(round(COARSE_M / self.gm.res))
-        v, share = block_mean(rgb, seen, fc)
+        v, share = block_mean(rgb, seen, self.fc)
         q = centred(v, share >= MIN_CELL_SHARE) @ self.basis
         ids, sc = self.index.scores(q[None])
         if not len(ids):

@@ -66,9 +66,8 @@ class LandmarkModel:
 
     def probabilities(self, street_u8):
         """(N, H, W, 3) uint8 -> (N, classes, H, W) softmax probabilities."""
-        z = self.logits(street_u8)
-        e = np.exp(z - z.max(1, keepdims=True))
-        return e / e.sum(1, keepdims=True)
+        from ...models.runner import softmax
+        return softmax(self.logits(street_u8), axis=1)
 
     def __call__(self, street_u8):
         """(N, H, W, 3) uint8 -> (N, H, W) uint8 class maps."""
