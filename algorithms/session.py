@@ -15,21 +15,17 @@ calibration) copy, change and rename the same way.
 from __future__ import annotations
 
 import json
-import os
-import shutil
-import tempfile
 import traceback
-from contextlib import contextmanager
 from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
 
+from .geopackage import atomic_gpkg, ogr_field_type, ogr_modules, open_geopackage, write_columns
 from .progress import SILENT, UserError
 
 FORMAT = "street2gis-session"
 FORMAT_VERSION = 1
-NS = 1_000_000_000
 
 TRAJECTORY = "trajectory"
 IMU = "imu"
@@ -48,126 +44,11 @@ SYNC_FIELDS = {"reference": "", "reference_frame": 0, "reference_time_ns": 0, "s
                "frame": 0, "time_ns": 0, "gap_ms": 0.0, "matched": True}
 
 
-def _ogr():
-    try:
-        from osgeo import ogr, osr
-    except ImportError as err:  # pragma: no cover
-        raise UserError("Writing the session GeoPackage needs GDAL's Python bindings "
-                        "(osgeo, Debian package python3-gdal).") from err
-    ogr.UseExceptions()
-    osr.UseExceptions()
-    return ogr, osr
-
-
 def frames_layer(stream: str) -> str:
     return f"{FRAMES_PREFIX}{stream}"
 
 
-def utc_iso(t_ns) -> str:
-    return datetime.fromtimestamp(int(t_ns) / NS, tz=timezone.utc).isoformat(timespec="milliseconds")
-
-
 # --------------------------------------------------------------------- writing
-def _ogr_type(ogr, values):
-    arr = np.asarray(values)
-    if arr.dtype == bool:
-        return ogr.OFTInteger, ogr.OFSTBoolean
-    if np.issubdtype(arr.dtype, np.integer):
-        return ogr.OFTInteger64, ogr.OFSTNone
-    if np.issubdtype(arr.dtype, np.floating):
-        return ogr.OFTReal, ogr.OFSTNone
-    return ogr.OFTString, ogr.OFSTNone
-
-
-def _write_layer(ds, name, columns: dict, lonlat=None, time_field="host_time_ns",
-                 progress=SILENT, empty_schema: dict | None = None):
-    """One layer from equal-length columns; ``lonlat``: (lon, lat) arrays
-    (NaN -> no geometry) or None for a table. Adds ``time_utc`` (DateTime)
-    when ``time_field`` is a column."""
-    ogr, osr = _ogr()
-    srs = osr.SpatialReference()
-    srs.ImportFromEPSG(4326)
-    srs.SetAxisMappingStrategy(osr.OAMS_TRADITIONAL_GIS_ORDER)
-    geom_type = ogr.wkbPoint if lonlat is not None else ogr.wkbNone
-    layer = ds.CreateLayer(name, srs if lonlat is not None else None, geom_type,
-                           options=["FID=fid"] + (["GEOMETRY_NAME=geom"] if lonlat is not None else []))
-    if not columns and empty_schema:
-        columns = {k: np.array([v]) [:0] if not isinstance(v, str) else np.array([], dtype=object)
-                   for k, v in empty_schema.items()}
-    names = list(columns)
-    arrays = [np.asarray(columns[n]) for n in names]
-    n_rows = len(arrays[0]) if arrays else 0
-    for n, a in zip(names, arrays):
-        if len(a) != n_rows:
-            raise ValueError(f"layer {name}: column {n} has {len(a)} rows, not {n_rows}")
-        ftype, sub = _ogr_type(ogr, a)
-        fd = ogr.FieldDefn(n, ftype)
-        fd.SetSubType(sub)
-        layer.CreateField(fd)
-    has_time = time_field in columns
-    if has_time:
-        layer.CreateField(ogr.FieldDefn("time_utc", ogr.OFTDateTime))
-    defn = layer.GetLayerDefn()
-    # plain Python lists: OGR's setters want Python scalars
-    pylists = []
-    for a in arrays:
-        if a.dtype == bool:
-            pylists.append([int(v) for v in a])
-        elif np.issubdtype(a.dtype, np.integer):
-            pylists.append([int(v) for v in a])
-        elif np.issubdtype(a.dtype, np.floating):
-            pylists.append([None if not np.isfinite(v) else float(v) for v in a])
-        else:
-            pylists.append([None if v is None else str(v) for v in a])
-    t_idx = names.index(time_field) if has_time else None
-    time_idx = defn.GetFieldIndex("time_utc") if has_time else None
-    point = ogr.Geometry(ogr.wkbPoint) if lonlat is not None else None
-    lon, lat = (np.asarray(lonlat[0], float), np.asarray(lonlat[1], float)) if lonlat is not None else (None, None)
-    step = max(n_rows // 20, 1)
-    layer.StartTransaction()
-    for i in range(n_rows):
-        feat = ogr.Feature(defn)
-        for j, col in enumerate(pylists):
-            v = col[i]
-            if v is not None:
-                feat.SetField(j, v)
-        if has_time:
-            t = pylists[t_idx][i]
-            if t is not None and t > 0:
-                dt = datetime.fromtimestamp(t // NS, tz=timezone.utc)
-                sec = dt.second + (t % NS) / NS
-                feat.SetField(time_idx, dt.year, dt.month, dt.day, dt.hour, dt.minute, sec, 100)
-        if point is not None and np.isfinite(lon[i]) and np.isfinite(lat[i]):
-            point.SetPoint_2D(0, float(lon[i]), float(lat[i]))
-            feat.SetGeometry(point)
-        layer.CreateFeature(feat)
-        if i % step == 0:
-            progress(i / n_rows, f"writing {name}")
-    layer.CommitTransaction()
-    return layer
-
-
-@contextmanager
-def _atomic_gpkg(path: Path, copy_from: Path | None = None):
-    """Yield a temporary path beside ``path``; rename it onto ``path`` on success,
-    delete it on any failure (including cancellation)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".tmp.gpkg", dir=path.parent)
-    os.close(fd)
-    os.unlink(tmp)  # OGR creates it
-    tmp = Path(tmp)
-    try:
-        if copy_from is not None:
-            shutil.copyfile(copy_from, tmp)
-        yield tmp
-        os.replace(tmp, path)
-    finally:
-        for leftover in (tmp, Path(str(tmp) + "-journal"), Path(str(tmp) + "-wal"), Path(str(tmp) + "-shm")):
-            if leftover.exists():
-                leftover.unlink()
-
-
 def write_session(path, trajectory: dict, frames: dict, imu: dict | None = None,
                   info: dict | None = None, sync: dict | None = None,
                   calibration: list | None = None, audio_events: dict | None = None,
@@ -179,7 +60,7 @@ def write_session(path, trajectory: dict, frames: dict, imu: dict | None = None,
     ``imu``: columns incl. ``host_time_ns`` (a table).
     ``info``: key -> JSON-able value (written to the ``session`` table).
     """
-    ogr, _ = _ogr()
+    ogr, _ = ogr_modules()
     path = Path(path)
     if path.suffix.lower() != ".gpkg":
         raise UserError(f"The session must be a GeoPackage (.gpkg), not {path.name}.")
@@ -188,7 +69,7 @@ def write_session(path, trajectory: dict, frames: dict, imu: dict | None = None,
     if imu:
         layers.append((IMU, imu, False))
     n = len(layers) + 3
-    with _atomic_gpkg(path) as tmp:
+    with atomic_gpkg(path) as tmp:
         drv = ogr.GetDriverByName("GPKG")
         ds = drv.CreateDataSource(str(tmp))
         try:
@@ -197,12 +78,12 @@ def write_session(path, trajectory: dict, frames: dict, imu: dict | None = None,
                 lonlat = (cols.pop("lon"), cols.pop("lat")) if spatial else None
                 if spatial:  # keep lat/lon as attributes too (CSV export, queries)
                     cols["lat"], cols["lon"] = lonlat[1], lonlat[0]
-                _write_layer(ds, name, cols, lonlat, progress=progress.sub(k / n, (k + 1) / n))
-            _write_layer(ds, SYNC, sync or {}, None, time_field="", empty_schema=SYNC_FIELDS)
+                write_columns(ds, name, cols, lonlat, progress=progress.sub(k / n, (k + 1) / n))
+            write_columns(ds, SYNC, sync or {}, None, time_field="", empty_schema=SYNC_FIELDS)
             _write_calibration(ds, calibration or [])
             ev = dict(audio_events or {})
             lonlat = (ev.pop("lon"), ev.pop("lat")) if ev else (np.zeros(0), np.zeros(0))
-            _write_layer(ds, AUDIO_EVENTS, ev, lonlat, empty_schema=AUDIO_EVENT_FIELDS)
+            write_columns(ds, AUDIO_EVENTS, ev, lonlat, empty_schema=AUDIO_EVENT_FIELDS)
             info = dict(info or {})
             info.setdefault("format", FORMAT)
             info.setdefault("format_version", FORMAT_VERSION)
@@ -221,7 +102,7 @@ def write_session(path, trajectory: dict, frames: dict, imu: dict | None = None,
 
 def _write_info(ds, info: dict):
     keys = list(info)
-    _write_layer(ds, INFO, {"key": np.array(keys, dtype=object),
+    write_columns(ds, INFO, {"key": np.array(keys, dtype=object),
                             "value": np.array([json.dumps(info[k]) for k in keys], dtype=object)},
                  None, time_field="")
 
@@ -242,27 +123,10 @@ def _write_calibration(ds, rows: list):
             arrays[k] = np.array(cols[k], dtype=np.int64)
         else:
             arrays[k] = np.array(cols[k], dtype=np.float64)
-    _write_layer(ds, CALIBRATION, arrays, None, time_field="")
+    write_columns(ds, CALIBRATION, arrays, None, time_field="")
 
 
 # --------------------------------------------------------------------- reading
-def open_geopackage(path, what, make_with, layers):
-    """Open a Street2GIS GeoPackage (a session, a tile map) for reading, with a
-    message naming the step that makes it when it is missing or not one."""
-    ogr, _ = _ogr()
-    path = Path(path)
-    if not path.is_file():
-        raise UserError(f"{what} {path} does not exist: run {make_with} first.")
-    try:
-        ds = ogr.Open(str(path))
-    except RuntimeError as err:
-        raise UserError(f"{path} is not a readable GeoPackage: {err}") from err
-    if ds is None or any(ds.GetLayerByName(name) is None for name in layers):
-        raise UserError(f"{path} is not a Street2GIS {what.lower()} (no {', '.join(repr(n) for n in layers)} "
-                        f"layers): make it with {make_with}.")
-    return ds
-
-
 def open_session(path):
     return open_geopackage(path, "Session GeoPackage", "Import recording", (INFO,))
 
@@ -278,7 +142,7 @@ def frame_streams(path) -> list:
 
 def read_layer(path, name) -> dict:
     """A layer as {field: numpy array} (+ ``lon``/``lat`` from point geometry)."""
-    ogr, _ = _ogr()
+    ogr, _ = ogr_modules()
     ds = open_session(path)
     layer = ds.GetLayerByName(name)
     if layer is None:
@@ -345,19 +209,19 @@ def update_session(path, replace_layers: dict | None = None, calibration: list |
     ``info``: keys set in the ``session`` table.
     ``frame_columns``: {stream: {column: values}} set on ``frames_<stream>`` (in fid order).
     """
-    ogr, _ = _ogr()
+    ogr, _ = ogr_modules()
     path = Path(path)
     open_session(path)  # validates
     old_cal = read_calibration(path) if calibration else []
     old_info = read_info(path) if info else {}
-    with _atomic_gpkg(path, copy_from=path) as tmp:
+    with atomic_gpkg(path, copy_from=path) as tmp:
         ds = ogr.Open(str(tmp), 1)
         try:
             for name, (cols, lonlat) in (replace_layers or {}).items():
                 if ds.GetLayerByName(name) is not None:
                     ds.DeleteLayer(name)
                 schema = SYNC_FIELDS if name == SYNC else None
-                _write_layer(ds, name, cols, lonlat, time_field="" if lonlat is None and name == SYNC else "host_time_ns",
+                write_columns(ds, name, cols, lonlat, time_field="" if lonlat is None and name == SYNC else "host_time_ns",
                              empty_schema=schema)
             if calibration:
                 names = {r["name"] for r in calibration}
@@ -377,7 +241,7 @@ def update_session(path, replace_layers: dict | None = None, calibration: list |
                 defn = layer.GetLayerDefn()
                 for cname, values in cols.items():
                     if defn.GetFieldIndex(cname) < 0:
-                        ftype, sub = _ogr_type(ogr, values)
+                        ftype, sub = ogr_field_type(ogr, values)
                         fd = ogr.FieldDefn(cname, ftype)
                         fd.SetSubType(sub)
                         layer.CreateField(fd)

@@ -39,7 +39,7 @@ def _replicate(tm, n_tiles):
 
 
 def run():
-    from street2gis.algorithms.street2sat.heldout import make_pair
+    from street2gis.algorithms.simulation.street2sat_pairs import make_pair
     from street2gis.algorithms.street2sat.localize import ImprovedMatcher, Options, run_localization, thesis_match
     from street2gis.algorithms.street2sat.models import Generator
     from street2gis.algorithms.street2sat.tilemap import build_tilemap, load_tilemap, mosaic, read_image

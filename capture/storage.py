@@ -27,6 +27,7 @@ import struct
 import threading
 from pathlib import Path
 
+from ..algorithms.atomic import atomic_write_bytes
 from ..algorithms.sensors import host_index
 
 INDEX_HEADER = (",".join(host_index.BYTE_INDEX_FIELDS) + "\n").encode("ascii")
@@ -99,7 +100,7 @@ def _fsync_close(fd: int) -> None:
 def write_json_atomic(path, obj) -> None:
     """Manifest write: temporary file + fsync + rename + directory fsync."""
     path = Path(path)
-    host_index.atomic_write_bytes(path, (json.dumps(obj, indent=1) + "\n").encode("utf-8"))
+    atomic_write_bytes(path, (json.dumps(obj, indent=1) + "\n").encode("utf-8"))
     try:
         os.chmod(path, 0o644)    # the temporary file was private
     except OSError:

@@ -13,15 +13,16 @@ from pathlib import Path
 
 import numpy as np
 
+from ..algorithms.classes import CLASS_NAMES
 from ..algorithms.street2gis.occlusion import hide_where_seen, occlude
-from ..algorithms.street2gis.projection import STREET_CHANNELS, splat
-from .contract import ModelContract
+from ..algorithms.camera.projection import STREET_CHANNELS, splat
+from ..algorithms.model_contract import ModelContract
 from .street2gis_data import CAMERA_HEIGHT, FRAME, map_layers, render_frames, sample_poses, world_bundle
 from .street2gis_train_common import Curve, WallClockSchedule, export, torch_single_thread
 
 CELL = 0.5
 CROP = 112
-CLASSES = {"0": "other", "1": "road", "2": "sidewalk", "3": "building", "4": "vegetation", "5": "crosswalk"}
+CLASSES = {str(code): name for code, name in sorted(CLASS_NAMES.items())}
 SAT_MEAN, SAT_STD = [0.5, 0.5, 0.5], [0.25, 0.25, 0.25]
 TRAIN_SEEDS = range(1100, 1112)
 BUDGET_S = 780  # training wall-clock seconds after the data (one thread)
@@ -42,7 +43,7 @@ def cross_view_contract(info):
                 {"name": "street", "shape": [-1, len(STREET_CHANNELS), -1, -1], "channels": STREET_CHANNELS,
                  "normalisation": {"scale": 1.0},
                  "meaning": "street frame projected top-down with depth and pose "
-                            "(algorithms/street2gis/projection.py); zeros where no street view"}],
+                            "(algorithms/camera/projection.py); zeros where no street view"}],
         outputs=[{"name": "class_logits", "shape": [-1, 6, -1, -1], "meaning": "logits of class codes 0-5"},
                  {"name": "elevation", "shape": [-1, 1, -1, -1],
                   "meaning": f"surface height above the street (m) / {ELEV_SCALE:g}"}],
@@ -112,7 +113,7 @@ def scores(pred, ref, codes=(1, 2, 3, 4)):
 def main(output_dir: Path, quick: bool = False) -> Path:
     torch = torch_single_thread(1)
     import torch.nn.functional as F
-    from .runner import OnnxModel
+    from ..algorithms.onnx_runner import OnnxModel
     from .street2gis_nets import CrossView, FeatureNet
     rng = np.random.default_rng(1)
     depth_path = Path(output_dir) / "street_depth.onnx"

@@ -19,7 +19,7 @@ EVAL_FRAMES = 60             # per world and season
 
 def landmark_contract(info, classes):
     from ..algorithms.street2sat.views import STREET_PX
-    from .contract import ModelContract
+    from ..algorithms.model_contract import ModelContract
     return ModelContract(
         task="landmark_segmentation",
         inputs=[{"name": "street", "shape": [-1, 3, STREET_PX, STREET_PX], "channels": ["R", "G", "B"],

@@ -52,7 +52,7 @@ def export(model, path, contract, torch, size):
 
 def generator_contract(info):
     from ..algorithms.street2sat.views import STREET_PX, VIEW_AHEAD_M, VIEW_PX, VIEW_SIDE_M
-    from .contract import ModelContract
+    from ..algorithms.model_contract import ModelContract
     return ModelContract(
         task="street_to_satellite",
         inputs=[{"name": "street", "shape": [-1, 3, STREET_PX, STREET_PX], "channels": ["R", "G", "B"],

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .contract import ModelContract
+from ..algorithms.model_contract import ModelContract
 from .street2gis_data import render_frames, sample_poses, world_bundle
 from .street2gis_train_common import Curve, WallClockSchedule, export, torch_single_thread
 

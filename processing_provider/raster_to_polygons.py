@@ -5,9 +5,10 @@ from qgis.core import (QgsProcessing, QgsProcessingException, QgsProcessingOutpu
                        QgsProcessingParameterEnum, QgsProcessingParameterNumber,
                        QgsProcessingParameterRasterLayer, QgsProcessingParameterVectorDestination)
 
+from ..algorithms.classes import CLASS_NAMES
 from .base import Street2GisAlgorithm
 
-CLASS_OPTIONS = ("other", "road", "sidewalk", "building", "vegetation", "crosswalk")  # index = code
+CLASS_OPTIONS = tuple(CLASS_NAMES[code] for code in range(len(CLASS_NAMES)))  # index = code
 
 
 class RasterToPolygonsAlgorithm(Street2GisAlgorithm):

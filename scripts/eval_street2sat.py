@@ -28,7 +28,7 @@ KEYS = ("mean_m", "median_m", "std_m", "p95_m", "max_m", "mae_lat_deg", "mae_lon
 
 def main():
     import numpy as np
-    from street2gis.algorithms.street2sat.heldout import make_pair
+    from street2gis.algorithms.simulation.street2sat_pairs import make_pair
     from street2gis.algorithms.street2sat.localize import Options, run_localization
     from street2gis.algorithms.street2sat.tilemap import build_tilemap
     ap = argparse.ArgumentParser(description=__doc__)

@@ -38,7 +38,7 @@ def test_polygons_rasterise_back_to_the_class_raster(world_dir, tmp_path, ext):
     assert srs.GetAuthorityCode(None) == "32635"
     assert lyr.GetFeatureCount() == stats["n_polygons"] > 100
     for f in lyr:
-        from street2gis.algorithms.simulation.world_model import CLASS_NAMES
+        from street2gis.algorithms.classes import CLASS_NAMES
         assert f.GetField("class") == CLASS_NAMES[f.GetField("code")]
     ds = None
     truth, _ = read_band(classes)

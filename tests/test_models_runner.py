@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 from street2gis.algorithms.progress import UserError
-from street2gis.models.contract import ModelContract, attach_contract
-from street2gis.models.runner import OnnxModel
+from street2gis.algorithms.model_contract import ModelContract
+from street2gis.models.contract import attach_contract
+from street2gis.algorithms.onnx_runner import OnnxModel
 
 torch = pytest.importorskip("torch")
 

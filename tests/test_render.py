@@ -9,7 +9,8 @@ from street2gis.algorithms.simulation.calibration_scene import (
     TARGET_SIDE, default_extrinsics, default_target_poses, render_calibration_scene)
 from street2gis.algorithms.simulation.render import (
     OS1_64_BEAM_ALTITUDES_DEG, CameraIntrinsics, render_camera, render_lidar)
-from street2gis.algorithms.simulation.world_model import CLASS_CODES, World
+from street2gis.algorithms.classes import CLASS_CODES
+from street2gis.algorithms.simulation.world_model import World
 
 ROAD, SIDEWALK, BUILDING, VEG, CROSSWALK, OTHER = (CLASS_CODES[k] for k in (
     "road", "sidewalk", "building", "vegetation", "crosswalk", "other"))

@@ -29,7 +29,7 @@ def absrel(pred, true, valid):
 
 
 def test_mono_depth_model_on_held_out_frames(world):
-    from street2gis.algorithms.street2gis.depth import MonoDepth
+    from street2gis.algorithms.camera.depth import MonoDepth
     from street2gis.algorithms.street2gis.pipeline import FRAME_SIZE
     w, albedo = world
     depth = MonoDepth()
@@ -46,7 +46,7 @@ def test_mono_depth_model_on_held_out_frames(world):
 
 
 def test_stereo_sgbm_depth(world):
-    from street2gis.algorithms.street2gis.depth import stereo_depth
+    from street2gis.algorithms.camera.depth import stereo_depth
     w, albedo = world
     errs, cover = [], []
     for x, y, h in _poses(w, 6):
@@ -63,7 +63,7 @@ def test_stereo_sgbm_depth(world):
 
 def test_lidar_projected_depth(world):
     from street2gis.algorithms.simulation.recording import _camera_to_world, beam_altitudes, lidar_to_camera
-    from street2gis.algorithms.street2gis.depth import lidar_depth
+    from street2gis.algorithms.camera.depth import lidar_depth
     w, albedo = world
     R, t, yaw = lidar_to_camera(HELD_OUT)
     errs = []
@@ -82,7 +82,8 @@ def test_lidar_projected_depth(world):
 
 def _tiny_onnx(path, task, channels=3, meaning="log_depth_m"):
     import torch
-    from street2gis.models.contract import ModelContract, attach_contract
+    from street2gis.algorithms.model_contract import ModelContract
+    from street2gis.models.contract import attach_contract
     model = torch.nn.Conv2d(channels, 1, 1)
     torch.onnx.export(model, (torch.zeros(1, channels, 32, 32),), str(path), input_names=["image"],
                       output_names=["out"], dynamic_axes={"image": {0: "b"}, "out": {0: "b"}}, dynamo=False)
@@ -93,7 +94,7 @@ def _tiny_onnx(path, task, channels=3, meaning="log_depth_m"):
 
 
 def test_depth_step_refuses_mismatched_models(tmp_path):
-    from street2gis.algorithms.street2gis.depth import MonoDepth
+    from street2gis.algorithms.camera.depth import MonoDepth
     from street2gis.algorithms.street2gis.pipeline import Models
     # graph has 4 input channels, the contract says 3
     with pytest.raises(UserError, match="dimension 1"):
@@ -110,7 +111,7 @@ def test_depth_step_refuses_mismatched_models(tmp_path):
 
 
 def test_splat_places_ground_points():
-    from street2gis.algorithms.street2gis.projection import splat
+    from street2gis.algorithms.camera.projection import splat
     # a flat ground seen by a level camera at 1.2 m looking north
     k = CameraIntrinsics.from_fov(128, 128, 90.0)
     v = np.arange(128)[:, None].repeat(128, 1).astype(np.float32)
@@ -129,7 +130,7 @@ def test_splat_places_ground_points():
 def test_held_out_district_with_and_without_street_view(tmp_path):
     """A reduced version of bench/bench_street2gis.py (frames every 16 m, one
     season): the figures it asserts are what the shipped models reach."""
-    from street2gis.algorithms.street2gis.evaluation import evaluate_seed
+    from street2gis.algorithms.simulation.street2gis_evaluation import evaluate_seed
     res = evaluate_seed(7, "summer", (True, False), spacing_m=16.0, workdir=tmp_path)
     w, wo = res["with_street"], res["without_street"]
     print({k: round(v, 3) for k, v in w["iou"].items()}, round(w["macro_f1"], 3),
@@ -149,7 +150,7 @@ def test_street_view_maps_what_the_orthophoto_hides():
     the street view reached): the class is right far more often with the
     street view than from the hidden tile alone (measured 0.868 against 0.753)."""
     from street2gis.algorithms.street2gis.occlusion import hide_where_seen
-    from street2gis.models.runner import OnnxModel, shipped_model
+    from street2gis.algorithms.onnx_runner import OnnxModel, shipped_model
     from street2gis.models.train_cross_view import make_samples
     rng = np.random.default_rng(3)
     depth = OnnxModel(shipped_model("street_depth.onnx"), task="street_depth")

@@ -29,7 +29,7 @@ def app(qgis_app):
 
 @pytest.fixture(scope="module")
 def pair(tmp_path_factory):
-    from street2gis.algorithms.street2sat.heldout import make_pair
+    from street2gis.algorithms.simulation.street2sat_pairs import make_pair
     return make_pair(tmp_path_factory.mktemp("s2s"), SEED, LOOP_M)
 
 
@@ -99,7 +99,8 @@ def test_a_model_whose_contract_does_not_fit(app, pair, tmp_path):
     import onnx
     from onnx import TensorProto, helper
     from qgis.core import QgsProcessingException
-    from street2gis.models.contract import ModelContract, attach_contract
+    from street2gis.algorithms.model_contract import ModelContract
+    from street2gis.models.contract import attach_contract
     graph = helper.make_graph([helper.make_node("Identity", ["x"], ["y"])], "tiny",
                               [helper.make_tensor_value_info("x", TensorProto.FLOAT, [1, 3, 8, 8])],
                               [helper.make_tensor_value_info("y", TensorProto.FLOAT, [1, 3, 8, 8])])
@@ -121,11 +122,11 @@ def test_a_model_whose_contract_does_not_fit(app, pair, tmp_path):
 def test_empty_tilemap(app, pair, tmp_path):
     from osgeo import ogr
     from qgis.core import QgsProcessingException
-    from street2gis.algorithms import session as ses
+    from street2gis.algorithms.geopackage import write_columns
     empty = tmp_path / "empty.gpkg"
     ds = ogr.GetDriverByName("GPKG").CreateDataSource(str(empty))
-    ses._write_layer(ds, "tiles", {"tile": np.zeros(0, np.int64)}, (np.zeros(0), np.zeros(0)))
-    ses._write_layer(ds, "tilemap_info", {"key": np.array(["format"], dtype=object),
+    write_columns(ds, "tiles", {"tile": np.zeros(0, np.int64)}, (np.zeros(0), np.zeros(0)))
+    write_columns(ds, "tilemap_info", {"key": np.array(["format"], dtype=object),
                                           "value": np.array(['"street2gis-tilemap"'], dtype=object)}, None,
                      time_field="")
     ds = None

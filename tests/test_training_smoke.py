@@ -8,7 +8,7 @@ pytest.importorskip("torch")
 
 
 def test_quick_training_exports_a_model_the_runner_accepts(tmp_path):
-    from street2gis.models.runner import OnnxModel
+    from street2gis.algorithms.onnx_runner import OnnxModel
     from street2gis.models.train_street_depth import main
     path = main(tmp_path, quick=True)
     model = OnnxModel(path, task="street_depth")

@@ -14,7 +14,7 @@ from street2gis.algorithms.simulation.world import (N_LANDMARKS, choose_loop, ge
                                                      loop_length)
 from street2gis.algorithms.simulation.world_files import (POLYGON_LAYERS,
                                                            write_world)
-from street2gis.algorithms.simulation.world_model import CLASS_CODES, CLASS_COLORS
+from street2gis.algorithms.classes import CLASS_CODES, CLASS_COLORS
 
 ROAD, SIDEWALK, BUILDING, VEGETATION, CROSSWALK = 1, 2, 3, 4, 5
 SEED = 7

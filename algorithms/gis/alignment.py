@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..progress import SILENT, Progress
-from ..simulation.world_model import NODATA
+from ..classes import NODATA
 
 N_ORB_GRID = (500, 1000, 1500, 2000)
 RATIO_GRID = (0.6, 0.7, 0.75, 0.8)

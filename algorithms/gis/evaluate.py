@@ -28,7 +28,7 @@ import time
 import numpy as np
 
 from ..progress import SILENT, Progress, UserError
-from ..simulation.world_model import CLASS_COLORS, CLASS_NAMES, NODATA
+from ..classes import CLASS_COLORS, CLASS_NAMES, NODATA
 from . import alignment as al
 from .metrics import DEFAULT_CODES, boundary_f1, class_scores, read_reference_features, rasterize_reference
 
@@ -180,9 +180,9 @@ def _write_ssim_tif(path, smap, valid, crs, transform):
 
 def ssim_qml() -> str:
     """Pseudocolour style 0..1 for the SSIM map: the project's height-raster
-    style (world_files.heights_qml) with SSIM colour stops."""
+    style (styles.heights_qml) with SSIM colour stops."""
     import re
-    from ..simulation.world_files import heights_qml
+    from ..styles import heights_qml
     stops = [(0.0, "#440154"), (0.25, "#3b528b"), (0.5, "#21918c"), (0.75, "#5ec962"), (1.0, "#fde725")]
     items = "\n".join(f'            <item alpha="255" value="{v:g}" label="{v:g}" color="{c}"/>'
                       for v, c in stops)

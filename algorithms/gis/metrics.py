@@ -19,13 +19,9 @@ import os
 import numpy as np
 
 from ..progress import UserError
-from ..simulation.world_model import CLASS_CODES, CLASS_NAMES, NODATA
+from ..classes import BURN_ORDER, CLASS_CODES, CLASS_NAMES, NODATA
 
 DEFAULT_CODES = (1, 2, 3, 4, 5)
-# Burn order of the reference layers (later wins where they overlap): the
-# surfaces first, then what a municipality draws on top of them (crosswalks
-# over roads, buildings over everything).
-BURN_ORDER = ("vegetation", "sidewalk", "road", "crosswalk", "building")
 
 
 def confusion(pred, ref, codes=DEFAULT_CODES, nodata=NODATA):

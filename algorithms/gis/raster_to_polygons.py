@@ -44,53 +44,19 @@ from __future__ import annotations
 
 import math
 import os
-import re
 import time
 
 import numpy as np
 
 from ..progress import SILENT, Progress, UserError
-from ..simulation.world_model import CLASS_COLORS, CLASS_NAMES, NODATA
+from ..classes import CLASS_NAMES, NODATA
+from ..styles import polygons_qml
 
 BACKGROUND = 254      # internal label of valid pixels outside the asked classes
 STRIP_ROWS = 1024     # rows per filtering strip (reduced to fit memory_mb)
 FILTER_THREADS = 2    # strips filtered at once (OpenCV/numpy release the GIL)
 
 
-# ----------------------------------------------------------------- styles
-def polygons_qml(codes=None) -> str:
-    """A categorised QGIS style on ``code``, one symbol per class, built from
-    the project's single-symbol polygon style (world_files.vector_qml)."""
-    from ..simulation.world_files import QGIS_STYLE_VERSION, vector_qml
-    codes = sorted(CLASS_COLORS) if codes is None else sorted(codes)
-    symbols, cats = [], []
-    version = QGIS_STYLE_VERSION
-    for i, code in enumerate(codes):
-        qml = vector_qml("polygon", CLASS_COLORS.get(code, (128, 128, 128)))
-        m = re.search(r"<symbol .*?</symbol>", qml, re.S)
-        sym = m.group(0).replace('name="0"', f'name="{i}"', 1)
-        symbols.append("      " + sym)
-        label = CLASS_NAMES.get(code, str(code))
-        cats.append(f'      <category render="true" symbol="{i}" value="{code}" label="{label}"/>')
-    cats_s = "\n".join(cats)
-    syms_s = "\n".join(symbols)
-    return f"""<!DOCTYPE qgis PUBLIC 'http://mrcc.com/qgis.dtd' 'SYSTEM'>
-<qgis version="{version}" styleCategories="Symbology|Labeling">
-  <renderer-v2 type="categorizedSymbol" attr="code" symbollevels="0" enableorderby="0" forceraster="0">
-    <categories>
-{cats_s}
-    </categories>
-    <symbols>
-{syms_s}
-    </symbols>
-    <rotation/>
-    <sizescale/>
-  </renderer-v2>
-  <blendMode>0</blendMode>
-  <featureBlendMode>0</featureBlendMode>
-  <layerGeometryType>2</layerGeometryType>
-</qgis>
-"""
 
 
 # ------------------------------------------------------------ raster input

@@ -1,4 +1,4 @@
-"""Host-time indexes of the recording folder, and atomic file writes.
+"""Host-time indexes of the recording folder.
 
 Every stream of a recording has a small CSV beside it that ties the device's
 own bytes or files to the host clock (docs/recording-format.md):
@@ -17,48 +17,17 @@ simulator (writing whole streams) and by import (reading).
 """
 from __future__ import annotations
 
-import contextlib
 import csv
 import io
 import os
-import tempfile
 from pathlib import Path
 from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
+from ..atomic import atomic_write_bytes
+
 BYTE_INDEX_FIELDS = ("host_time_ns", "offset", "length")
-
-
-# --------------------------------------------------------------------------
-# atomic writes
-# --------------------------------------------------------------------------
-@contextlib.contextmanager
-def atomic_open(path, mode: str = "wb", **kwargs):
-    """Open a temporary file next to *path*; on success rename it onto *path*.
-
-    A reader never sees a half-written file: either the old file (or none) or
-    the complete new one. On an exception the temporary file is removed.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, mode, **kwargs) as fh:
-            yield fh
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-
-
-def atomic_write_bytes(path, data: bytes) -> None:
-    """Write *data* to *path* atomically (temporary name + rename)."""
-    with atomic_open(path, "wb") as fh:
-        fh.write(data)
 
 
 # --------------------------------------------------------------------------

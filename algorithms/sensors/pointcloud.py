@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .host_index import atomic_open
+from ..atomic import atomic_open
 
 PCD_FIELDS = ("x", "y", "z", "range", "reflectivity", "ring", "column")
 PCD_TYPES = (np.float32, np.float32, np.float32, np.uint32, np.uint16, np.uint16, np.uint16)

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..sensors.host_index import atomic_open
+from ..atomic import atomic_open
 
 EVENT_KINDS = ("clap", "horn", "bell", "door_slam")
 

@@ -321,7 +321,8 @@ def write_gnss_files(streams: GnssStreams, gnss_dir) -> dict:
     """Write ``gnss.ubx``, ``gnss.nmea`` and their ``.index.csv`` into
     *gnss_dir* (atomically). Returns the paths written."""
     from pathlib import Path
-    from ..sensors.host_index import atomic_write_bytes, write_byte_index
+    from ..atomic import atomic_write_bytes
+    from ..sensors.host_index import write_byte_index
     d = Path(gnss_dir)
     d.mkdir(parents=True, exist_ok=True)
     paths = {"ubx": d / "gnss.ubx", "nmea": d / "gnss.nmea"}

@@ -19,7 +19,8 @@ from rasterio import features as rfeatures
 from rasterio.transform import Affine
 
 from .world import _value_noise
-from .world_model import CLASS_CODES, SEASONS, World
+from ..classes import CLASS_CODES
+from .world_model import SEASONS, World
 
 ROAD, SIDEWALK, BUILDING, VEGETATION, CROSSWALK, OTHER = (
     CLASS_CODES["road"], CLASS_CODES["sidewalk"], CLASS_CODES["building"],

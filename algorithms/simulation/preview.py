@@ -11,7 +11,7 @@ import numpy as np
 import rasterio
 
 from ..sensors import pointcloud
-from .world_model import CLASS_COLORS, NODATA
+from ..classes import CLASS_COLORS, NODATA
 
 
 def colorize_classes(labels):

@@ -33,7 +33,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .world_model import CLASS_CODES, NODATA, World
+from ..classes import CLASS_CODES, NODATA
+from .world_model import World
 
 SKY = NODATA  # label of pixels where nothing is hit
 

@@ -19,15 +19,15 @@ import math
 
 import numpy as np
 from pyproj import CRS, Transformer
-from pyproj.aoi import AreaOfInterest
-from pyproj.database import query_utm_crs_info
 from rasterio import features as rfeatures
 from rasterio.transform import Affine
 from shapely import affinity
 from shapely.geometry import LineString, Point, Polygon, box
 from shapely.ops import unary_union
 
-from .world_model import CLASS_CODES, Landmark, Tree, World
+from ..geo import utm_epsg
+from ..classes import CLASS_CODES, REFERENCE_CLASSES
+from .world_model import Landmark, Tree, World
 
 # ---------------------------------------------------------------- layout knobs
 WORLD_SIZE = (360.0, 300.0)        # width (east), height (north), metres
@@ -52,7 +52,6 @@ LOOP_OFFSET = 1.5                  # route centreline distance from the curb
 ROAD, SIDEWALK, BUILDING, VEGETATION, CROSSWALK, OTHER = (
     CLASS_CODES["road"], CLASS_CODES["sidewalk"], CLASS_CODES["building"],
     CLASS_CODES["vegetation"], CLASS_CODES["crosswalk"], CLASS_CODES["other"])
-_FEATURE_CLASSES = ("road", "sidewalk", "crosswalk", "building", "vegetation")
 
 STREET_NAMES = ("Kastani", "Pepleri", "Vanemuise", "Jakobi", "Tahe", "Riia",
                 "Aleksandri", "Kalda", "Turu", "Raatuse", "Lai", "Ruutli",
@@ -92,18 +91,6 @@ BUILDING_ID0 = 1000
 
 
 # ------------------------------------------------------------------ utilities
-def utm_epsg(lat: float, lon: float) -> int:
-    """EPSG code of the WGS 84 / UTM zone holding (lat, lon)."""
-    infos = query_utm_crs_info(datum_name="WGS 84",
-                               area_of_interest=AreaOfInterest(lon, lat, lon, lat))
-    for info in infos:
-        code = int(info.code)
-        if 32601 <= code <= 32760:
-            return code
-    zone = int((lon + 180.0) // 6.0) % 60 + 1     # fallback: the standard formula
-    return (32600 if lat >= 0 else 32700) + zone
-
-
 def _rect(x0, y0, x1, y1):
     return box(min(x0, x1), min(y0, y1), max(x0, x1), max(y0, y1))
 
@@ -149,7 +136,7 @@ class _Builder:
         self.seed = int(seed)
         self.rng = np.random.default_rng(self.seed)
         self.cell = float(cell)
-        self.epsg = utm_epsg(center_lat, center_lon)
+        self.epsg = utm_epsg(lat=center_lat, lon=center_lon)
         tr = Transformer.from_crs(CRS.from_epsg(4326), CRS.from_epsg(self.epsg), always_xy=True)
         cx, cy = tr.transform(center_lon, center_lat)
         self.W, self.H = WORLD_SIZE
@@ -827,7 +814,7 @@ class _Builder:
 
     # --- vectors ----------------------------------------------------------
     def collect_features(self):
-        feats = {c: [] for c in _FEATURE_CLASSES}
+        feats = {c: [] for c in REFERENCE_CLASSES}
         foot = unary_union(self.landmark_footprints) if self.landmark_footprints else None
         for g, cls, z, oid, fclass, attrs in self.ground:
             if fclass is None:

@@ -18,15 +18,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-# Class codes (DESIGN.md): one table for every raster, layer and model.
-CLASS_CODES = {"other": 0, "road": 1, "sidewalk": 2, "building": 3,
-               "vegetation": 4, "crosswalk": 5}
-CLASS_NAMES = {code: name for name, code in CLASS_CODES.items()}
-NODATA = 255
-# Display colours (RGB) of the classes, for previews and QML styles.
-CLASS_COLORS = {0: (160, 160, 160), 1: (90, 90, 100), 2: (230, 190, 120), 3: (200, 70, 60),
-                4: (60, 160, 60), 5: (250, 250, 250)}
-
 SEASONS = ("summer", "winter")
 
 

@@ -2,12 +2,13 @@
 docs/session-format.md) or from one image with a position and heading."""
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from ..camera.images import read_rgb
+from ..camera.projection import intrinsics_from_fov
 from ..progress import UserError
 
 DEFAULT_CAMERA_HEIGHT = 1.2   # m, the rig's camera above the ground (DELTA-like backpack)
@@ -27,19 +28,6 @@ class Frame:
     camera_height_m: float = DEFAULT_CAMERA_HEIGHT
     name: str = ""
     notes: list = field(default_factory=list)
-
-
-def intrinsics_from_fov(width, height, hfov_deg):
-    fx = (width / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
-    return fx, fx, (width - 1) / 2.0, (height - 1) / 2.0
-
-
-def read_rgb(path):
-    import cv2
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise UserError(f"Cannot read the image {path}.")
-    return img[:, :, ::-1].copy()
 
 
 def frame_from_image(path, lat, lon, heading_deg, hfov_deg=90.0, camera_height_m=DEFAULT_CAMERA_HEIGHT):

@@ -9,11 +9,8 @@ import math
 
 import numpy as np
 
+from ..geo import utm_epsg
 from ..progress import UserError
-
-
-def utm_epsg(lon, lat):
-    return (32600 if lat >= 0 else 32700) + int(math.floor((lon + 180) / 6)) % 60 + 1
 
 
 class Orthophoto:
@@ -38,7 +35,7 @@ class Orthophoto:
         self.reprojected = bool(self.src.crs.is_geographic)
         if self.reprojected:
             w, s, e, n = transform_bounds(self.src.crs, "EPSG:4326", *self.src.bounds)
-            self.crs = rasterio.crs.CRS.from_epsg(utm_epsg((w + e) / 2, (s + n) / 2))
+            self.crs = rasterio.crs.CRS.from_epsg(utm_epsg(lat=(s + n) / 2, lon=(w + e) / 2))
             self.ds = WarpedVRT(self.src, crs=self.crs, resampling=rasterio.enums.Resampling.bilinear)
         else:
             self.crs = self.src.crs

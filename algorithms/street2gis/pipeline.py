@@ -23,11 +23,11 @@ from pathlib import Path
 import numpy as np
 
 from ..progress import SILENT, UserError
-from .depth import DEPTH_SOURCES, MonoDepth, downsample_sparse, lidar_depth, stereo_depth
-from .frames import read_rgb
+from ..camera.depth import DEPTH_SOURCES, MonoDepth, downsample_sparse, lidar_depth, stereo_depth
+from ..camera.images import read_rgb
 from .ortho import Orthophoto
-from ...models.runner import softmax
-from .projection import STREET_CHANNELS, splat
+from ..onnx_runner import softmax
+from ..camera.projection import STREET_CHANNELS, splat
 
 NODATA = 255
 ELEV_NODATA = -9999.0
@@ -49,7 +49,7 @@ class Models:
 
     def get(self, name, depth_source="mono"):
         if name not in self._loaded:
-            from ...models.runner import OnnxModel, shipped_model
+            from ..onnx_runner import OnnxModel, shipped_model
             if name == "depth":
                 self._loaded[name] = MonoDepth(self.depth, threads=self.threads)
             elif name == "cross_view":
@@ -155,7 +155,7 @@ def _write_rasters(mosaic, transform, crs, paths, progress, block_rows=512):
     """Write classes / confidence / elevation GeoTIFFs to temporary names; returns them."""
     import rasterio
     from rasterio.enums import Resampling
-    from ..simulation.world_model import CLASS_COLORS
+    from ..classes import CLASS_COLORS
     tmps = {k: _tmp_name(v) for k, v in paths.items() if v}
     profile = dict(driver="GTiff", width=mosaic.cols, height=mosaic.rows, count=1, crs=crs,
                    transform=transform, tiled=True, blockxsize=256, blockysize=256, compress="deflate",
@@ -221,7 +221,7 @@ def street_to_gis(frames, orthophoto, output_classes, output_elevation=None, out
     Returns a dict of paths, counts, timings (s per frame: depth, cross_view,
     features, other) and warnings."""
     from pyproj import Transformer
-    from ..simulation.world_files import classes_qml, heights_qml
+    from ..styles import classes_qml, heights_qml
     if depth_source not in DEPTH_SOURCES:
         raise UserError(f"DEPTH_SOURCE must be one of {', '.join(DEPTH_SOURCES)}, not {depth_source!r}.")
     if not radius_m or radius_m <= 0 or not math.isfinite(radius_m):

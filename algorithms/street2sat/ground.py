@@ -1,6 +1,6 @@
 """The ground map of the improved method: every mapped frame's street image
 projected onto the ground with its monocular depth (the shipped
-street_depth.onnx, algorithms/street2gis/projection.py), north-up with the
+street_depth.onnx, algorithms/camera/projection.py), north-up with the
 frame's heading, averaged into one georeferenced raster (GROUND_RES m/px:
 the mean colour of the ground points as luminance and two opponent channels,
 and how many frames saw each cell). Written as
@@ -25,6 +25,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+from ..camera.depth import MonoDepth
+from ..camera.images import read_rgb
+from ..camera.projection import splat_ground
 
 GROUND_RES = 0.5      # m / px of the ground map and of the query's projection
 HALF_M = 32.0         # the query's projection: a square of 2 * HALF_M around the camera
@@ -53,7 +57,6 @@ def project(street_u8, depth, heading_deg, height_m, fov_deg, res=GROUND_RES, ha
     the ground points, seen bool (W, W)), in a north-up square of 2 * half metres centred on the camera."""
     import cv2
 
-    from ..street2gis.projection import splat_ground
     h, w = depth.shape
     rgb = street_u8 if street_u8.shape[:2] == (h, w) else cv2.resize(street_u8, (w, h), interpolation=cv2.INTER_AREA)
     fx = (w / 2.0) / np.tan(np.radians(fov_deg) / 2.0)
@@ -182,7 +185,6 @@ class GroundProjector:
     """Street images -> depth (the shipped monocular model) -> ground projections."""
 
     def __init__(self, height_m=CAMERA_HEIGHT_M, fov_deg=STREET_FOV_DEG, half_m=HALF_M):
-        from ..street2gis.depth import MonoDepth
         self.depth = MonoDepth()
         self.height_m, self.fov_deg, self.half_m = height_m, fov_deg, half_m
 
@@ -200,12 +202,11 @@ class GroundProjector:
 
     def images(self, paths, progress=None, batch=32):
         """(images (N, s, s, 3) uint8 at the depth model's size, depths (N, s, s), ok mask)."""
-        from .tilemap import read_image
         size = self.depth.size[0]
         imgs = np.zeros((len(paths), size, size, 3), np.uint8)
         ok = np.zeros(len(paths), bool)
         for i, p in enumerate(paths):
-            img = read_image(p, size)
+            img = read_rgb(p, size, skip_bad=True)
             if img is not None:
                 imgs[i], ok[i] = img, True
         depths = np.zeros((len(paths), size, size), np.float32)

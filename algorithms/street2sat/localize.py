@@ -381,7 +381,7 @@ def write_points(path, result, ref_lat, ref_lon, errors):
     """The estimated positions as a GeoPackage point layer ``localized`` (EPSG:4326)."""
     from pathlib import Path
 
-    from .. import session as ses
+    from ..geopackage import atomic_gpkg, ogr_modules, write_columns
     path = Path(path)
     if path.suffix.lower() != ".gpkg":
         raise UserError(f"OUTPUT must be a GeoPackage (.gpkg), not {path.name}.")
@@ -394,11 +394,11 @@ def write_points(path, result, ref_lat, ref_lon, errors):
             "lat": np.asarray(result["lat"], float), "lon": np.asarray(result["lon"], float),
             "ref_lat": np.asarray(ref_lat, float), "ref_lon": np.asarray(ref_lon, float),
             "file": np.array(result["file"], dtype=object)}
-    ogr, _ = ses._ogr()
-    with ses._atomic_gpkg(path) as tmp:
+    ogr, _ = ogr_modules()
+    with atomic_gpkg(path) as tmp:
         ds = ogr.GetDriverByName("GPKG").CreateDataSource(str(tmp))
         try:
-            ses._write_layer(ds, "localized", cols, (cols["lon"], cols["lat"]))
+            write_columns(ds, "localized", cols, (cols["lon"], cols["lat"]))
         finally:
             ds = None
     return str(path)

@@ -15,7 +15,7 @@ LANDMARK_FILE = "landmark_segmentation.onnx"
 
 
 def _model(path, default, task):
-    from ...models.runner import OnnxModel, shipped_model
+    from ..onnx_runner import OnnxModel, shipped_model
     return OnnxModel(path or shipped_model(default), task=task)
 
 
@@ -66,7 +66,7 @@ class LandmarkModel:
 
     def probabilities(self, street_u8):
         """(N, H, W, 3) uint8 -> (N, classes, H, W) softmax probabilities."""
-        from ...models.runner import softmax
+        from ..onnx_runner import softmax
         return softmax(self.logits(street_u8), axis=1)
 
     def __call__(self, street_u8):

@@ -19,6 +19,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .. import session as ses
+from ..camera.images import read_rgb
+from ..geo import utm_epsg
+from ..geopackage import atomic_gpkg, ogr_modules, write_columns
 from ..progress import SILENT, UserError
 from .views import footprint_centre, to_north_up
 
@@ -34,25 +38,12 @@ def tiles_folder(gpkg):
 
 
 def metric_crs(lat, lon):
-    from ..simulation.world import utm_epsg
-    return utm_epsg(float(np.nanmedian(lat)), float(np.nanmedian(lon)))
-
-
-def read_image(path, size):
-    """An image file -> (size, size, 3) uint8 RGB, or None when it does not decode."""
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        return None
-    img = img[:, :, ::-1]
-    if img.shape[0] != size or img.shape[1] != size:
-        img = cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA)
-    return np.ascontiguousarray(img)
+    return utm_epsg(lat=float(np.nanmedian(lat)), lon=float(np.nanmedian(lon)))
 
 
 def session_frames(session_gpkg, stream="stereo"):
     """Frames of a session's ``frames_<stream>`` layer: dict with path, frame,
     time_ns, heading, lat, lon (NaN without a position)."""
-    from .. import session as ses
     info = ses.read_info(session_gpkg)
     name = ses.frames_layer(stream)
     if name not in ses.layer_names(session_gpkg):
@@ -79,14 +70,14 @@ def run_models(paths, generator, landmarks, progress=SILENT, batch=32):
     for start in range(0, n, batch):
         idx, imgs, imgs_lm = [], [], []
         for i in range(start, min(start + batch, n)):
-            img = read_image(paths[i], generator.input_px)
+            img = read_rgb(paths[i], generator.input_px, skip_bad=True)
             if img is None:
                 continue
             idx.append(i)
             imgs.append(img)
             if landmarks is not None:
                 imgs_lm.append(img if landmarks.input_px == generator.input_px
-                               else read_image(paths[i], landmarks.input_px))
+                               else read_rgb(paths[i], landmarks.input_px, skip_bad=True))
         if idx:
             ok[idx] = True
             views[idx] = generator(np.stack(imgs))
@@ -120,7 +111,6 @@ def build_tilemap(session_gpkg, output_gpkg, generator_path=None, landmarks_path
     """Build the tile map of a mapping run; returns a summary dict."""
     from pyproj import Transformer
 
-    from .. import session as ses
     from .models import Generator, LandmarkModel
     output_gpkg = Path(output_gpkg)
     if output_gpkg.suffix.lower() != ".gpkg":
@@ -178,13 +168,13 @@ def build_tilemap(session_gpkg, output_gpkg, generator_path=None, landmarks_path
             "ground": projector.settings(),
             "generator": gen.info(), "landmarks": lm.info(), "source": str(session_gpkg), "stream": stream,
             "skipped_no_position": int((~placed).sum()), "skipped_undecodable": bad}
-    ogr, _ = ses._ogr()
-    with ses._atomic_gpkg(output_gpkg) as tmp:
+    ogr, _ = ogr_modules()
+    with atomic_gpkg(output_gpkg) as tmp:
         ds = ogr.GetDriverByName("GPKG").CreateDataSource(str(tmp))
         try:
-            ses._write_layer(ds, TILES, cols, (lon, lat))
+            write_columns(ds, TILES, cols, (lon, lat))
             keys = list(info)
-            ses._write_layer(ds, INFO, {"key": np.array(keys, dtype=object),
+            write_columns(ds, INFO, {"key": np.array(keys, dtype=object),
                                         "value": np.array([json.dumps(info[k]) for k in keys], dtype=object)},
                              None, time_field="")
         finally:

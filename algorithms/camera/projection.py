@@ -9,6 +9,8 @@ absolute altitude we trust.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 # Channels of the projected street view, in the order the model expects.
@@ -18,6 +20,12 @@ GROUND_MAX_Z = 0.5       # m above the ground under the camera: counts as ground
 GROUND_MAX_RANGE = 30.0  # m: ground points further away are too uncertain
 POINT_MAX_RANGE = 45.0   # m: any point
 HEIGHT_SCALE = 10.0      # height_max channel = height / HEIGHT_SCALE
+
+
+def intrinsics_from_fov(width, height, hfov_deg):
+    """(fx, fy, cx, cy) of a pinhole camera with horizontal field of view ``hfov_deg``."""
+    fx = (width / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
+    return fx, fx, (width - 1) / 2.0, (height - 1) / 2.0
 
 
 def camera_points(depth, fx, fy, cx, cy, x, y, height, heading_deg):

@@ -1,6 +1,6 @@
 """Street depth, three sources selectable per run (DEPTH_SOURCE):
 
-- ``mono``: a monocular depth ONNX model through models/runner.py (ours:
+- ``mono``: a monocular depth ONNX model through algorithms/onnx_runner.py (ours:
   models/street_depth.onnx, or any user model with task "street_depth" whose
   output meaning starts with ``log_depth_m`` or ``depth_m``);
 - ``stereo``: the rectified pair through OpenCV StereoSGBM, depth = f·B/d;
@@ -20,7 +20,7 @@ DEPTH_SOURCES = ("mono", "stereo", "lidar")
 
 class MonoDepth:
     def __init__(self, model_path=None, threads=None):
-        from ...models.runner import OnnxModel, shipped_model
+        from ..onnx_runner import OnnxModel, shipped_model
         path = model_path or shipped_model("street_depth.onnx")
         self.model = OnnxModel(path, task="street_depth", threads=threads)
         out = self.model.contract.outputs[0]

@@ -8,10 +8,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ..algorithms.progress import UserError
-from .contract import ModelContract
+from .model_contract import ModelContract
+from .progress import UserError
 
-SHIPPED = Path(__file__).resolve().parent
+# The shipped .onnx files sit in the plugin's models/ folder (a path, not an import:
+# models/ holds training code that needs torch).
+SHIPPED = Path(__file__).resolve().parents[1] / "models"
 
 
 def softmax(logits, axis=0):

@@ -11,7 +11,7 @@ from ..progress import SILENT
 def loop_route_length(seed, length_m):
     """Perimeter (less 0.5 m) of the loop ``simulate_recording`` picks for
     ``length_m``: both directions then ride the same, whole loop."""
-    from ..simulation.world import choose_loop, generate_world, loop_length
+    from .world import choose_loop, generate_world, loop_length
     return loop_length(choose_loop(generate_world(seed), length_m)) - 0.5
 
 
@@ -20,7 +20,7 @@ def make_pair(folder, seed, length_m=250.0, season="summer", light=True, progres
     ``light``: LiDAR, action camera and audio at token rates (street2sat reads the
     stereo frames, GNSS and IMU only; those are the same either way)."""
     from ..io.recording_reader import import_recording
-    from ..simulation.recording import SimulationOptions, simulate_recording
+    from .recording import SimulationOptions, simulate_recording
     folder = Path(folder)
     route = loop_route_length(seed, length_m)
     out = {}

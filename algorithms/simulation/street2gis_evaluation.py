@@ -5,7 +5,6 @@ world's municipal class raster (classes.tif, where a sidewalk under a tree
 crown stays sidewalk) resampled by mode onto the output grid."""
 from __future__ import annotations
 
-import os
 import tempfile
 from pathlib import Path
 
@@ -21,11 +20,12 @@ def simulated_frames(seed, season, folder, spacing_m=4.0, loop_length_m=400.0, h
     PNGs and the world files into ``folder``; returns (frames, world, paths)."""
     import cv2
     from pyproj import Transformer
-    from ..simulation.orthophoto import surface_albedo
-    from ..simulation.render import CameraIntrinsics, render_camera
-    from ..simulation.world import choose_loop, generate_world
-    from ..simulation.world_files import write_world
-    from .frames import Frame, intrinsics_from_fov
+    from .orthophoto import surface_albedo
+    from .render import CameraIntrinsics, render_camera
+    from .world import choose_loop, generate_world
+    from .world_files import write_world
+    from ..camera.projection import intrinsics_from_fov
+    from ..street2gis.frames import Frame
     folder = Path(folder)
     world = generate_world(seed)
     paths = write_world(world, str(folder / "world"), season)
@@ -63,7 +63,7 @@ def occluded_orthophoto(orthophoto_tif, out_tif, seed, blobs_per_ha=4.0, radius_
     """A copy of the orthophoto with cloud / shadow blobs (``radius_m``) and the
     mask of the hidden pixels (same grid)."""
     import rasterio
-    from .occlusion import occlude
+    from ..street2gis.occlusion import occlude
     with rasterio.open(orthophoto_tif) as src:
         rgb = src.read()
         profile = src.profile
@@ -139,7 +139,7 @@ def evaluate_seed(seed, season="summer", use_street_options=(True, False), spaci
     under canopy. ``occluded``: a key of OCCLUSIONS (the orthophoto degraded that way;
     adds the scores under the hidden cells). Returns {"with_street": {...}, "without_street": {...}}."""
     from ..gis.metrics import class_scores
-    from .pipeline import Models, street_to_gis
+    from ..street2gis.pipeline import Models, street_to_gis
     if seed >= 1000:
         raise ValueError("evaluation seeds are the held-out ones (< 1000)")
     models = models or Models()

@@ -1,0 +1,51 @@
+"""The layering of DESIGN.md, checked on the import graph read from the
+source (tests/architecture.py): in-function imports count as much as the
+ones at the top of a module."""
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import architecture as arch  # noqa: E402
+
+
+def _show(items):
+    return "\n".join(str(i) for i in items)
+
+
+def test_the_graph_is_read():
+    edges = arch.edges()
+    # a few imports that must be seen, or the checks below prove nothing
+    pairs = {(e.source, e.target) for e in edges}
+    assert ("processing_provider.street_to_gis", "algorithms.street2gis.pipeline") in pairs or \
+        any(s.startswith("processing_provider.") and t.startswith("algorithms.") for s, t in pairs)
+    assert any(s.startswith("algorithms.simulation") and t == "algorithms.classes" for s, t in pairs)
+
+
+def test_no_import_cycle():
+    assert arch.cycles(arch.edges()) == []
+
+
+def test_cycles_are_found():
+    a, b = arch.Edge("x.a", "x.b", (), 1), arch.Edge("x.b", "x.a", (), 1)
+    assert arch.cycles([a, b]) == [["x.a", "x.b"]]
+
+
+def test_no_import_from_a_higher_layer():
+    assert _show(arch.upward_imports(arch.edges())) == ""
+
+
+def test_layers_are_ranked():
+    assert arch.layer("algorithms.gis.metrics") < arch.layer("algorithms.simulation.world")
+    assert arch.layer("algorithms.simulation.world") < arch.layer("models.train_cross_view")
+    assert arch.layer("capture.recorder") < arch.layer("processing_provider.capture")
+    bad = arch.upward_imports([arch.Edge("algorithms.street2sat.ground", "algorithms.street2gis.pipeline", (), 1),
+                               arch.Edge("algorithms.io.gnss", "models.train_cross_view", (), 1)])
+    assert len(bad) == 2
+
+
+def test_no_private_name_across_packages():
+    assert _show(arch.private_cross_package(arch.edges())) == ""
+
+
+def test_class_table_written_once():
+    assert arch.class_tables() == []
