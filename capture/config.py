@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..algorithms.progress import UserError
+from .drivers import DRIVERS
 
 RECORDER_DEFAULTS = {
     "rotate_s": 60.0,          # start a new segment of every byte stream this often
@@ -57,6 +58,11 @@ class CaptureConfig:
     @property
     def base(self) -> Path:
         return self.path.parent if self.path else Path.cwd()
+
+    def resolve_path(self, value) -> Path:
+        """A path from the configuration: relative paths are relative to its file."""
+        p = Path(str(value)).expanduser()
+        return p if p.is_absolute() else (self.base / p)
 
     def sensor(self, name) -> SensorConfig:
         for s in self.sensors:
@@ -114,7 +120,6 @@ def load_config(source) -> CaptureConfig:
     sensors_raw = data.get("sensors")
     if not isinstance(sensors_raw, list) or not sensors_raw:
         raise UserError("Capture configuration: \"sensors\" must be a non-empty list.")
-    from .drivers import DRIVERS   # late: drivers import this module
     sensors, seen = [], set()
     for i, s in enumerate(sensors_raw):
         if not isinstance(s, dict):
@@ -147,8 +152,3 @@ def load_config(source) -> CaptureConfig:
             raise UserError(f"simulate.{name}: there is no sensor named {name!r}.")
     return CaptureConfig(sensors=sensors, recorder=recorder, simulate=simulate, path=path,
                          raw=raw)
-
-
-def resolve_path(cfg: CaptureConfig, value) -> Path:
-    p = Path(str(value)).expanduser()
-    return p if p.is_absolute() else (cfg.base / p)

@@ -24,7 +24,7 @@ from pathlib import Path
 
 from ..algorithms.progress import SILENT, Cancelled, UserError
 from .clock import HostClock
-from .config import CaptureConfig, load_config, resolve_path
+from .config import CaptureConfig, load_config
 from .control import ControlServer, KeypadListener, parse_command
 from .drivers import DRIVERS, DriverContext
 from .storage import SpaceReserve, write_json_atomic
@@ -193,7 +193,7 @@ class Recorder:
                 self.log("keypad on stdin ignored here (use a FIFO or an input device)")
                 return
             if dev != "stdin" and not str(dev).startswith("/dev/"):
-                dev = str(resolve_path(self.cfg, dev))
+                dev = str(self.cfg.resolve_path(dev))
             try:
                 self.keypad = KeypadListener(dev, self.key, log=self.log)
                 self.log(f"keypad: {dev}")
@@ -252,10 +252,6 @@ class Recorder:
         if not self._stop_requested.is_set():
             self.stop_reason = reason
             self._stop_requested.set()
-
-    @property
-    def stop_requested(self) -> bool:
-        return self._stop_requested.is_set()
 
     # ---------------------------------------------------------- housekeeping
     def _housekeeping(self):

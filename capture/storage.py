@@ -21,10 +21,12 @@ Rules that make a recording survive a crash, a kill or a full disk:
 from __future__ import annotations
 
 import errno
+import io
 import json
 import os
 import struct
 import threading
+import wave
 from pathlib import Path
 
 from ..algorithms.atomic import atomic_write_bytes
@@ -430,17 +432,26 @@ def pcap_udp_record(payload: bytes, t_ns: int, src: tuple, dst: tuple) -> bytes:
 
 
 # ---------------------------------------------------------------- WAV framing
-def wav_header(sample_rate: int, channels: int, sample_width: int, n_frames: int) -> bytes:
-    data = n_frames * channels * sample_width
-    return (b"RIFF" + struct.pack("<I", 36 + data) + b"WAVE" + b"fmt " +
-            struct.pack("<IHHIIHH", 16, 1, channels, sample_rate,
-                        sample_rate * channels * sample_width, channels * sample_width,
-                        8 * sample_width) + b"data" + struct.pack("<I", data))
+def wav_header(sample_rate: int, channels: int, sample_width: int) -> bytes:
+    """The 44-byte PCM WAV header of a segment, written by the standard ``wave``
+    module (as the simulator's WAVs are) and saying 0 frames: capture appends
+    the samples as they arrive and :func:`patch_wav_sizes` sets the sizes."""
+    buf = io.BytesIO()
+    with wave.open(buf, "wb") as w:
+        w.setnchannels(channels)
+        w.setsampwidth(sample_width)
+        w.setframerate(sample_rate)
+    return buf.getvalue()
 
 
 def patch_wav_sizes(path) -> int:
     """Set the RIFF and data sizes of a WAV written while recording (the
-    header written at open says 0 frames). Returns the number of frames."""
+    header written at open says 0 frames). Returns the number of frames.
+
+    By hand, not with ``wave``: ``wave`` writes a file it holds open from its
+    header to its last frame, while a capture segment is appended to by the
+    recorder (fsynced as it grows, so a crash keeps the samples) and
+    patched afterwards, possibly by ``capture recover`` after a kill."""
     with open(path, "r+b") as fh:
         head = fh.read(44)
         if len(head) < 44 or head[:4] != b"RIFF" or head[36:40] != b"data":

@@ -32,9 +32,6 @@ class ImportResult:
     reports: list = field(default_factory=list)     # ReadReport of each stream
     counts: dict = field(default_factory=dict)      # layer -> features
 
-    def summary_lines(self):
-        return [r.summary() for r in self.reports] + [f"{k}: {v}" for k, v in self.counts.items()]
-
 
 # --------------------------------------------------------------- detection
 def detect_source(path) -> str:

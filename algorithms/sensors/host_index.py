@@ -21,7 +21,7 @@ import csv
 import io
 import os
 from pathlib import Path
-from typing import Iterable, Mapping, Sequence
+from typing import Iterable, Sequence
 
 import numpy as np
 
@@ -133,16 +133,6 @@ def write_csv(path, fieldnames: Sequence[str], rows: Iterable[Sequence]) -> None
             raise ValueError(f"row {r!r} does not have {len(fieldnames)} fields")
         w.writerow([_fmt(v) for v in r])
     atomic_write_bytes(path, buf.getvalue().encode("utf-8"))
-
-
-def write_csv_columns(path, columns: Mapping[str, Sequence]) -> None:
-    """Write a frame index from columns ``{name: values}`` (equal lengths)."""
-    names = list(columns)
-    cols = [list(np.asarray(columns[n]).tolist()) if isinstance(columns[n], np.ndarray)
-            else list(columns[n]) for n in names]
-    if len({len(c) for c in cols}) > 1:
-        raise ValueError("index columns differ in length")
-    write_csv(path, names, zip(*cols) if cols else [])
 
 
 def _column(values: list[str]) -> np.ndarray:

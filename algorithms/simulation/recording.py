@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 from pyproj import Transformer
 
+from ..atomic import atomic_write_text
 from ..progress import SILENT, UserError
 from ..sensors import host_index, pointcloud
 from . import audio_sim, calibration_scene, gnss_sim, imu_sim
@@ -206,9 +207,7 @@ def _rounded(obj, decimals=9):
 
 
 def _write_json(path, obj):
-    tmp = Path(str(path) + ".tmp")
-    tmp.write_text(json.dumps(_rounded(obj), indent=1))
-    os.replace(tmp, path)
+    atomic_write_text(path, json.dumps(_rounded(obj), indent=1))
 
 
 def _write_gnss(rec, manifest, truth, traj, to_wgs84, opt, host_minus_utc_s):

@@ -53,7 +53,7 @@ class WavDriver(Driver):
         o = self.opt
         return ByteStreamWriter(
             self.ctx.root, self.name, self.name, ".wav", r["rotate_s"], int(r["rotate_mb"] * (1 << 20)),
-            header=lambda t: wav_header(int(o["sample_rate"]), int(o["channels"]), o["bits"] // 8, 0),
+            header=lambda t: wav_header(int(o["sample_rate"]), int(o["channels"]), o["bits"] // 8),
             on_rotate=self.ctx.on_rotate, finalize=patch_wav_sizes)
 
     def _callback(self, indata, frames, time_info, status):

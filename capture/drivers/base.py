@@ -4,7 +4,6 @@ goes away. Live status: counters, rate, gaps, errors."""
 from __future__ import annotations
 
 import threading
-import time
 import traceback
 from dataclasses import dataclass
 from pathlib import Path
@@ -210,9 +209,3 @@ class Driver:
                       "segments": self.writer.segments(), "status": self.status(),
                       "events": list(self.events)})
         return entry
-
-
-def sleep_until(deadline: float) -> None:
-    dt = deadline - time.monotonic()
-    if dt > 0:
-        time.sleep(dt)

@@ -21,7 +21,8 @@ import time
 import numpy as np
 
 from .base import ConfigError, Driver
-from ..storage import ByteStreamWriter, CsvAppender, pcap_global_header, pcap_udp_record
+from ..storage import (ByteStreamWriter, CsvAppender, pcap_global_header, pcap_udp_record,
+                       write_json_atomic)
 
 LIDAR_MODES = ("512x10", "512x20", "1024x10", "1024x20", "2048x10", "4096x5")
 SCAN_FIELDS = ("scan", "host_time_ns", "sensor_time_ns", "file", "frame_id", "packets")
@@ -112,10 +113,9 @@ class OusterDriver(Driver):
 
     # ------------------------------------------------------------------ setup
     def _metadata_text(self, endpoint):
-        from ..config import resolve_path
         meta = self.opt["metadata"] or (getattr(endpoint, "metadata", None))
         if meta:
-            path = resolve_path(self.ctx.config, meta)
+            path = self.ctx.config.resolve_path(meta)
             if not path.is_file():
                 raise ConfigError(f"{self.name}: metadata file {path} does not exist.")
             return path.read_text()
@@ -184,7 +184,6 @@ class OusterDriver(Driver):
             raise ConfigError(f"{self.name}: the Ouster metadata cannot be parsed: {err}") from None
         meta = json.loads(text)
         (self.ctx.root / self.name).mkdir(parents=True, exist_ok=True)
-        from ..storage import write_json_atomic
         write_json_atomic(self.ctx.root / self.name / "metadata.json", meta)
         info = self.sensor_info
         self.info.update({"model": f"Ouster {info.prod_line}", "serial": str(info.sn),

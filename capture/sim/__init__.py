@@ -19,7 +19,7 @@ import tempfile
 from pathlib import Path
 
 from ...algorithms.progress import UserError
-from ..config import merge_options, resolve_path
+from ..config import merge_options
 
 SIM_DEFAULTS = {
     "ublox": {"source": "synthetic", "rate_hz": 1.0, "loop": True, "baud": None, "answer": True,
@@ -69,7 +69,7 @@ class SimulatedDevices:
             from .gnss import GnssSim
             src = o["source"]
             if src != "synthetic":
-                src = resolve_path(self.cfg, src)
+                src = self.cfg.resolve_path(src)
                 if not src.is_file():
                     raise UserError(f"simulate.{name}: GNSS log {src} does not exist.")
             dev = GnssSim(self.dir / name, baud=o["baud"] or sensor_opts["baud"], source=str(src),
@@ -92,14 +92,14 @@ class SimulatedDevices:
                 if not o[key]:
                     raise UserError(f"simulate.{name}: \"{key}\" is required (an Ouster pcap and "
                                     f"its metadata JSON).")
-                paths[key] = resolve_path(self.cfg, o[key])
+                paths[key] = self.cfg.resolve_path(o[key])
                 if not paths[key].is_file():
                     raise UserError(f"simulate.{name}: {key} file {paths[key]} does not exist.")
             dev = OusterReplay(paths["pcap"], paths["metadata"], fps=o["fps"], loop=o["loop"])
             self._endpoints[name] = dev
         else:  # uvc
             from .camera import CameraEndpoint
-            folder = resolve_path(self.cfg, o["folder"]) if o["folder"] else None
+            folder = self.cfg.resolve_path(o["folder"]) if o["folder"] else None
             if folder is not None and not folder.is_dir():
                 raise UserError(f"simulate.{name}: image folder {folder} does not exist.")
             dev = CameraEndpoint(folder, fps=o["fps"] or sensor_opts.get("fps") or 15.0,

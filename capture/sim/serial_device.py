@@ -22,6 +22,8 @@ import time
 import tty
 from pathlib import Path
 
+from ...algorithms.atomic import atomic_path
+
 _SPEEDS = {getattr(termios, f"B{b}"): b for b in (1200, 2400, 4800, 9600, 19200, 38400, 57600,
                                                    115200, 230400, 460800, 921600)
            if hasattr(termios, f"B{b}")}
@@ -70,11 +72,8 @@ class PtySerialDevice:
             fl = fcntl.fcntl(master, fcntl.F_GETFL)
             fcntl.fcntl(master, fcntl.F_SETFL, fl | os.O_NONBLOCK)
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = self.path.with_name(self.path.name + ".new")
-            if tmp.is_symlink() or tmp.exists():
-                tmp.unlink()
-            os.symlink(os.ttyname(slave), tmp)
-            os.replace(tmp, self.path)
+            with atomic_path(self.path, suffix="") as tmp:   # the /dev path appears whole
+                os.symlink(os.ttyname(slave), tmp)
             self._slave_name = os.ttyname(slave)
             os.close(slave)        # held open only by the driver: the master then sees it attach
             self._master, self._slave = master, None
@@ -232,9 +231,6 @@ class Ticker:
             nxt += 1.0 / self.rate_hz
             if now - nxt > 1.0:          # far behind (suspended): do not burst
                 nxt = now
-
-    def set_rate(self, rate_hz):
-        self.rate_hz = float(rate_hz)
 
     def stop(self):
         self._stop.set()
