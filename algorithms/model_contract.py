@@ -11,12 +11,24 @@ Keys (all strings; lists and dicts as JSON):
   classes              {"code": "name"} where the output is a class map (optional)
   training_data        free text: what it was trained on
   version              model version
+
+Optional keys of an input or output entry, read by the step that uses it
+(a step finds its outputs by ``role``; the names are the model's own):
+  role                 what the step takes the output for, e.g. "class_logits",
+                       "elevation", "class_group_logits"
+  scale, unit          the array holds the quantity / ``scale`` in ``unit``
+                       (quantity = value x scale; default 1)
+  channel_classes      for a "class_group_logits" output: per channel, the names
+                       (algorithms/classes.py) of the classes it scores; a channel
+                       of several classes is shared among them by the cross-view
+                       probabilities, an empty one scores none
 """
 from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
 
+from .classes import codes_from_contract
 from .progress import UserError
 
 CONTRACT_VERSION = "1"
@@ -50,4 +62,15 @@ class ModelContract:
                        training_data=meta.get("training_data", ""), version=meta.get("version", "0"))
         except (KeyError, ValueError) as err:
             raise UserError(f"{source} has a damaged model contract ({err}); see docs/models.md.") from err
+
+
+def class_table_differences(classes, table):
+    """What differs between a contract's ``{"code": "name"}`` classes and the
+    class table ``{code: name}``, as text ("" when they are the same)."""
+    theirs = codes_from_contract(classes)
+    differences = [f"code {code} is {theirs[code]!r} there, {table[code]!r} in the table"
+                   for code in sorted(set(theirs) & set(table)) if theirs[code] != table[code]]
+    differences += [f"code {code} ({table[code]!r}) is missing" for code in sorted(set(table) - set(theirs))]
+    differences += [f"code {code} ({theirs[code]!r}) is not in the table" for code in sorted(set(theirs) - set(table))]
+    return "; ".join(differences)
 

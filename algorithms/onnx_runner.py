@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .model_contract import ModelContract
+from .model_contract import ModelContract, class_table_differences
 from .progress import UserError
 
 # The shipped .onnx files sit in the plugin's models/ folder (a path, not an import:
@@ -66,6 +66,44 @@ class OnnxModel:
                 if want != -1 and isinstance(have, int) and want != have:
                     raise UserError(f"{self.path.name}: input '{spec['name']}' dimension {i} is {have} "
                                     f"in the graph but {want} in the contract.")
+        graph_outputs = [o.name for o in self.session.get_outputs()]
+        for spec in self.contract.outputs:
+            if spec["name"] not in graph_outputs:
+                raise UserError(f"{self.path.name}: the contract names output '{spec['name']}' but the "
+                                f"graph has {graph_outputs}.")
+
+    def require_inputs(self, names):
+        """Refuse a model whose contract lacks an input the calling step feeds."""
+        have = [s["name"] for s in self.contract.inputs]
+        missing = [n for n in names if n not in have]
+        if missing:
+            raise UserError(f"{self.path.name}: this step feeds the inputs {list(names)}; the contract's inputs "
+                            f"are {have} (missing: {missing}).")
+
+    def outputs_with_role(self, role):
+        """The contract's outputs with ``role`` (the step reads them by the names the contract
+        gives); refuses a model that has none."""
+        found = [s for s in self.contract.outputs if s.get("role") == role]
+        if not found:
+            roles = {s["name"]: s.get("role") for s in self.contract.outputs}
+            raise UserError(f"{self.path.name}: this step needs an output with role '{role}'; the "
+                            f"contract's outputs and their roles are {roles}.")
+        return found
+
+    def output_spec(self, role):
+        """The one output with ``role``."""
+        found = self.outputs_with_role(role)
+        if len(found) > 1:
+            raise UserError(f"{self.path.name}: the contract gives role '{role}' to several outputs "
+                            f"({[s['name'] for s in found]}); this step reads one.")
+        return found[0]
+
+    def require_classes(self, table):
+        """Refuse a model whose contract classes differ from ``table`` ({code: name})."""
+        differences = class_table_differences(self.contract.classes, table)
+        if differences:
+            raise UserError(f"{self.path.name}: its classes {self.contract.classes} differ from the class "
+                            f"table {table}: {differences}.")
 
     def input_spec(self, name=None):
         specs = self.contract.inputs

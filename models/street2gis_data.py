@@ -4,6 +4,7 @@ headings along the loop (either direction), both seasons.
 Training seeds are >= 1000 only (1-99 are held out for evaluation)."""
 import numpy as np
 
+from ..algorithms.classes import CLASS_NAMES
 from ..algorithms.simulation.orthophoto import orthophoto, surface_albedo
 from ..algorithms.simulation.render import CameraIntrinsics, render_camera
 from ..algorithms.simulation.world import generate_world
@@ -61,7 +62,7 @@ def downsample_mean(a, k=2):
     return a.reshape(r // k, k, c // k, k, *a.shape[2:]).mean(axis=(1, 3))
 
 
-def downsample_mode(classes, k=2, n=6):
+def downsample_mode(classes, k=2, n=len(CLASS_NAMES)):
     r, c = classes.shape[0] // k * k, classes.shape[1] // k * k
     a = classes[:r, :c].reshape(r // k, k, c // k, k)
     counts = np.stack([(a == i).sum(axis=(1, 3)) for i in range(n)])

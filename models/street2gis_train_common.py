@@ -1,4 +1,4 @@
-"""Shared helpers of the Street2GIS trainers: one-thread torch, curve log, ONNX export."""
+"""Shared helpers of the Street2GIS trainers: one-thread torch, curve log, wall-clock schedule."""
 import json
 import time
 from pathlib import Path
@@ -13,24 +13,6 @@ def torch_single_thread(seed=0):
     torch.set_num_threads(1)
     torch.manual_seed(seed)
     return torch
-
-
-def export(model, example_inputs, input_names, output_names, path, contract, dynamic_hw=False):
-    import torch
-    from .contract import attach_contract
-    model.eval()
-    dynamic = None
-    if dynamic_hw:
-        dynamic = {n: {0: "batch", 2: "height", 3: "width"} for n in input_names + output_names}
-    else:
-        dynamic = {n: {0: "batch"} for n in input_names + output_names}
-    path = Path(path)
-    tmp = path.with_suffix(".tmp.onnx")
-    torch.onnx.export(model, tuple(example_inputs), str(tmp), input_names=input_names,
-                      output_names=output_names, dynamic_axes=dynamic, opset_version=17, dynamo=False)
-    attach_contract(tmp, contract)
-    tmp.replace(path)
-    return path
 
 
 class Curve:

@@ -16,6 +16,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..algorithms.atomic import atomic_path
 from ..algorithms.simulation.orthophoto import orthophoto, surface_albedo
 from ..algorithms.simulation.render import CameraIntrinsics, render_camera
 from ..algorithms.simulation.world import LANDMARK_COLOURS, generate_world
@@ -91,8 +92,6 @@ def cached_pairs(cache: Path, seeds, frames_per_world, progress=print):
         d = np.load(path)
         return d["street"], d["sat"], d["landmarks"]
     street, sat, marks = make_pairs(seeds, frames_per_world, progress=progress)
-    cache.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, street=street, sat=sat, landmarks=marks)
-    tmp.rename(path)
+    with atomic_path(path) as tmp:
+        np.savez(tmp, street=street, sat=sat, landmarks=marks)
     return street, sat, marks

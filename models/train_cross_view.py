@@ -13,12 +13,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ..algorithms.classes import CLASS_NAMES
+from ..algorithms.classes import CLASS_CODES, CLASS_NAMES
 from ..algorithms.street2gis.occlusion import hide_where_seen, occlude
 from ..algorithms.camera.projection import STREET_CHANNELS, splat
 from ..algorithms.model_contract import ModelContract
 from .street2gis_data import CAMERA_HEIGHT, FRAME, map_layers, render_frames, sample_poses, world_bundle
-from .street2gis_train_common import Curve, WallClockSchedule, export, torch_single_thread
+from .export import export_onnx
+from .street2gis_train_common import Curve, WallClockSchedule, torch_single_thread
 
 CELL = 0.5
 CROP = 112
@@ -31,7 +32,11 @@ STREET_DROPOUT = 0.1
 OCCLUSION = 0.3     # share of tiles whose orthophoto gets random cloud/shadow blobs
 HIDE_SEEN = 0.35    # share of tiles whose orthophoto is hidden wherever the street view reaches
 HIDDEN_WEIGHT = 3.0  # loss weight of the hidden cells: there the street branch must answer
-ELEV_SCALE = 10.0
+ELEV_SCALE = 10.0   # the models see elevation / ELEV_SCALE (metres)
+# The feature models' outputs: per channel the classes it scores (channel 0: none of them). A
+# channel of several classes is shared among them by the cross-view probabilities at inference.
+FEATURE_GROUPS = {"road_sidewalk": [[], ["road", "crosswalk"], ["sidewalk"]],
+                  "building_vegetation": [[], ["building"], ["vegetation"]]}
 
 
 def cross_view_contract(info):
@@ -44,9 +49,10 @@ def cross_view_contract(info):
                  "normalisation": {"scale": 1.0},
                  "meaning": "street frame projected top-down with depth and pose "
                             "(algorithms/camera/projection.py); zeros where no street view"}],
-        outputs=[{"name": "class_logits", "shape": [-1, 6, -1, -1], "meaning": "logits of class codes 0-5"},
-                 {"name": "elevation", "shape": [-1, 1, -1, -1],
-                  "meaning": f"surface height above the street (m) / {ELEV_SCALE:g}"}],
+        outputs=[{"name": "class_logits", "shape": [-1, len(CLASSES), -1, -1], "role": "class_logits",
+                  "meaning": f"logits of class codes {min(CLASS_NAMES)}-{max(CLASS_NAMES)} (the contract's classes)"},
+                 {"name": "elevation", "shape": [-1, 1, -1, -1], "role": "elevation", "scale": ELEV_SCALE,
+                  "unit": "m", "meaning": f"surface height above the street (m) / {ELEV_SCALE:g}"}],
         classes=CLASSES, training_data=info, version="1")
 
 
@@ -55,14 +61,15 @@ def features_contract(info):
         task="gis_features",
         inputs=[{"name": "satellite", "shape": [-1, 3, -1, -1], "channels": ["red", "green", "blue"],
                  "normalisation": {"scale": 1 / 255, "mean": SAT_MEAN, "std": SAT_STD}, "cell_m": CELL},
-                {"name": "classes", "shape": [-1, 6, -1, -1], "channels": [CLASSES[str(i)] for i in range(6)],
+                {"name": "classes", "shape": [-1, len(CLASSES), -1, -1], "channels": list(CLASSES.values()),
                  "normalisation": {"scale": 1.0}, "meaning": "class probabilities of the cross-view model"},
                 {"name": "elevation", "shape": [-1, 1, -1, -1], "channels": ["elevation"],
-                 "normalisation": {"scale": 1.0}, "meaning": f"elevation (m) / {ELEV_SCALE:g}"}],
-        outputs=[{"name": "road_sidewalk", "shape": [-1, 3, -1, -1],
-                  "meaning": "logits: 0 neither, 1 road (incl. crosswalk), 2 sidewalk"},
-                 {"name": "building_vegetation", "shape": [-1, 3, -1, -1],
-                  "meaning": "logits: 0 neither, 1 building, 2 vegetation"}],
+                 "normalisation": {"scale": 1.0}, "scale": ELEV_SCALE, "unit": "m",
+                 "meaning": f"elevation (m) / {ELEV_SCALE:g}"}],
+        outputs=[{"name": name, "shape": [-1, len(channels), -1, -1], "role": "class_group_logits",
+                  "channel_classes": channels,
+                  "meaning": "logits: " + ", ".join(f"{i} {' or '.join(c) or 'neither'}" for i, c in enumerate(channels))}
+                 for name, channels in FEATURE_GROUPS.items()],
         classes=CLASSES, training_data=info, version="1")
 
 
@@ -98,6 +105,15 @@ def make_samples(seeds, per_world, depth_model, rng, seasons=("summer", "winter"
                 labels.append(classes[r0:r0 + CROP, c0:c0 + CROP])
                 dsms.append(dsm[r0:r0 + CROP, c0:c0 + CROP] - ground)
     return np.stack(sats), np.stack(streets), np.stack(labels), np.stack(dsms).astype(np.float32)
+
+
+def group_target(y, channels):
+    """Class codes -> the channel of a feature group that scores each (0 where none does)."""
+    target = y.new_zeros(y.shape)
+    for channel, names in enumerate(channels):
+        for name in names:
+            target[y == CLASS_CODES[name]] = channel
+    return target
 
 
 def scores(pred, ref, codes=(1, 2, 3, 4)):
@@ -143,7 +159,7 @@ def main(output_dir: Path, quick: bool = False) -> Path:
     opt = torch.optim.Adam(params, lr=2e-3)
     sched = WallClockSchedule(opt, 3e-3, 10 if quick else BUDGET_S, steps)
     curve = Curve("cross_view")
-    weights = torch.tensor([2.0, 1.0, 1.5, 1.0, 1.0, 2.0])
+    weights = torch.tensor([2.0, 1.0, 1.5, 1.0, 1.0, 2.0])   # loss weight by class code
     running = []
     step = 0
     while not sched.done():
@@ -180,13 +196,8 @@ def main(output_dir: Path, quick: bool = False) -> Path:
         loss_elev = (elev - e).abs().mean()
         probs = torch.softmax(logits, 1).detach()
         rs, bv = feats(s, probs, elev.detach())
-        y_rs = torch.zeros_like(y)
-        y_rs[(y == 1) | (y == 5)] = 1
-        y_rs[y == 2] = 2
-        y_bv = torch.zeros_like(y)
-        y_bv[y == 3] = 1
-        y_bv[y == 4] = 2
-        loss_f = F.cross_entropy(rs, y_rs) + F.cross_entropy(bv, y_bv)
+        loss_f = F.cross_entropy(rs, group_target(y, FEATURE_GROUPS["road_sidewalk"])) + \
+            F.cross_entropy(bv, group_target(y, FEATURE_GROUPS["building_vegetation"]))
         loss = loss_cls + loss_elev + 0.5 * loss_f
         opt.zero_grad()
         loss.backward()
@@ -216,10 +227,8 @@ def main(output_dir: Path, quick: bool = False) -> Path:
             f"orthophoto hidden where the street view reaches {HIDE_SEEN} (loss x{HIDDEN_WEIGHT:g}); "
             f"val macro F1 {curve.rows[-1]['val_macro_f1']:.3f} (seed {VAL_SEEDS[0]})")
     x = torch.zeros(1, 3, 64, 64)
-    out = export(model, [x, torch.zeros(1, len(STREET_CHANNELS), 64, 64)], ["satellite", "street"],
-                 ["class_logits", "elevation"], Path(output_dir) / "cross_view.onnx",
-                 cross_view_contract(info), dynamic_hw=True)
-    export(feats, [x, torch.zeros(1, 6, 64, 64), torch.zeros(1, 1, 64, 64)],
-           ["satellite", "classes", "elevation"], ["road_sidewalk", "building_vegetation"],
-           Path(output_dir) / "gis_features.onnx", features_contract(info), dynamic_hw=True)
+    out = export_onnx(model, example_inputs=[x, torch.zeros(1, len(STREET_CHANNELS), 64, 64)],
+                      path=Path(output_dir) / "cross_view.onnx", contract=cross_view_contract(info), dynamic_hw=True)
+    export_onnx(feats, example_inputs=[x, torch.zeros(1, len(CLASSES), 64, 64), torch.zeros(1, 1, 64, 64)],
+                path=Path(output_dir) / "gis_features.onnx", contract=features_contract(info), dynamic_hw=True)
     return out

@@ -10,7 +10,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .train_street2sat_generator import export, training_setup
+from ..algorithms.model_contract import ModelContract
+from ..algorithms.street2sat.views import STREET_PX
+from .export import export_onnx
+from .train_street2sat_generator import training_setup
 
 NAME = "landmark_segmentation.onnx"
 EVAL_SEEDS = [5, 6, 7]       # held-out worlds for the mAP50 figure
@@ -18,8 +21,6 @@ EVAL_FRAMES = 60             # per world and season
 
 
 def landmark_contract(info, classes):
-    from ..algorithms.street2sat.views import STREET_PX
-    from ..algorithms.model_contract import ModelContract
     return ModelContract(
         task="landmark_segmentation",
         inputs=[{"name": "street", "shape": [-1, 3, STREET_PX, STREET_PX], "channels": ["R", "G", "B"],
@@ -112,7 +113,8 @@ def main(output_dir: Path, quick: bool = False) -> Path:
             f"train / {len(va_s)} val frames, exact landmark masks from the renderer), "
             f"{sum(r['frames'] for r in curves) / len(tr_s):.1f} epochs, "
             f"{time.time() - start:.0f} s on CPU; held-out mask mAP50 {m50:.3f} on seeds {ev_seeds}")
-    path = export(model, output_dir / NAME, landmark_contract(info, LANDMARK_CLASSES), torch, 128)
+    path = export_onnx(model, example_inputs=[torch.zeros(1, 3, STREET_PX, STREET_PX)], path=output_dir / NAME,
+                       contract=landmark_contract(info, LANDMARK_CLASSES))
     (output_dir / "landmark_segmentation.curves.json").write_text(json.dumps(
         {"model": NAME, "training_data": info, "curves": curves,
          "heldout": {"seeds": ev_seeds, "frames": len(ev_s), "mask_map50": m50, "mask_precision": precision,

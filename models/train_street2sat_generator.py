@@ -10,6 +10,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ..algorithms.model_contract import ModelContract
+from ..algorithms.street2sat.views import STREET_PX, VIEW_AHEAD_M, VIEW_PX, VIEW_SIDE_M
+from .export import export_onnx
+
 ROOT = Path(__file__).resolve().parents[1]
 CACHE = ROOT / ".build" / "cache"
 NAME = "street2sat_generator.onnx"
@@ -37,22 +41,7 @@ def to_tensor(street, sat, idx, rng, torch, augment=True):
             torch.from_numpy(np.ascontiguousarray(t.transpose(0, 3, 1, 2))))
 
 
-def export(model, path, contract, torch, size):
-    from .contract import attach_contract
-    model.eval()
-    dummy = torch.zeros(1, 3, size, size)
-    torch.onnx.export(model, dummy, str(path), input_names=[contract.inputs[0]["name"]],
-                      output_names=[contract.outputs[0]["name"]],
-                      dynamic_axes={contract.inputs[0]["name"]: {0: "batch"},
-                                    contract.outputs[0]["name"]: {0: "batch"}},
-                      opset_version=17, dynamo=False)
-    attach_contract(path, contract)
-    return path
-
-
 def generator_contract(info):
-    from ..algorithms.street2sat.views import STREET_PX, VIEW_AHEAD_M, VIEW_PX, VIEW_SIDE_M
-    from ..algorithms.model_contract import ModelContract
     return ModelContract(
         task="street_to_satellite",
         inputs=[{"name": "street", "shape": [-1, 3, STREET_PX, STREET_PX], "channels": ["R", "G", "B"],
@@ -143,7 +132,8 @@ def main(output_dir: Path, quick: bool = False) -> Path:
     info = (f"pix2pix on simulated worlds, seeds {seeds[0]}-{seeds[-1]} (both seasons, {len(tr_s)} train / "
             f"{len(va_s)} val pairs of 128 px street image -> 64 px heading-aligned orthophoto square), "
             f"{seen_pairs} pairs seen ({seen_pairs / len(tr_s):.1f} epochs), {time.time() - start:.0f} s on a shared CPU, val L1 {curves[-1]['val_l1']:.4f}")
-    path = export(gen, output_dir / NAME, generator_contract(info), torch, 128)
+    path = export_onnx(gen, example_inputs=[torch.zeros(1, 3, STREET_PX, STREET_PX)], path=output_dir / NAME,
+                       contract=generator_contract(info))
     (output_dir / "street2sat_generator.curves.json").write_text(json.dumps(
         {"model": NAME, "training_data": info, "curves": curves}, indent=1))
     return path

@@ -8,7 +8,8 @@ import numpy as np
 
 from ..algorithms.model_contract import ModelContract
 from .street2gis_data import render_frames, sample_poses, world_bundle
-from .street2gis_train_common import Curve, WallClockSchedule, export, torch_single_thread
+from .export import export_onnx
+from .street2gis_train_common import Curve, WallClockSchedule, torch_single_thread
 
 SIZE = 128
 MAX_DEPTH = 150.0
@@ -64,7 +65,7 @@ def main(output_dir: Path, quick: bool = False) -> Path:
         return torch.from_numpy((np.moveaxis(rgb, -1, 1).astype(np.float32) / 255 - mean) / std)
 
     x_all, y_all = prep(images), torch.from_numpy(target(depths))[:, None]
-    xv, yv, dv = prep(val_images), torch.from_numpy(target(val_depths))[:, None], val_depths
+    xv, dv = prep(val_images), val_depths
     model = StreetDepth()
     steps = 20 if quick else 4000
     batch = 8
@@ -103,4 +104,4 @@ def main(output_dir: Path, quick: bool = False) -> Path:
     info = (f"simulated world seeds {seeds.start}-{seeds.stop - 1}, summer+winter, {len(images)} frames "
             f"256x256 90deg rendered along sidewalk loops, downsampled to {SIZE}; exact depth; "
             f"{step} steps Adam batch {batch}; val AbsRel {curve.rows[-1]['val_absrel']:.3f} (seeds {VAL_SEEDS[0]})")
-    return export(model, [torch.zeros(1, 3, SIZE, SIZE)], ["image"], ["log_depth"], out, contract(info))
+    return export_onnx(model, example_inputs=[torch.zeros(1, 3, SIZE, SIZE)], path=out, contract=contract(info))

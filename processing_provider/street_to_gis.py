@@ -10,7 +10,6 @@ from qgis.core import (QgsProcessingLayerPostProcessorInterface, QgsProcessingOu
 
 from .base import Street2GisAlgorithm
 
-DEPTH_SOURCES = ["mono", "stereo", "lidar"]
 _POST = {}   # post-processors must outlive processAlgorithm
 
 
@@ -64,7 +63,8 @@ class StreetToGisAlgorithm(Street2GisAlgorithm):
         self.addParameter(QgsProcessingParameterNumber("FRAME_SPACING", "Map frames at least this far "
                                                        "apart (m; 0 = every frame)",
                                                        QgsProcessingParameterNumber.Double, 0.0, minValue=0.0))
-        self.addParameter(QgsProcessingParameterEnum("DEPTH_SOURCE", "Street depth", DEPTH_SOURCES,
+        from ..algorithms.camera.depth import DEPTH_SOURCES
+        self.addParameter(QgsProcessingParameterEnum("DEPTH_SOURCE", "Street depth", list(DEPTH_SOURCES),
                                                      defaultValue="mono", usesStaticStrings=True))
         self.addParameter(QgsProcessingParameterBoolean("STREET_VIEW", "Use the street view "
                                                         "(off: orthophoto only)", defaultValue=True))
@@ -89,36 +89,38 @@ class StreetToGisAlgorithm(Street2GisAlgorithm):
             raise UserError("ORTHOPHOTO is not a raster layer.")
         depth_source = self.parameterAsEnumString(parameters, "DEPTH_SOURCE", context)
         if source.lower().endswith(".gpkg"):
-            frames = fr.frames_from_session(source, depth_source)
+            frames = fr.frames_from_session(gpkg=source, depth_source=depth_source)
         else:
             value = {n: (self.parameterAsDouble(parameters, n, context)
                          if parameters.get(n) not in (None, "") else None)
                      for n in ("LATITUDE", "LONGITUDE", "HEADING")}
-            frames = [fr.frame_from_image(source, value["LATITUDE"], value["LONGITUDE"], value["HEADING"],
-                                          self.parameterAsDouble(parameters, "HFOV", context))]
+            frames = [fr.frame_from_image(path=source, lat=value["LATITUDE"], lon=value["LONGITUDE"],
+                                          heading_deg=value["HEADING"],
+                                          hfov_deg=self.parameterAsDouble(parameters, "HFOV", context))]
         models = Models(depth=self.parameterAsFile(parameters, "DEPTH_MODEL", context) or None,
                         cross_view=self.parameterAsFile(parameters, "CROSS_VIEW_MODEL", context) or None,
                         features=self.parameterAsFile(parameters, "FEATURES_MODEL", context) or None)
         outputs = {k: self.parameterAsOutputLayer(parameters, k, context)
                    for k in ("OUTPUT_CLASSES", "OUTPUT_ELEVATION", "OUTPUT_POLYGONS")}
-        result = street_to_gis(frames, layer.source(), outputs["OUTPUT_CLASSES"], outputs["OUTPUT_ELEVATION"],
-                               outputs["OUTPUT_POLYGONS"],
+        result = street_to_gis(frames=frames, orthophoto=layer.source(), output_classes=outputs["OUTPUT_CLASSES"],
+                               output_elevation=outputs["OUTPUT_ELEVATION"],
+                               output_polygons=outputs["OUTPUT_POLYGONS"],
                                radius_m=self.parameterAsDouble(parameters, "RADIUS", context),
                                depth_source=depth_source, models=models,
                                use_street=self.parameterAsBool(parameters, "STREET_VIEW", context),
                                frame_spacing_m=self.parameterAsDouble(parameters, "FRAME_SPACING", context),
                                progress=progress)
-        for w in result["warnings"]:
+        for w in result.warnings:
             feedback.pushWarning(w)
-        times = result["seconds_per_frame"]
-        feedback.pushInfo(f"{result['frames_mapped']} of {result['frames']} frames mapped; "
+        times = result.seconds_per_frame
+        feedback.pushInfo(f"{result.frames_mapped} of {result.frames} frames mapped; "
                           f"per frame: " + ", ".join(f"{k} {v:.3f} s" for k, v in times.items()))
         for key, path in outputs.items():
             qml = os.path.splitext(path)[0] + ".qml"
             if context.willLoadLayerOnCompletion(path) and os.path.isfile(qml):
                 _POST[path] = _Style(qml)
                 context.layerToLoadOnCompletionDetails(path).setPostProcessor(_POST[path])
-        return {"OUTPUT_CLASSES": result["classes"], "OUTPUT_ELEVATION": result.get("elevation"),
-                "OUTPUT_POLYGONS": result.get("polygons", outputs["OUTPUT_POLYGONS"]),
-                "OUTPUT_CONFIDENCE": result["confidence"], "FRAMES": result["frames_mapped"],
+        return {"OUTPUT_CLASSES": result.classes, "OUTPUT_ELEVATION": result.elevation,
+                "OUTPUT_POLYGONS": result.polygons or outputs["OUTPUT_POLYGONS"],
+                "OUTPUT_CONFIDENCE": result.confidence, "FRAMES": result.frames_mapped,
                 "SECONDS_PER_FRAME": sum(times.values())}

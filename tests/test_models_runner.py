@@ -66,3 +66,10 @@ def test_not_an_onnx_file(tmp_path):
     bad.write_bytes(b"not a model")
     with pytest.raises(UserError, match="not a loadable ONNX model"):
         OnnxModel(bad)
+
+
+def test_refuses_a_contract_output_the_graph_lacks(tmp_path):
+    renamed = ModelContract(task=CONTRACT.task, inputs=CONTRACT.inputs,
+                            outputs=[{"name": "depth", "shape": [-1, 2, 8, 8], "meaning": "test"}])
+    with pytest.raises(UserError, match=r"the contract names output 'depth' but the graph has \['out'\]"):
+        OnnxModel(_export(tmp_path / "m.onnx", renamed))

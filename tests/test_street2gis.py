@@ -167,3 +167,73 @@ def test_street_view_maps_what_the_orthophoto_hides():
     with_street, without = accuracy(street), accuracy(np.zeros_like(street))
     print("accuracy under the hidden cells: with street view", round(with_street, 3), "without", round(without, 3))
     assert with_street >= 0.8 and with_street >= without + 0.08
+
+
+def _doctored(tmp_path, shipped, change):
+    """A copy of a shipped model whose contract metadata ``change`` (a function of
+    the metadata dict) rewrote; the graph is untouched."""
+    import json
+    import onnx
+    from street2gis.algorithms.onnx_runner import shipped_model
+    model = onnx.load(str(shipped_model(shipped)))
+    meta = {p.key: p.value for p in model.metadata_props}
+    change(meta, json)
+    del model.metadata_props[:]
+    for key, value in meta.items():
+        entry = model.metadata_props.add()
+        entry.key, entry.value = key, value
+    path = tmp_path / shipped
+    onnx.save(model, str(path))
+    return str(path)
+
+
+def test_cross_view_model_with_other_classes_is_refused(tmp_path):
+    from street2gis.algorithms.street2gis.models import Models
+
+    def other_classes(meta, json):
+        classes = json.loads(meta["classes"])
+        classes["5"] = "zebra"
+        classes["6"] = "tram"
+        meta["classes"] = json.dumps(classes)
+    with pytest.raises(UserError, match=r"cross_view.onnx: its classes .* differ from the class table .*"
+                                        r"code 5 is 'zebra' there, 'crosswalk' in the table; "
+                                        r"code 6 \('tram'\) is not in the table"):
+        Models(cross_view=_doctored(tmp_path, "cross_view.onnx", other_classes)).get("cross_view")
+
+
+def test_cross_view_model_with_a_missing_or_renamed_output_is_refused(tmp_path):
+    from street2gis.algorithms.street2gis.models import Models
+
+    def renamed(meta, json):        # the contract names an output the graph does not have
+        outputs = json.loads(meta["outputs"])
+        outputs[1]["name"] = "height"
+        meta["outputs"] = json.dumps(outputs)
+
+    def no_elevation(meta, json):   # the contract no longer says which output is the elevation
+        meta["outputs"] = json.dumps(json.loads(meta["outputs"])[:1])
+    with pytest.raises(UserError, match=r"cross_view.onnx: the contract names output 'height' but the graph "
+                                        r"has \['class_logits', 'elevation'\]"):
+        Models(cross_view=_doctored(tmp_path, "cross_view.onnx", renamed)).get("cross_view")
+    with pytest.raises(UserError, match="cross_view.onnx: this step needs an output with role 'elevation'"):
+        Models(cross_view=_doctored(tmp_path, "cross_view.onnx", no_elevation)).get("cross_view")
+
+
+def test_feature_models_that_leave_a_class_unscored_are_refused(tmp_path):
+    from street2gis.algorithms.street2gis.models import Models
+
+    def no_vegetation(meta, json):
+        outputs = json.loads(meta["outputs"])
+        outputs[1]["channel_classes"] = [[], ["building"], []]
+        meta["outputs"] = json.dumps(outputs)
+    with pytest.raises(UserError, match=r"gis_features.onnx: its outputs score the classes .*; combining needs "
+                                        r"each of .*'vegetation'"):
+        Models(features=_doctored(tmp_path, "gis_features.onnx", no_vegetation)).get("features")
+
+
+def test_shipped_models_are_read_through_their_contracts():
+    from street2gis.algorithms.street2gis.models import Models
+    models = Models()
+    cross, features = models.get("cross_view"), models.get("features")
+    assert (cross.logits_name, cross.elevation_name, cross.elevation_scale) == ("class_logits", "elevation", 10.0)
+    assert features.elevation_scale == 10.0
+    assert features.groups == [("road_sidewalk", [[], [1, 5], [2]]), ("building_vegetation", [[], [3], [4]])]

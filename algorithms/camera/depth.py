@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..onnx_runner import OnnxModel, shipped_model
 from ..progress import UserError
 
 DEPTH_SOURCES = ("mono", "stereo", "lidar")
@@ -20,10 +21,10 @@ DEPTH_SOURCES = ("mono", "stereo", "lidar")
 
 class MonoDepth:
     def __init__(self, model_path=None, threads=None):
-        from ..onnx_runner import OnnxModel, shipped_model
         path = model_path or shipped_model("street_depth.onnx")
         self.model = OnnxModel(path, task="street_depth", threads=threads)
         out = self.model.contract.outputs[0]
+        self.output_name = out["name"]
         meaning = str(out.get("meaning", ""))
         if meaning.startswith("log_depth_m"):
             self.kind = "log"
@@ -44,8 +45,7 @@ class MonoDepth:
         size = self.size
         imgs = np.stack([cv2.resize(im, size, interpolation=cv2.INTER_AREA) if im.shape[1::-1] != size else im
                          for im in rgb_batch])
-        out = self.model.run({self.name: imgs}, batch_size=16)
-        y = next(iter(out.values()))[:, 0].astype(np.float32)
+        y = self.model.run({self.name: imgs}, batch_size=16)[self.output_name][:, 0].astype(np.float32)
         return np.exp(y) if self.kind == "log" else y
 
 

@@ -41,8 +41,7 @@ class Orthophoto:
             self.crs = self.src.crs
             self.ds = self.src
         self.bounds = tuple(self.ds.bounds)   # left, bottom, right, top in the working CRS
-        nodata = self.src.nodata
-        self.nodata = nodata
+        self.nodata = self.src.nodata
 
     def close(self):
         if self.ds is not self.src:
@@ -59,7 +58,6 @@ class Orthophoto:
         from rasterio.enums import Resampling
         from rasterio.windows import from_bounds
         left, bottom, right, top = self.bounds
-        x1, y1 = x0 + cols * cell, y0 - rows * cell
         rgb = np.zeros((3, rows, cols), np.uint8)
         valid = np.zeros((rows, cols), bool)
         # part of the grid inside the orthophoto, in whole cells

@@ -5,61 +5,66 @@ Per frame: the satellite tile around the frame's position (RADIUS), street
 depth (mono | stereo | lidar), the street view projected into the tile
 (projection.splat), the cross-view model (class logits + elevation) and the
 feature models (road/sidewalk, building/vegetation), combined into class
-probabilities. Frames are fused into one mosaic by per-pixel soft voting
+probabilities (models.py reads them through their contracts). Frames are fused into one mosaic by per-pixel soft voting
 (sum of probabilities inside each frame's radius); the winner's share of the
 votes is the confidence band. Accumulators live in memory under
 ``memory_mb`` and in a temporary memory-mapped file beyond it; outputs are
-written in row blocks to temporary files and renamed when everything
-succeeded."""
+written in row blocks under temporary names (algorithms/atomic.py) and
+renamed when everything succeeded."""
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import tempfile
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
-from ..progress import SILENT, UserError
-from ..camera.depth import DEPTH_SOURCES, MonoDepth, downsample_sparse, lidar_depth, stereo_depth
+from ..atomic import atomic_path, atomic_write_text
+from ..camera.depth import DEPTH_SOURCES, downsample_sparse, lidar_depth, stereo_depth
 from ..camera.images import read_rgb
-from .ortho import Orthophoto
-from ..onnx_runner import softmax
 from ..camera.projection import STREET_CHANNELS, splat
+from ..classes import CLASS_COLORS, CLASS_NAMES, NODATA
+from ..progress import SILENT, UserError
+from .models import Models
+from .ortho import Orthophoto
 
-NODATA = 255
 ELEV_NODATA = -9999.0
 FRAME_SIZE = 128          # street frames are projected at this size
 # Extra vote weight of a frame in the cells its street view reached. 16 chosen on held-out seed 5 under
 # 25-45 m clouds (macro F1 where a street view saw: 0.728 at 16, 0.692 at 4); on a clear orthophoto it
 # costs 0.0006 macro F1.
 OBSERVED_VOTE_WEIGHT = 16.0
-N_CLASSES = 6
+N_CLASSES = len(CLASS_NAMES)
+COVERAGE = STREET_CHANNELS.index("coverage")   # the street view's channel of cells it reached
 
 
 @dataclass
-class Models:
-    depth: str | None = None
-    cross_view: str | None = None
-    features: str | None = None
-    threads: int | None = None
-    _loaded: dict = field(default_factory=dict)
+class StreetToGisResult:
+    """What street_to_gis wrote and measured."""
+    classes: str                  # class GeoTIFF
+    confidence: str               # its confidence GeoTIFF (vote share %, street views per cell)
+    elevation: str | None         # elevation GeoTIFF, when asked
+    polygons: str | None          # polygon layer, when asked
+    n_polygons: int | None
+    frames: int                   # frames given
+    frames_mapped: int
+    crs: str
+    cell_m: float
+    shape: tuple                  # rows, cols
+    bounds: tuple                 # left, bottom, right, top
+    class_pixels: dict            # {code: pixels}
+    seconds_per_frame: dict       # depth, cross_view, features, other
+    depth_source: str
+    use_street: bool
+    mapped_memory: bool           # vote accumulators memory-mapped (over the budget)
+    warnings: list = field(default_factory=list)
 
-    def get(self, name, depth_source="mono"):
-        if name not in self._loaded:
-            from ..onnx_runner import OnnxModel, shipped_model
-            if name == "depth":
-                self._loaded[name] = MonoDepth(self.depth, threads=self.threads)
-            elif name == "cross_view":
-                self._loaded[name] = OnnxModel(self.cross_view or shipped_model("cross_view.onnx"),
-                                               task="cross_view_segmentation", threads=self.threads)
-            elif name == "features":
-                self._loaded[name] = OnnxModel(self.features or shipped_model("gis_features.onnx"),
-                                               task="gis_features", threads=self.threads) \
-                    if self.features != "" else None
-        return self._loaded[name]
+    def __getitem__(self, key):
+        # for callers still reading the result as a dict (algorithms/simulation/street2gis_evaluation.py)
+        return getattr(self, key)
 
 
 def frame_depth(frame, rgb, source, models):
@@ -72,33 +77,19 @@ def frame_depth(frame, rgb, source, models):
     if source == "stereo":
         if not frame.right:
             raise UserError(f"Frame {frame.name} has no right image for DEPTH_SOURCE stereo.")
-        d = stereo_depth(rgb, read_rgb(frame.right), frame.intrinsics[0], frame.baseline_m)
+        d = stereo_depth(left=rgb, right=read_rgb(frame.right), fx=frame.intrinsics[0], baseline_m=frame.baseline_m)
     else:
         if not frame.lidar:
             raise UserError(f"Frame {frame.name} has no matched LiDAR scan for DEPTH_SOURCE lidar.")
         from ..sensors.pointcloud import read_scan
         fx, fy, cx, cy = frame.intrinsics
         K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
-        d = lidar_depth(read_scan(frame.lidar)["xyz"], *frame.lidar_to_camera, K, (h, w))
+        R, t = frame.lidar_to_camera
+        d = lidar_depth(xyz=read_scan(frame.lidar)["xyz"], R=R, t=t, K=K, shape=(h, w))
     k = h // FRAME_SIZE
-    d = downsample_sparse(d, k) if k > 1 and h == k * FRAME_SIZE and w == k * FRAME_SIZE else \
+    d = downsample_sparse(depth=d, k=k) if k > 1 and h == k * FRAME_SIZE and w == k * FRAME_SIZE else \
         cv2.resize(d, (FRAME_SIZE, FRAME_SIZE), interpolation=cv2.INTER_NEAREST)
     return d, small
-
-
-def combine(class_probs, road_sidewalk, building_vegetation):
-    """Cross-view probabilities (6, ...) averaged with the feature models'."""
-    q = class_probs
-    f = np.zeros_like(q)
-    road_like = q[1] + q[5] + 1e-6
-    f[1] = road_sidewalk[1] * q[1] / road_like
-    f[5] = road_sidewalk[1] * q[5] / road_like
-    f[2] = road_sidewalk[2]
-    f[3] = building_vegetation[1]
-    f[4] = building_vegetation[2]
-    f[0] = np.clip(1.0 - f[1:].sum(0), 0, None)
-    f /= f.sum(0, keepdims=True) + 1e-6
-    return 0.5 * (q + f)
 
 
 class Mosaic:
@@ -146,28 +137,22 @@ class Mosaic:
         return cls, conf, elev.astype(np.float32), seen
 
 
-def _tmp_name(path):
-    p = Path(path)
-    return str(p.with_name(f".{p.stem}.tmp-{os.getpid()}{p.suffix}"))
-
-
 def _write_rasters(mosaic, transform, crs, paths, progress, block_rows=512):
-    """Write classes / confidence / elevation GeoTIFFs to temporary names; returns them."""
+    """Write the classes / confidence / elevation GeoTIFFs to ``paths`` (dict, no
+    elevation key when none is asked); returns the pixel count of each class code."""
     import rasterio
     from rasterio.enums import Resampling
-    from ..classes import CLASS_COLORS
-    tmps = {k: _tmp_name(v) for k, v in paths.items() if v}
     profile = dict(driver="GTiff", width=mosaic.cols, height=mosaic.rows, count=1, crs=crs,
                    transform=transform, tiled=True, blockxsize=256, blockysize=256, compress="deflate",
                    BIGTIFF="IF_SAFER")
-    opened = {}
-    try:
-        opened["classes"] = rasterio.open(tmps["classes"], "w", dtype="uint8", nodata=NODATA, **profile)
-        opened["confidence"] = rasterio.open(tmps["confidence"], "w", dtype="uint8", nodata=NODATA,
-                                             **{**profile, "count": 2})
-        if "elevation" in tmps:
-            opened["elevation"] = rasterio.open(tmps["elevation"], "w", dtype="float32", nodata=ELEV_NODATA,
-                                                **profile)
+    with contextlib.ExitStack() as files:
+        opened = {"classes": files.enter_context(rasterio.open(paths["classes"], "w", dtype="uint8",
+                                                               nodata=NODATA, **profile)),
+                  "confidence": files.enter_context(rasterio.open(paths["confidence"], "w", dtype="uint8",
+                                                                  nodata=NODATA, **{**profile, "count": 2}))}
+        if "elevation" in paths:
+            opened["elevation"] = files.enter_context(rasterio.open(paths["elevation"], "w", dtype="float32",
+                                                                    nodata=ELEV_NODATA, **profile))
         opened["classes"].write_colormap(1, {c: rgb + (255,) for c, rgb in CLASS_COLORS.items()})
         counts = np.zeros(256, np.int64)
         for r0 in range(0, mosaic.rows, block_rows):
@@ -186,24 +171,13 @@ def _write_rasters(mosaic, transform, crs, paths, progress, block_rows=512):
         opened["confidence"].set_band_description(2, "street views that saw the cell (frames)")
         if "elevation" in opened:
             opened["elevation"].set_band_description(1, "surface height above street level (m)")
-    finally:
-        for ds in opened.values():
-            ds.close()
     # overviews once the files (and the palette) are complete
     factors = [f for f in (2, 4, 8, 16, 32, 64) if min(mosaic.rows, mosaic.cols) // f >= 32] or [2]
     if min(mosaic.rows, mosaic.cols) >= 4:
-        for k, path in tmps.items():
+        for k, path in paths.items():
             with rasterio.open(path, "r+") as ds:
                 ds.build_overviews(factors, Resampling.mode if k != "elevation" else Resampling.average)
-    return tmps, counts
-
-
-def _remove(paths):
-    for p in paths:
-        try:
-            os.remove(p)
-        except OSError:
-            pass
+    return counts
 
 
 def street_to_gis(frames, orthophoto, output_classes, output_elevation=None, output_polygons=None,
@@ -218,9 +192,10 @@ def street_to_gis(frames, orthophoto, output_classes, output_elevation=None, out
     ``use_street=False`` maps from the satellite tile alone (the ablation).
     ``frame_spacing_m`` > 0 maps only frames at least that far from the last
     mapped one (a walk at 2 fps gives frames 0.7 m apart).
-    Returns a dict of paths, counts, timings (s per frame: depth, cross_view,
-    features, other) and warnings."""
+    Returns a StreetToGisResult: paths, counts, timings (s per frame: depth,
+    cross_view, features, other) and warnings."""
     from pyproj import Transformer
+    from rasterio.transform import from_origin
     from ..styles import classes_qml, heights_qml
     if depth_source not in DEPTH_SOURCES:
         raise UserError(f"DEPTH_SOURCE must be one of {', '.join(DEPTH_SOURCES)}, not {depth_source!r}.")
@@ -231,7 +206,7 @@ def street_to_gis(frames, orthophoto, output_classes, output_elevation=None, out
     models = models or Models()
     cross = models.get("cross_view")
     feats = models.get("features")
-    cell = float(cross.input_spec("satellite").get("cell_m", 0.5))
+    cell = cross.cell_m
     t_start = time.perf_counter()
     ortho = Orthophoto(orthophoto)
     warnings = []
@@ -251,12 +226,7 @@ def street_to_gis(frames, orthophoto, output_classes, output_elevation=None, out
                             f"{left:.1f}, {bottom:.1f} - {right:.1f}, {top:.1f}; the first frame is at "
                             f"{pos[0][0]:.1f}, {pos[0][1]:.1f}). Choose the orthophoto that covers the route.")
         if frame_spacing_m and frame_spacing_m > 0:
-            kept, last = [], None
-            for i in inside:
-                if last is None or math.hypot(pos[i][0] - last[0], pos[i][1] - last[1]) >= frame_spacing_m:
-                    kept.append(i)
-                    last = pos[i]
-            inside = kept
+            inside = _spaced(inside, pos, frame_spacing_m)
         # output grid: union of the frames' tiles, clipped to the orthophoto, snapped to the cell
         half = int(math.ceil(radius_m / cell))
         side = int(math.ceil(2 * half / 16.0) * 16)
@@ -268,7 +238,6 @@ def street_to_gis(frames, orthophoto, output_classes, output_elevation=None, out
         gy0 = math.floor(max(ys.min() - radius_m, bottom) / cell) * cell
         gy1 = math.ceil(min(ys.max() + radius_m, top) / cell) * cell
         rows, cols = int(round((gy1 - gy0) / cell)), int(round((gx1 - gx0) / cell))
-        from rasterio.transform import from_origin
         transform = from_origin(gx0, gy1, cell, cell)
         out_dir = os.path.dirname(os.path.abspath(output_classes))
         os.makedirs(out_dir, exist_ok=True)
@@ -286,7 +255,7 @@ def street_to_gis(frames, orthophoto, output_classes, output_elevation=None, out
             c0 = int(round((x - gx0) / cell)) - side // 2
             r0 = int(round((gy1 - y) / cell)) - side // 2
             tx0, ty0 = gx0 + c0 * cell, gy1 - r0 * cell
-            sat, valid = ortho.read(tx0, ty0, cell, side, side)
+            sat, valid = ortho.read(x0=tx0, y0=ty0, cell=cell, rows=side, cols=side)
             circle = (xx + 0.5 - (x - tx0) / cell) ** 2 + (yy + 0.5 - (ty0 - y) / cell) ** 2 <= (radius_m / cell) ** 2
             mask = valid & circle
             street = np.zeros((len(STREET_CHANNELS), side, side), np.float32)
@@ -301,22 +270,19 @@ def street_to_gis(frames, orthophoto, output_classes, output_elevation=None, out
                 s = FRAME_SIZE / w
                 fx, fy, cx, cy = f.intrinsics
                 k = (fx * s, fy * FRAME_SIZE / h, (cx + 0.5) * s - 0.5, (cy + 0.5) * FRAME_SIZE / h - 0.5)
-                street = splat(small, depth, k, x, y, f.camera_height_m, f.heading_deg, tx0, ty0, cell,
-                               (side, side))
+                street = splat(rgb=small, depth=depth, intrinsics=k, x=x, y=y, height=f.camera_height_m,
+                               heading_deg=f.heading_deg, grid_x0=tx0, grid_y0=ty0, cell=cell, shape=(side, side))
                 t1 = time.perf_counter()
-            out = cross.run({"satellite": sat[None], "street": street[None]})
+            probs, elev = cross.predict(satellite=sat, street=street)
             t3 = time.perf_counter()
             timing["cross_view"] += t3 - t1
-            probs = softmax(out["class_logits"][0])
-            elev = out["elevation"][0, 0] * 10.0
             if feats is not None:
-                fo = feats.run({"satellite": sat[None], "classes": probs[None], "elevation": elev[None, None] / 10.0})
-                probs = combine(probs, softmax(fo["road_sidewalk"][0]), softmax(fo["building_vegetation"][0]))
+                probs = feats.refine(satellite=sat, class_probs=probs, elevation=elev)
             t4 = time.perf_counter()
             timing["features"] += t4 - t3
             # a frame that saw a cell from the street outvotes the frames that only guess it from the tile
-            weight = mask * (1.0 + OBSERVED_VOTE_WEIGHT * street[5])
-            mosaic.add(r0, c0, probs, elev, weight, street[5] > 0)
+            weight = mask * (1.0 + OBSERVED_VOTE_WEIGHT * street[COVERAGE])
+            mosaic.add(r0, c0, probs, elev, weight, street[COVERAGE] > 0)
             timing["other"] += (time.perf_counter() - t4) + (t1 - t0 if not use_street else 0.0)
             inf_progress((count + 1) / n, f"frame {count + 1}/{n}")
         total = time.perf_counter() - t_start
@@ -325,39 +291,39 @@ def street_to_gis(frames, orthophoto, output_classes, output_elevation=None, out
         if float(np.asarray(mosaic.weight).max()) <= 0:
             raise UserError("The frames' tiles hold no orthophoto pixels (nodata there): nothing was mapped.")
         stem = os.path.splitext(os.path.abspath(output_classes))[0]
-        paths = {"classes": os.path.abspath(output_classes), "confidence": stem + "_confidence.tif",
-                 "elevation": os.path.abspath(output_elevation) if output_elevation else None}
-        try:
-            tmps, counts = _write_rasters(mosaic, transform, ortho.crs, paths, progress.sub(0.85, 0.9))
-        except BaseException:
-            _remove(_tmp_name(v) for v in paths.values() if v)
-            raise
+        paths = {"classes": os.path.abspath(output_classes), "confidence": stem + "_confidence.tif"}
+        if output_elevation:
+            paths["elevation"] = os.path.abspath(output_elevation)
+        polygons = n_polygons = None
+        # every raster under a temporary name until the polygons are made from the classes too
+        with contextlib.ExitStack() as outputs:
+            tmps = {k: str(outputs.enter_context(atomic_path(v))) for k, v in paths.items()}
+            counts = _write_rasters(mosaic, transform, ortho.crs, tmps, progress.sub(0.85, 0.9))
+            if output_polygons:
+                from ..gis.raster_to_polygons import raster_to_polygons
+                stats = raster_to_polygons(tmps["classes"], output_polygons, progress=progress.sub(0.9, 1.0),
+                                           **dict(polygon_options or {}))
+                polygons, n_polygons = stats.output, stats.n_polygons
+                warnings.extend(stats.warnings)
     finally:
         ortho.close()
-    done = []
-    try:
-        result = {"frames": len(frames), "frames_mapped": n, "crs": ortho.crs.to_string(),
-                  "cell_m": cell, "shape": (rows, cols), "bounds": (gx0, gy0, gx1, gy1),
-                  "class_pixels": {int(c): int(counts[c]) for c in range(N_CLASSES) if counts[c]},
-                  "seconds_per_frame": per_frame, "depth_source": depth_source,
-                  "use_street": use_street, "warnings": warnings, "mapped_memory": mosaic.mapped}
-        if output_polygons:
-            from ..gis.raster_to_polygons import raster_to_polygons
-            opts = dict(polygon_options or {})
-            stats = raster_to_polygons(tmps["classes"], output_polygons, progress=progress.sub(0.9, 1.0), **opts)
-            result["polygons"] = stats.get("output", output_polygons)
-            result["n_polygons"] = stats.get("n_polygons")
-            warnings.extend(stats.get("warnings", []))
-        for k, tmp in tmps.items():
-            os.replace(tmp, paths[k])
-            done.append(paths[k])
-        with open(stem + ".qml", "w") as fh:
-            fh.write(classes_qml())
-        if output_elevation:
-            with open(os.path.splitext(paths["elevation"])[0] + ".qml", "w") as fh:
-                fh.write(heights_qml())
-        result.update({k: v for k, v in paths.items() if v})
-        return result
-    except BaseException:
-        _remove(list(tmps.values()))
-        raise
+    atomic_write_text(stem + ".qml", classes_qml())
+    if output_elevation:
+        atomic_write_text(os.path.splitext(paths["elevation"])[0] + ".qml", heights_qml())
+    return StreetToGisResult(
+        classes=paths["classes"], confidence=paths["confidence"], elevation=paths.get("elevation"),
+        polygons=polygons, n_polygons=n_polygons, frames=len(frames), frames_mapped=n,
+        crs=ortho.crs.to_string(), cell_m=cell, shape=(rows, cols), bounds=(gx0, gy0, gx1, gy1),
+        class_pixels={int(c): int(counts[c]) for c in range(N_CLASSES) if counts[c]},
+        seconds_per_frame=per_frame, depth_source=depth_source, use_street=use_street,
+        mapped_memory=mosaic.mapped, warnings=warnings)
+
+
+def _spaced(indices, positions, spacing_m):
+    """The frames of ``indices`` at least ``spacing_m`` from the last one kept."""
+    kept, last = [], None
+    for i in indices:
+        if last is None or math.hypot(positions[i][0] - last[0], positions[i][1] - last[1]) >= spacing_m:
+            kept.append(i)
+            last = positions[i]
+    return kept

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..onnx_runner import OnnxModel, shipped_model, softmax
 from ..progress import UserError
 from .views import VIEW_AHEAD_M, VIEW_PX, VIEW_SIDE_M
 
@@ -15,7 +16,6 @@ LANDMARK_FILE = "landmark_segmentation.onnx"
 
 
 def _model(path, default, task):
-    from ..onnx_runner import OnnxModel, shipped_model
     return OnnxModel(path or shipped_model(default), task=task)
 
 
@@ -42,7 +42,7 @@ class Generator:
     def __call__(self, street_u8):
         """(N, H, W, 3) uint8 street images at the model's input size -> (N, px, px, 3) uint8."""
         out = self.model.run({self.model.input_spec()["name"]: street_u8}, batch_size=16)
-        views = next(iter(out.values()))
+        views = out[self.model.contract.outputs[0]["name"]]
         return np.clip((np.moveaxis(views, 1, -1) + 1.0) * 127.5, 0, 255).astype(np.uint8)
 
 
@@ -62,11 +62,10 @@ class LandmarkModel:
     def logits(self, street_u8):
         """(N, H, W, 3) uint8 -> (N, classes, H, W) float32 logits."""
         out = self.model.run({self.model.input_spec()["name"]: street_u8}, batch_size=16)
-        return next(iter(out.values()))
+        return out[self.model.contract.outputs[0]["name"]]
 
     def probabilities(self, street_u8):
         """(N, H, W, 3) uint8 -> (N, classes, H, W) softmax probabilities."""
-        from ..onnx_runner import softmax
         return softmax(self.logits(street_u8), axis=1)
 
     def __call__(self, street_u8):
