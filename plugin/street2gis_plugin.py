@@ -1,7 +1,8 @@
-"""Desktop side: registers the provider and a Street2GIS menu that opens each
-algorithm's Processing dialog. Headless (qgis_process) ``iface`` is None and
-only the provider is registered."""
-from qgis.core import QgsApplication
+"""Desktop side: registers the provider, a Street2GIS menu that opens each
+algorithm's Processing dialog, and offers to install missing Python packages
+(never silently). Headless (qgis_process) ``iface`` is None and only the
+provider is registered."""
+from qgis.core import Qgis, QgsApplication
 
 from ..processing_provider.provider import Street2GisProvider
 
@@ -27,8 +28,36 @@ class Street2GisPlugin:
         for alg in sorted(self.provider.algorithms(), key=lambda a: a.displayName()):
             action = QAction(alg.icon(), alg.displayName(), self.iface.mainWindow())
             action.triggered.connect(lambda _=False, alg_id=alg.id(): self._open_dialog(alg_id))
-            self.iface.addPluginToMenu(MENU, action)
-            self.actions.append(action)
+            self._add_menu_action(action)
+        deps_action = QAction("Install Python packages…", self.iface.mainWindow())
+        deps_action.triggered.connect(self.show_dependency_dialog)
+        self._add_menu_action(deps_action)
+        self._offer_missing_packages()
+
+    def _add_menu_action(self, action):
+        self.iface.addPluginToMenu(MENU, action)
+        self.actions.append(action)
+
+    def _offer_missing_packages(self):
+        """A message bar notice (not a modal dialog at start-up) with an Install… button."""
+        from qgis.PyQt.QtWidgets import QPushButton
+        from .dependency_dialog import missing_packages
+        missing = missing_packages(self.provider)
+        if not missing:
+            return
+        bar = self.iface.messageBar()
+        item = bar.createMessage("Street2GIS", f"needs Python packages QGIS cannot import: {', '.join(missing)}.")
+        button = QPushButton("Install…")
+        button.clicked.connect(self.show_dependency_dialog)
+        item.layout().addWidget(button)
+        bar.pushWidget(item, Qgis.Warning)
+
+    def show_dependency_dialog(self, _checked=False, python=None):
+        from .dependency_dialog import DependencyDialog, missing_packages
+        dialog = DependencyDialog(missing_packages(self.provider), self.iface.mainWindow(), python=python)
+        dialog.show()
+        self.dependency_dialog = dialog  # keep it alive while non-modal
+        return dialog
 
     @staticmethod
     def _open_dialog(alg_id):

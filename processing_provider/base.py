@@ -60,10 +60,14 @@ class Street2GisAlgorithm(QgsProcessingAlgorithm):
 
     @staticmethod
     def progress_for(feedback):
-        """Adapt QgsProcessingFeedback to the core's Progress callback."""
+        """Adapt QgsProcessingFeedback to the core's Progress callback. The core
+        repeats its stage text on every tick; the log gets it once per change."""
+        last_message = [None]
+
         def on_progress(fraction, message):
             feedback.setProgress(100.0 * fraction)
-            if message:
+            if message and message != last_message[0]:
+                last_message[0] = message
                 feedback.setProgressText(message)
         return Progress(on_progress, feedback.isCanceled, feedback.pushInfo)
 
@@ -72,8 +76,8 @@ class Street2GisAlgorithm(QgsProcessingAlgorithm):
         if missing:
             raise QgsProcessingException(
                 f"{self.displayName()} needs the Python package(s) {', '.join(missing)}. "
-                f"Install them into the Python that runs QGIS, e.g. "
-                f"`pip install {' '.join(missing)}`, or run `make setup` in the plugin folder.")
+                f"In desktop QGIS: menu Plugins > Street2GIS > Install Python packages…; in a checkout "
+                f"of the plugin: `make setup`; or install them into the Python that runs QGIS.")
         try:
             return self.execute(parameters, context, self.progress_for(feedback), feedback)
         except UserError as err:
