@@ -10,7 +10,8 @@ from shapely import wkb as shapely_wkb
 
 from street2gis.algorithms.simulation.orthophoto import (cast_shadow, orthophoto, sun_angles,
                                                           surface_albedo)
-from street2gis.algorithms.simulation.world import (N_LANDMARKS, choose_loop, generate_world,
+from street2gis.algorithms.simulation.layout_procedural import N_LANDMARKS
+from street2gis.algorithms.simulation.world import (choose_loop, generate_world,
                                                      loop_length)
 from street2gis.algorithms.simulation.world_files import (POLYGON_LAYERS,
                                                            write_world)
