@@ -8,9 +8,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
 
 import numpy as np
 
+from . import session as S
+from .io.audio import read_wav
 from .progress import SILENT, UserError
 
 NS = 1_000_000_000
@@ -174,7 +178,7 @@ def audio_lag(reference, ref_rate: int, other, other_rate: int, max_lag_s: float
     filter (scipy.signal.resample_poly), is cross-correlated with the
     reference at full rate; the argmax, refined by a parabola, is the lag.
     """
-    from scipy import signal
+    from scipy import signal   # the import step uses this module without scipy
 
     x = np.asarray(reference, dtype=np.float32)
     y = np.asarray(other, dtype=np.float32)
@@ -246,7 +250,7 @@ class ImageOffsetResult:
 def image_descriptor(img, crop: float = 1.0, size: int = 24):
     """Grey, centre-cropped (``crop`` of the width/height), resized, zero-mean,
     unit-norm: a tiny appearance signature for normalised cross-correlation."""
-    import cv2
+    import cv2   # only the image method needs OpenCV here
 
     g = img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
     h, w = g.shape
@@ -311,17 +315,50 @@ CAMERA_METHODS = ("auto", "audio", "image", "none")
 
 
 @dataclass
+class StreamMatch:
+    matched: int           # reference frames with a match within the largest gap
+    total: int             # reference frames
+
+
+@dataclass
+class ClockOffset:
+    """One estimated offset or lag, as stored in the session's calibration layer."""
+    name: str              # "clock:camera", "audio_lag:camera"
+    kind: str              # "clock_offset" or "audio_lag"
+    stream: str
+    reference: str
+    offset_ns: int
+    confidence: float
+    method: str
+    value: dict            # the method's own figures (value_json)
+    created_utc: str
+
+    def as_row(self) -> dict:
+        return {"name": self.name, "kind": self.kind, "stream": self.stream,
+                "reference": self.reference, "offset_ns": self.offset_ns,
+                "confidence": self.confidence, "method": self.method, "value_json": self.value,
+                "created_utc": self.created_utc}
+
+
+@dataclass
 class SyncResult:
     reference: str
-    matched: dict          # stream -> (matched, total reference frames)
-    offsets: list          # calibration rows written (clock offsets)
+    matched: dict          # stream -> StreamMatch
+    offsets: list          # ClockOffset of each estimate written to the calibration layer
     log: list
 
 
-def _camera_offset_by_audio(recording, manifest, info, progress):
-    from pathlib import Path
+@dataclass
+class CameraClock:
+    """The camera clock estimate: device − host, by audio or by images."""
+    offset_ns: int
+    confidence: float
+    method: str
+    value: dict            # the method's own figures
+    lag: LagResult | None = None   # the audio lag it came from (audio only)
 
-    from .io.audio import read_wav
+
+def _camera_offset_by_audio(recording, manifest, info, progress) -> CameraClock | None:
     cam = manifest.get("sensors", {}).get("camera", {})
     aud = info.get("audio")
     cam_wav = Path(recording) / "camera" / "audio.wav"
@@ -335,7 +372,9 @@ def _camera_offset_by_audio(recording, manifest, info, progress):
     h0 = int(aud["host_time_ns"]) - int(round(int(aud.get("sample", 0)) / rec.rate * NS))
     cam_audio_host_ns = h0 + int(round(lag.lag_s * NS))
     offset_ns = int(cam["audio_start_device_time_ns"]) - cam_audio_host_ns
-    return offset_ns, lag
+    return CameraClock(offset_ns=offset_ns, confidence=lag.confidence, method=lag.method,
+                       value={"lag_s": lag.lag_s, "lag_samples": lag.lag_samples, "rate": lag.rate,
+                              "sharpness": lag.sharpness}, lag=lag)
 
 
 def _descriptors(folder, files, crop, progress):
@@ -351,8 +390,8 @@ def _descriptors(folder, files, crop, progress):
     return np.array(out)
 
 
-def _camera_offset_by_images(recording, manifest, frames_ref, frames_cam, window_s, progress):
-    from pathlib import Path
+def _camera_offset_by_images(recording, manifest, frames_ref, frames_cam, window_s,
+                             progress) -> CameraClock:
     sens = manifest.get("sensors", {})
     ref_k, cam_k = sens.get("stereo", {}).get("intrinsics"), sens.get("camera", {}).get("intrinsics")
     crop = 1.0
@@ -362,8 +401,10 @@ def _camera_offset_by_images(recording, manifest, frames_ref, frames_cam, window
     rd = _descriptors(rec / "stereo", frames_ref["file"], 1.0, progress.sub(0, 0.4))
     cd = _descriptors(rec / "camera", frames_cam["file"], crop, progress.sub(0.4, 0.8))
     prior = int(frames_cam["device_time_ns"][0]) - int(frames_ref["host_time_ns"][0])
-    return image_clock_offset(frames_ref["host_time_ns"], rd, frames_cam["device_time_ns"], cd, prior,
-                              window_s=window_s, progress=progress.sub(0.8, 1.0))
+    r = image_clock_offset(frames_ref["host_time_ns"], rd, frames_cam["device_time_ns"], cd, prior,
+                           window_s=window_s, progress=progress.sub(0.8, 1.0))
+    return CameraClock(offset_ns=r.offset_ns, confidence=r.confidence, method=r.method,
+                       value={"sharpness": r.sharpness, "window_s": window_s})
 
 
 def sync_streams(session_path, reference: str = "stereo", max_gap_ms: float = MAX_GAP_MS,
@@ -372,9 +413,6 @@ def sync_streams(session_path, reference: str = "stereo", max_gap_ms: float = MA
     """Estimate the clock offsets, put every stream on the host clock,
     geotag the newly timed frames and associate every stream with the
     reference stream; write it all to the session atomically."""
-    from datetime import datetime, timezone
-
-    from . import session as S
     if camera_method not in CAMERA_METHODS:
         raise UserError(f"CAMERA_METHOD must be one of {', '.join(CAMERA_METHODS)}, not {camera_method!r}.")
     info = S.read_info(session_path)
@@ -382,7 +420,7 @@ def sync_streams(session_path, reference: str = "stereo", max_gap_ms: float = MA
     if reference not in streams:
         raise UserError(f"The session has no frames_{reference} layer to use as reference; it has "
                         f"{', '.join('frames_' + s for s in streams) or 'no frame layer'}.")
-    log, cal_rows, frame_updates, replace = [], [], {}, {}
+    log, offsets, frame_updates, replace = [], [], {}, {}
     frames = {s: S.read_layer(session_path, S.frames_layer(s)) for s in streams}
     traj = S.read_layer(session_path, S.TRAJECTORY)
     now = datetime.now(timezone.utc).isoformat(timespec="seconds")
@@ -395,16 +433,13 @@ def sync_streams(session_path, reference: str = "stereo", max_gap_ms: float = MA
         cam = frames["camera"]
         result = None
         if camera_method in ("auto", "audio"):
-            got = _camera_offset_by_audio(recording, manifest, info, progress.sub(0.05, 0.35))
-            if got is not None:
-                offset_ns, lag = got
-                result = {"offset_ns": offset_ns, "confidence": lag.confidence, "method": lag.method,
-                          "value": {"lag_s": lag.lag_s, "lag_samples": lag.lag_samples, "rate": lag.rate,
-                                    "sharpness": lag.sharpness}}
-                cal_rows.append({"name": "audio_lag:camera", "kind": "audio_lag", "stream": "camera_audio",
-                                 "reference": "audio_recorder", "offset_ns": int(round(lag.lag_s * NS)),
-                                 "confidence": lag.confidence, "method": lag.method,
-                                 "value_json": result["value"], "created_utc": now})
+            result = _camera_offset_by_audio(recording, manifest, info, progress.sub(0.05, 0.35))
+            if result is not None:
+                lag = result.lag
+                offsets.append(ClockOffset(name="audio_lag:camera", kind="audio_lag", stream="camera_audio",
+                                           reference="audio_recorder", offset_ns=int(round(lag.lag_s * NS)),
+                                           confidence=lag.confidence, method=lag.method,
+                                           value=result.value, created_utc=now))
                 log.append(f"audio lag camera vs recorder: {lag.lag_s:.6f} s ({lag.lag_samples:.1f} samples "
                            f"at {lag.rate} Hz), correlation {lag.confidence:.3f}, peak ratio {lag.sharpness:.1f}")
             elif camera_method == "audio":
@@ -413,23 +448,21 @@ def sync_streams(session_path, reference: str = "stereo", max_gap_ms: float = MA
         if result is None and camera_method in ("auto", "image"):
             if reference == "camera":
                 raise UserError("The reference stream cannot be the camera being aligned.")
-            r = _camera_offset_by_images(recording, manifest, frames[reference], cam, search_window_s,
-                                         progress.sub(0.05, 0.35))
-            result = {"offset_ns": r.offset_ns, "confidence": r.confidence, "method": r.method,
-                      "value": {"sharpness": r.sharpness, "window_s": search_window_s}}
+            result = _camera_offset_by_images(recording, manifest, frames[reference], cam, search_window_s,
+                                              progress.sub(0.05, 0.35))
         if result is not None:
-            off = int(result["offset_ns"])
+            off = int(result.offset_ns)
             host = np.asarray(cam["device_time_ns"], np.int64) - off
             lat, lon, flag, head = geotag(traj["host_time_ns"], traj["lat"], traj["lon"], host,
                                           max_gap_s=max_track_gap_s, heading=traj.get("heading"))
             frame_updates["camera"] = {"host_time_ns": host, "clock_offset_ns": np.full(len(host), off, np.int64),
                                        "geotag": flag, "heading": head}
             frames["camera"]["host_time_ns"] = host
-            cal_rows.append({"name": "clock:camera", "kind": "clock_offset", "stream": "camera",
-                             "reference": "host", "offset_ns": off, "confidence": float(result["confidence"]),
-                             "method": result["method"], "value_json": result["value"], "created_utc": now})
-            log.append(f"camera clock − host = {off / NS:.6f} s by {result['method']} "
-                       f"(confidence {result['confidence']:.3f})")
+            offsets.append(ClockOffset(name="clock:camera", kind="clock_offset", stream="camera",
+                                       reference="host", offset_ns=off, confidence=float(result.confidence),
+                                       method=result.method, value=result.value, created_utc=now))
+            log.append(f"camera clock − host = {off / NS:.6f} s by {result.method} "
+                       f"(confidence {result.confidence:.3f})")
             replace_geom = (lon, lat)
             frame_updates["camera"]["_geom"] = replace_geom
 
@@ -464,7 +497,7 @@ def sync_streams(session_path, reference: str = "stereo", max_gap_ms: float = MA
         sync_cols["time_ns"].append(t[known][a.index])
         sync_cols["gap_ms"].append(a.gap_ns / 1e6)
         sync_cols["matched"].append(a.matched)
-        matched[name] = (a.n_matched, len(ref_t))
+        matched[name] = StreamMatch(matched=a.n_matched, total=len(ref_t))
         log.append(f"{name}: {a.n_matched}/{len(ref_t)} reference frames matched within {max_gap_ms:g} ms "
                    f"(median |gap| {np.median(np.abs(a.gap_ns)) / 1e6:.1f} ms)")
     sync = {k: np.concatenate(v) if v else np.zeros(0) for k, v in sync_cols.items()}
@@ -485,7 +518,7 @@ def sync_streams(session_path, reference: str = "stereo", max_gap_ms: float = MA
         cam_cols["lat"], cam_cols["lon"] = lat, lon
         replace[S.frames_layer("camera")] = (cam_cols, (lon, lat))
     progress(0.8, "writing the session")
-    S.update_session(session_path, replace_layers=replace, calibration=cal_rows,
+    S.update_session(session_path, replace_layers=replace, calibration=[o.as_row() for o in offsets],
                      info={"sync": {"reference": reference, "max_gap_ms": max_gap_ms, "log": log}},
                      progress=progress.sub(0.8, 1.0))
-    return SyncResult(reference=reference, matched=matched, offsets=cal_rows, log=log)
+    return SyncResult(reference=reference, matched=matched, offsets=offsets, log=log)

@@ -53,7 +53,7 @@ class CalibrateLidarCameraAlgorithm(Street2GisAlgorithm):
         overlay = self.parameterAsFileOutput(parameters, "OVERLAY", context) or None
         output = self.parameterAsFileOutput(parameters, "OUTPUT", context)
         result = calibrate_lidar_camera(
-            self.parameterAsString(parameters, "INPUT", context), output,
+            input_path=self.parameterAsString(parameters, "INPUT", context), output_json=output,
             image=self.parameterAsString(parameters, "IMAGE", context) or None,
             intrinsics=self.parameterAsString(parameters, "INTRINSICS", context) or None,
             side_m=self.parameterAsDouble(parameters, "SIDE", context) or None,

@@ -55,7 +55,7 @@ class ImportRecordingAlgorithm(Street2GisAlgorithm):
         metadata = self.parameterAsString(parameters, "METADATA", context) or None
         output = self.parameterAsFileOutput(parameters, "OUTPUT", context)
         result = import_recording(
-            source, output, metadata=metadata,
+            input_path=source, output_gpkg=output, metadata=metadata,
             check_images=self.parameterAsBool(parameters, "CHECK_IMAGES", context),
             max_gap_s=self.parameterAsDouble(parameters, "MAX_TRACK_GAP", context), progress=progress)
         for report in result.reports:

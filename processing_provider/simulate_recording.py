@@ -1,5 +1,7 @@
 """street2gis:simulate_recording — a seeded simulated city and a complete
 DELTA-style recording of a ride through it, with ground truth."""
+from dataclasses import asdict
+
 from qgis.core import (QgsProcessingOutputFile, QgsProcessingOutputFolder,
                        QgsProcessingParameterEnum, QgsProcessingParameterFolderDestination,
                        QgsProcessingParameterNumber)
@@ -60,8 +62,8 @@ class SimulateRecordingAlgorithm(Street2GisAlgorithm):
             season=self.parameterAsEnumString(parameters, "SEASON", context),
             direction=self.parameterAsEnumString(parameters, "DIRECTION", context))
         output = self.parameterAsString(parameters, "OUTPUT", context)
-        result = simulate_recording(output, options, progress=progress)
-        for name, path in result.items():
+        result = simulate_recording(output, options=options, progress=progress)
+        for name, path in asdict(result).items():
             feedback.pushInfo(f"{name}: {path}")
-        return {"OUTPUT": output, "RECORDING": result["recording"],
-                "WORLD": result["world"], "TRUTH": result["truth"]}
+        return {"OUTPUT": output, "RECORDING": result.recording,
+                "WORLD": result.world, "TRUTH": result.truth}

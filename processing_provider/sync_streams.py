@@ -53,13 +53,13 @@ class SyncStreamsAlgorithm(Street2GisAlgorithm):
         from ..algorithms.sync import sync_streams
         path = self.parameterAsFile(parameters, "INPUT", context)
         result = sync_streams(
-            path, reference=self.parameterAsString(parameters, "REFERENCE", context) or "stereo",
+            session_path=path, reference=self.parameterAsString(parameters, "REFERENCE", context) or "stereo",
             max_gap_ms=self.parameterAsDouble(parameters, "MAX_GAP_MS", context),
             camera_method=METHODS[self.parameterAsEnum(parameters, "CAMERA_METHOD", context)],
             search_window_s=self.parameterAsDouble(parameters, "SEARCH_WINDOW", context),
             progress=progress)
         for line in result.log:
             feedback.pushInfo(line)
-        offsets = {r["name"]: {"offset_ns": r["offset_ns"], "confidence": r["confidence"],
-                               "method": r["method"]} for r in result.offsets}
+        offsets = {o.name: {"offset_ns": o.offset_ns, "confidence": o.confidence, "method": o.method}
+                   for o in result.offsets}
         return {"OUTPUT": path, "OFFSETS": json.dumps(offsets)}

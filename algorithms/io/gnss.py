@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from ..progress import SILENT, UserError
+from ..sensors.host_index import host_time_of_messages
 from .base import ReadReport, datetime_to_ns
 
 try:  # the field's libraries; listed in requirements.txt
@@ -38,7 +39,7 @@ FIX_NAMES = {0: "no fix", 1: "dead reckoning", 2: "2D", 3: "3D", 4: "GNSS+DR", 5
 _GGA_QUALITY = {0: (0, 0), 1: (3, 0), 2: (3, 0), 4: (3, 2), 5: (3, 1), 6: (1, 0)}
 
 FIELDS = ("host_time_ns", "utc_ns", "lat", "lon", "height", "fix_type", "rtk", "h_acc",
-          "v_acc", "speed", "heading", "num_sv", "dop", "offset")
+          "v_acc", "speed", "heading", "num_sv", "dop", "offset", "length")
 
 
 @dataclass
@@ -60,6 +61,7 @@ class GnssTrack:
     num_sv: np.ndarray
     dop: np.ndarray           # pDOP (UBX) or HDOP (NMEA)
     offset: np.ndarray        # byte offset of the epoch's message in the log
+    length: np.ndarray        # its length in bytes (its last byte stamps the host time)
     message: str = ""         # "NAV-PVT", "HNR-PVT" or "NMEA"
     valid: np.ndarray = field(default=None)  # position usable (a fix)
 
@@ -75,7 +77,7 @@ class GnssTrack:
         cols = {}
         for name in FIELDS:
             values = [r.get(name) for r in rows]
-            if name in ("host_time_ns", "utc_ns", "offset"):
+            if name in ("host_time_ns", "utc_ns", "offset", "length"):
                 cols[name] = np.array([v if v is not None else -1 for v in values], dtype=np.int64)
             elif name in ("fix_type", "rtk", "num_sv"):
                 cols[name] = np.array([v if v is not None else 0 for v in values], dtype=np.int16)
@@ -148,7 +150,7 @@ def _parse_nav_pvt(raw, report):
     return _safe(pyubx2.UBXReader.parse, raw, report)   # another protocol version's length
 
 
-def _pvt_row(msg, offset, week_leap, report, fix_type, fix_ok, rtk, num_sv, dop):
+def _pvt_row(msg, offset, length, week_leap, report, fix_type, fix_ok, rtk, num_sv, dop):
     """One epoch row from a NAV-PVT or HNR-PVT message (same position fields)."""
     utc_ns = _pvt_utc_ns(msg, week_leap)
     if utc_ns is None:
@@ -158,20 +160,20 @@ def _pvt_row(msg, offset, week_leap, report, fix_type, fix_ok, rtk, num_sv, dop)
             "fix_type": fix_type, "rtk": rtk, "h_acc": msg.hAcc / 1000.0,
             "v_acc": msg.vAcc / 1000.0, "speed": msg.gSpeed / 1000.0,
             "heading": float(msg.headMot) if msg.gSpeed > 0 else np.nan,
-            "num_sv": num_sv, "dop": dop, "offset": offset, "valid": fix_ok}
+            "num_sv": num_sv, "dop": dop, "offset": offset, "length": length, "valid": fix_ok}
 
 
-def _nav_pvt_row(msg, offset, week_leap, report):
+def _nav_pvt_row(msg, offset, length, week_leap, report):
     fix_type = int(msg.fixType)
     fix_ok = bool(msg.gnssFixOk) and fix_type in (2, 3, 4) and not getattr(msg, "invalidLlh", 0)
-    return _pvt_row(msg, offset, week_leap, report, fix_type, fix_ok,
+    return _pvt_row(msg, offset, length, week_leap, report, fix_type, fix_ok,
                     int(getattr(msg, "carrSoln", 0)), int(msg.numSV), float(msg.pDOP))
 
 
-def _hnr_pvt_row(msg, offset, week_leap, report):
+def _hnr_pvt_row(msg, offset, length, week_leap, report):
     fix_type = int(msg.gpsFix)
     fix_ok = bool(msg.GPSfixOK) and fix_type in (2, 3, 4)
-    return _pvt_row(msg, offset, week_leap, report, fix_type, fix_ok, 0, 0, np.nan)
+    return _pvt_row(msg, offset, length, week_leap, report, fix_type, fix_ok, 0, 0, np.nan)
 
 
 # --------------------------------------------------------------- NMEA epochs
@@ -186,13 +188,15 @@ class _NmeaEpochs:
         self.cur = None
         self.nav_mode = None      # from GSA: 1 none, 2 2D, 3 3D
 
-    def _epoch_for(self, tod, offset):
+    def _epoch_for(self, tod, offset, length):
+        """The epoch of time of day ``tod``; a new one opens at the sentence at
+        ``offset`` (``length`` bytes), which stamps its host time."""
         if self.cur is None or (tod is not None and self.cur["tod"] != tod):
-            self.cur = {"tod": tod, "offset": offset, "date": None}
+            self.cur = {"tod": tod, "offset": offset, "length": length, "date": None}
             self.epochs.append(self.cur)
         return self.cur
 
-    def add(self, msg, offset):
+    def add(self, msg, offset, length):
         sid = msg.msgID
         if sid == "GSA":
             try:
@@ -205,7 +209,7 @@ class _NmeaEpochs:
                 d = date(int(msg.year), int(msg.month), int(msg.day))
             except (TypeError, ValueError):
                 return
-            self._epoch_for(_tod(msg.time), offset)["date"] = d
+            self._epoch_for(_tod(msg.time), offset, length)["date"] = d
             return
         if sid == "VTG":
             if self.cur is not None:
@@ -226,7 +230,7 @@ class _NmeaEpochs:
         if tod is None:
             self.report.drop(f"{sid} without time")
             return
-        ep = self._epoch_for(tod, offset)
+        ep = self._epoch_for(tod, offset, length)
         if sid == "GGA":
             q = int(msg.quality) if msg.quality not in ("", None) else 0
             fix_type, rtk = _GGA_QUALITY.get(q, (3, 0))
@@ -288,7 +292,8 @@ class _NmeaEpochs:
                          "rtk": e.get("rtk", 0), "h_acc": e.get("h_acc"), "v_acc": e.get("v_acc"),
                          "speed": e.get("speed"), "heading": e.get("heading"),
                          "num_sv": e.get("num_sv"), "dop": e.get("dop"),
-                         "offset": e["offset"], "valid": e.get("valid", False)})
+                         "offset": e["offset"], "length": e["length"],
+                         "valid": e.get("valid", False)})
         return rows
 
 
@@ -325,9 +330,29 @@ def read_gnss(source, host_index=None, progress=SILENT) -> GnssRead:
 
     ``source``: a path or bytes. ``host_index``: optional ``(offsets, host_time_ns)``
     arrays (the recording's ``*.index.csv``): each epoch gets the host time of
-    the chunk holding its message; without it ``host_time_ns`` = UTC.
+    the chunk holding its message's last byte (the rule of
+    ``sensors.host_index.host_time_of_messages``); without it ``host_time_ns`` = UTC.
     """
     _require()
+    data, name = _load(source)
+    report = ReadReport(source=name, kind="gnss")
+    scan = _scan_messages(data, report, progress)
+    rows, kind = _choose_epochs(scan, report)
+    report.kind = "ubx" if kind != "NMEA" else "nmea"
+    if not rows:
+        raise UserError(f"GNSS log {name} holds no navigation epoch (no NAV-PVT, HNR-PVT or "
+                        f"NMEA GGA/RMC): {report.n_dropped} records dropped "
+                        f"({', '.join(report.dropped) or 'none'}). Is it a GNSS log?")
+    track = _stamp_host_time(GnssTrack.from_rows(rows, kind), host_index, len(data), report)
+    n_fix = int(track.valid.sum())
+    report.records = n_fix
+    if len(track) - n_fix:
+        report.skip("epochs without a fix", len(track) - n_fix)
+    report.set_span(track.host_time_ns[track.valid])
+    return GnssRead(track=track, report=report, messages=scan.messages)
+
+
+def _load(source) -> tuple[bytes, str]:
     if isinstance(source, (bytes, bytearray)):
         data, name = bytes(source), "<bytes>"
     else:
@@ -335,24 +360,40 @@ def read_gnss(source, host_index=None, progress=SILENT) -> GnssRead:
         if not path.is_file():
             raise UserError(f"GNSS log {path} does not exist.")
         data, name = path.read_bytes(), str(path)
-    report = ReadReport(source=name, kind="gnss")
     if not data:
         raise UserError(f"GNSS log {name} is empty.")
+    return data, name
 
+
+@dataclass
+class _Scan:
+    """What one pass over the log collected, message by message."""
+    report: ReadReport
+    messages: dict = field(default_factory=dict)      # identity -> count of well-formed messages
+    pvt_rows: list = field(default_factory=list)
+    hnr_rows: list = field(default_factory=list)
+    week_leap: dict = field(default_factory=dict)     # iTOW -> (week, leap s, fTOW) of NAV-TIMEGPS
+    pending_pvt: list = field(default_factory=list)   # NAV-PVT without valid UTC: resolved at the end
+    nmea: _NmeaEpochs = None
+
+    def count(self, key):
+        self.messages[key] = self.messages.get(key, 0) + 1
+
+
+NMEA_USED = ("GGA", "RMC", "VTG", "GST", "ZDA", "GSA", "GNS", "GLL")
+
+
+def _scan_messages(data: bytes, report: ReadReport, progress) -> _Scan:
+    """Frame the whole log with pyubx2 and hand each message to its decoder."""
     errors = []
     stream = io.BytesIO(data)
     reader = pyubx2.UBXReader(stream, protfilter=pyubx2.NMEA_PROTOCOL | pyubx2.UBX_PROTOCOL,
                               quitonerror=pyubx2.ERR_LOG, parsing=pyubx2.PARSE_NONE,
                               errorhandler=errors.append)
-    messages = {}
-    pvt_rows, hnr_rows = [], []
-    week_leap = {}
-    pending_pvt = []             # NAV-PVT without valid UTC: resolved once NAV-TIMEGPS seen
-    nmea = _NmeaEpochs(report)
+    scan = _Scan(report=report, nmea=_NmeaEpochs(report))
     n_total = len(data)
     step = max(n_total // 50, 1)
     next_report = step
-    ubx_parse, nmea_parse = pyubx2.UBXReader.parse, pynmeagps.NMEAReader.parse
     while True:
         n_err = len(errors)
         try:
@@ -365,99 +406,102 @@ def read_gnss(source, host_index=None, progress=SILENT) -> GnssRead:
         if raw is None:
             break
         end = stream.tell()
-        offset = end - len(raw)
         if end >= next_report:
             progress(end / n_total, "reading GNSS log")
             next_report = end + step
         if raw[:2] == b"\xb5\x62":
-            if not pyubx2.isvalid_checksum(raw):
-                report.drop("UBX bad checksum")
-                continue
-            cls_id = raw[2:4]
-            if cls_id == b"\x01\x07":        # NAV-PVT
-                messages["NAV-PVT"] = messages.get("NAV-PVT", 0) + 1
-                msg = _parse_nav_pvt(raw, report)
-                if msg is None:
-                    continue
-                if msg.validDate and msg.validTime:
-                    row = _nav_pvt_row(msg, offset, week_leap, report)
-                    if row:
-                        pvt_rows.append(row)
-                else:
-                    pending_pvt.append((msg, offset))
-            elif cls_id == b"\x01\x20":      # NAV-TIMEGPS: week and leap seconds
-                messages["NAV-TIMEGPS"] = messages.get("NAV-TIMEGPS", 0) + 1
-                msg = _safe(ubx_parse, raw, report)
-                if msg is not None and msg.weekValid and msg.towValid:
-                    leap = int(msg.leapS) if msg.leapSValid else None
-                    week_leap[int(msg.iTOW)] = (int(msg.week), leap, int(msg.fTOW))
-            elif cls_id == b"\x28\x00":      # HNR-PVT
-                messages["HNR-PVT"] = messages.get("HNR-PVT", 0) + 1
-                msg = _safe(ubx_parse, raw, report)
-                if msg is not None:
-                    row = _hnr_pvt_row(msg, offset, week_leap, report)
-                    if row:
-                        hnr_rows.append(row)
-            else:
-                key = f"UBX-0x{cls_id.hex()}"
-                messages[key] = messages.get(key, 0) + 1
+            _ubx_message(scan, raw, end - len(raw))
         elif raw[:1] == b"$":
-            head = raw[1:8].split(b",", 1)[0]
-            sid = head[-3:].decode("ascii", "replace")
-            if head.startswith(b"P"):                         # proprietary (PUBX, PGRM..)
-                messages["NMEA-proprietary"] = messages.get("NMEA-proprietary", 0) + 1
-                continue
-            if sid not in ("GGA", "RMC", "VTG", "GST", "ZDA", "GSA", "GNS", "GLL"):
-                messages[f"NMEA-{sid}"] = messages.get(f"NMEA-{sid}", 0) + 1
-                continue
-            msg = _safe(nmea_parse, raw, report)
-            if msg is None:
-                continue
-            messages[f"NMEA-{sid}"] = messages.get(f"NMEA-{sid}", 0) + 1
-            nmea.add(msg, offset)
+            _nmea_message(scan, raw, end - len(raw))
         else:
-            messages["RTCM3"] = messages.get("RTCM3", 0) + 1
-    for msg, offset in pending_pvt:
-        row = _nav_pvt_row(msg, offset, week_leap, report)
+            scan.count("RTCM3")
+    for msg, offset, length in scan.pending_pvt:
+        row = _nav_pvt_row(msg, offset, length, scan.week_leap, report)
         if row:
-            pvt_rows.append(row)
-    pvt_rows.sort(key=lambda r: r["offset"])
+            scan.pvt_rows.append(row)
+    scan.pvt_rows.sort(key=lambda r: r["offset"])
+    return scan
 
-    nmea_rows = nmea.rows() if (not pvt_rows and not hnr_rows) else []
-    if pvt_rows:
-        rows, kind = pvt_rows, "NAV-PVT"
-        n_nmea = len([e for e in nmea.epochs if "pos" in e])
+
+def _ubx_message(scan: _Scan, raw: bytes, offset: int) -> None:
+    report = scan.report
+    if not pyubx2.isvalid_checksum(raw):
+        report.drop("UBX bad checksum")
+        return
+    cls_id = raw[2:4]
+    if cls_id == b"\x01\x07":        # NAV-PVT
+        scan.count("NAV-PVT")
+        msg = _parse_nav_pvt(raw, report)
+        if msg is None:
+            return
+        if msg.validDate and msg.validTime:
+            row = _nav_pvt_row(msg, offset, len(raw), scan.week_leap, report)
+            if row:
+                scan.pvt_rows.append(row)
+        else:
+            scan.pending_pvt.append((msg, offset, len(raw)))
+    elif cls_id == b"\x01\x20":      # NAV-TIMEGPS: week and leap seconds
+        scan.count("NAV-TIMEGPS")
+        msg = _safe(pyubx2.UBXReader.parse, raw, report)
+        if msg is not None and msg.weekValid and msg.towValid:
+            leap = int(msg.leapS) if msg.leapSValid else None
+            scan.week_leap[int(msg.iTOW)] = (int(msg.week), leap, int(msg.fTOW))
+    elif cls_id == b"\x28\x00":      # HNR-PVT
+        scan.count("HNR-PVT")
+        msg = _safe(pyubx2.UBXReader.parse, raw, report)
+        if msg is not None:
+            row = _hnr_pvt_row(msg, offset, len(raw), scan.week_leap, report)
+            if row:
+                scan.hnr_rows.append(row)
+    else:
+        scan.count(f"UBX-0x{cls_id.hex()}")
+
+
+def _nmea_message(scan: _Scan, raw: bytes, offset: int) -> None:
+    head = raw[1:8].split(b",", 1)[0]
+    sid = head[-3:].decode("ascii", "replace")
+    if head.startswith(b"P"):                         # proprietary (PUBX, PGRM..)
+        scan.count("NMEA-proprietary")
+        return
+    if sid not in NMEA_USED:
+        scan.count(f"NMEA-{sid}")
+        return
+    msg = _safe(pynmeagps.NMEAReader.parse, raw, scan.report)
+    if msg is None:
+        return
+    scan.count(f"NMEA-{sid}")
+    scan.nmea.add(msg, offset, len(raw))
+
+
+def _choose_epochs(scan: _Scan, report: ReadReport) -> tuple[list, str]:
+    """NAV-PVT epochs when there are any, else HNR-PVT, else the NMEA epochs."""
+    if scan.pvt_rows:
+        n_nmea = len([e for e in scan.nmea.epochs if "pos" in e])
         if n_nmea:
             report.skip("NMEA epochs (NAV-PVT preferred)", n_nmea)
-        if hnr_rows:
-            report.skip("HNR-PVT epochs (NAV-PVT preferred)", len(hnr_rows))
-    elif hnr_rows:
-        rows, kind = hnr_rows, "HNR-PVT"
-    else:
-        rows, kind = nmea_rows, "NMEA"
-    report.kind = "ubx" if kind != "NMEA" else "nmea"
-    if not rows:
-        raise UserError(f"GNSS log {name} holds no navigation epoch (no NAV-PVT, HNR-PVT or "
-                        f"NMEA GGA/RMC): {report.n_dropped} records dropped "
-                        f"({', '.join(report.dropped) or 'none'}). Is it a GNSS log?")
-    track = GnssTrack.from_rows(rows, kind)
-    if host_index is not None:
-        offsets, host_ns = (np.asarray(a, dtype=np.int64) for a in host_index)
-        i = np.searchsorted(offsets, track.offset, side="right") - 1
-        track.host_time_ns = host_ns[np.clip(i, 0, len(host_ns) - 1)]
-        outside = i < 0
-        if outside.any():
-            report.drop("epoch before the host index", int(outside.sum()))
-            track = track.subset(~outside)
-    else:
+        if scan.hnr_rows:
+            report.skip("HNR-PVT epochs (NAV-PVT preferred)", len(scan.hnr_rows))
+        return scan.pvt_rows, "NAV-PVT"
+    if scan.hnr_rows:
+        return scan.hnr_rows, "HNR-PVT"
+    return scan.nmea.rows(), "NMEA"
+
+
+def _stamp_host_time(track: GnssTrack, host_index, n_bytes: int, report: ReadReport) -> GnssTrack:
+    """Each epoch's host time from the stream's index; UTC without one."""
+    if host_index is None:
         track.host_time_ns = track.utc_ns.copy()
         report.note("no host index: the GNSS UTC time is the time base")
-    n_fix = int(track.valid.sum())
-    report.records = n_fix
-    if len(track) - n_fix:
-        report.skip("epochs without a fix", len(track) - n_fix)
-    report.set_span(track.host_time_ns[track.valid])
-    return GnssRead(track=track, report=report, messages=messages)
+        return track
+    offsets, host_ns = (np.asarray(a, dtype=np.int64) for a in host_index)
+    lengths = np.diff(np.append(offsets, n_bytes))     # the rows tile the stream to its end
+    rows = np.stack([host_ns, offsets, lengths], axis=1)
+    track.host_time_ns = host_time_of_messages(rows, start=track.offset, length=track.length)
+    outside = track.host_time_ns < 0
+    if outside.any():
+        report.drop("epoch before the host index", int(outside.sum()))
+        track = track.subset(~outside)
+    return track
 
 
 def _safe(parse, raw, report):

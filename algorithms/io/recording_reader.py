@@ -17,12 +17,31 @@ import numpy as np
 
 from .. import session as S
 from ..progress import SILENT, UserError
+from ..sensors import host_index, witmotion
+from ..sensors.byte_stream import read_byte_stream
+from ..sensors.pointcloud import read_scan
 from ..sync import GEOTAG_NONE, geotag, monotonic_mask
+from .audio import read_wav
 from .base import ReadReport
+from .datapoints import read_datapoints
+from .exif_images import decodes, read_image_folder, read_video
+from .gnss import FIX_NAMES, read_gnss
+from .gpx import read_gpx
+from .ouster import read_ouster_pcap
 
 SOURCE_KINDS = ("recording", "ubx", "nmea", "gpx", "datapoints", "images", "pointclouds",
                 "ouster", "video", "wav")
 GNSS_EXT = (".ubx", ".nmea", ".log", ".bin", ".nma")
+
+
+@dataclass
+class StreamsRead:
+    """Every stream read from one input, before the session is written."""
+    trajectory: dict | None       # GNSS fixes as columns (None: no GNSS)
+    frames: dict                  # stream -> frame columns, geotagged
+    imu: dict | None              # IMU samples as columns
+    info: dict                    # what the session's info records (source, manifest, ...)
+    reports: list                 # ReadReport of each stream
 
 
 @dataclass
@@ -79,7 +98,6 @@ def detect_source(path) -> str:
 
 # --------------------------------------------------------------- helpers
 def trajectory_columns(track) -> dict:
-    from ..io.gnss import FIX_NAMES
     v = track.valid
     return {"host_time_ns": track.host_time_ns[v], "utc_ns": track.utc_ns[v],
             "lat": track.lat[v], "lon": track.lon[v], "height": track.height[v],
@@ -122,16 +140,13 @@ def _monotonic(cols: dict, stream: str, report: ReadReport, key="host_time_ns") 
 
 
 def _read_csv(path) -> dict:
-    from ..sensors import host_index
-    read = getattr(host_index, "read_csv", None) or getattr(host_index, "read_index")
     try:
-        return read(path)
+        return host_index.read_csv(path)
     except ValueError as err:
         raise UserError(str(err)) from err
 
 
 def _check_frames(folder: Path, files, report: ReadReport, decode: bool):
-    from .exif_images import decodes
     ok = np.ones(len(files), bool)
     for i, f in enumerate(files):
         p = folder / str(f)
@@ -145,11 +160,9 @@ def _check_frames(folder: Path, files, report: ReadReport, decode: bool):
 
 
 # --------------------------------------------------------------- recording
-def read_recording(folder, check_images: bool = True, max_gap_s: float = 5.0, progress=SILENT):
-    """Every stream of a recording folder -> (layers, info, reports)."""
-    from ..sensors.byte_stream import read_byte_stream
-    from .gnss import read_gnss
-
+def read_recording(folder, check_images: bool = True, max_gap_s: float = 5.0,
+                   progress=SILENT) -> StreamsRead:
+    """Every stream of a recording folder."""
     folder = Path(folder)
     try:
         manifest = json.loads((folder / "recording.json").read_text())
@@ -252,16 +265,13 @@ def read_recording(folder, check_images: bool = True, max_gap_s: float = 5.0, pr
     cal = folder / "calibration" / "target.json"
     if cal.is_file():
         info["calibration_target"] = json.loads(cal.read_text())
-    return traj, frames, imu, info, reports
+    return StreamsRead(trajectory=traj, frames=frames, imu=imu, info=info, reports=reports)
 
 
 def read_witmotion(data, index_rows=None, source="<bytes>"):
     """Decode a WitMotion byte stream; ``index_rows`` (N, 3) host_time_ns,
     offset, length give each sample its host time."""
-    from ..sensors import host_index, witmotion
-
-    decode = getattr(witmotion, "decode_records", None) or witmotion.decode_stream
-    arrays, stats = decode(data)   # {type: structured array with "offset"}, counters
+    arrays, stats = witmotion.decode_records(data)   # {type: structured array with "offset"}, counters
     rep = ReadReport(source=str(source), kind="imu")
     rep.drop("bad checksum", stats["bad_checksum"])
     rep.drop("truncated packet", 1 if stats["truncated_bytes"] else 0)
@@ -301,7 +311,8 @@ def read_witmotion(data, index_rows=None, source="<bytes>"):
         dev[near] = t["device_time_s"][j[near]]
         cols["device_time_s"] = dev
     if index_rows is not None:
-        cols["host_time_ns"] = host_index.host_time_of_offsets(index_rows, off + witmotion.PACKET_LEN - 1)
+        cols["host_time_ns"] = host_index.host_time_of_messages(index_rows, start=off,
+                                                                length=witmotion.PACKET_LEN)
     else:
         rep.note("no host index: IMU samples have no host time")
         cols["host_time_ns"] = np.full(n, -1, np.int64)
@@ -312,14 +323,7 @@ def read_witmotion(data, index_rows=None, source="<bytes>"):
 
 
 # --------------------------------------------------------------- single sources
-def _single_source(kind, path, metadata, check_images, max_gap_s, progress):
-    from .audio import read_wav
-    from .datapoints import read_datapoints
-    from .exif_images import read_image_folder, read_video
-    from .gnss import read_gnss
-    from .gpx import read_gpx
-    from .ouster import read_ouster_pcap
-
+def _single_source(kind, path, metadata, check_images, max_gap_s, progress) -> StreamsRead:
     path = Path(path)
     info = {"source": str(path), "source_kind": kind}
     traj, frames, reports = None, {}, []
@@ -379,7 +383,6 @@ def _single_source(kind, path, metadata, check_images, max_gap_s, progress):
     elif kind == "pointclouds":
         files = sorted(p for p in path.iterdir() if p.suffix.lower() == ".pcd")
         rep = ReadReport(source=str(path), kind="pointclouds")
-        from ..sensors.pointcloud import read_scan
         ok = []
         for i, f in enumerate(files):
             progress(i / len(files), f"checking {f.name}")
@@ -410,7 +413,7 @@ def _single_source(kind, path, metadata, check_images, max_gap_s, progress):
         r = read_wav(path)
         reports.append(r.report)
         info.update(audio={"recorder": str(path), "sample_rate": r.rate, "duration_s": r.duration_s})
-    return traj, frames, None, info, reports
+    return StreamsRead(trajectory=traj, frames=frames, imu=None, info=info, reports=reports)
 
 
 # --------------------------------------------------------------- entry point
@@ -420,10 +423,11 @@ def import_recording(input_path, output_gpkg, metadata=None, check_images: bool 
     progress(0.0, f"importing {kind}")
     read_progress = progress.sub(0.0, 0.7)
     if kind == "recording":
-        traj, frames, imu, info, reports = read_recording(input_path, check_images, max_gap_s, read_progress)
+        read = read_recording(input_path, check_images=check_images, max_gap_s=max_gap_s,
+                              progress=read_progress)
     else:
-        traj, frames, imu, info, reports = _single_source(kind, input_path, metadata, check_images,
-                                                          max_gap_s, read_progress)
+        read = _single_source(kind, input_path, metadata, check_images, max_gap_s, read_progress)
+    traj, frames, imu, info, reports = read.trajectory, read.frames, read.imu, read.info, read.reports
     if traj is not None and len(traj["host_time_ns"]) == 0:
         gnss_reps = [r for r in reports if r.kind in ("ubx", "nmea", "gnss")]
         dropped = sum(r.n_dropped for r in gnss_reps)

@@ -91,12 +91,9 @@ def check_byte_index(rows, data_length: int | None = None) -> list[str]:
 
 
 def host_time_of_offsets(rows, offsets) -> np.ndarray:
-    """Host receive time (ns) of the chunk that holds each byte offset.
-
-    To time-stamp a decoded message, pass the offset of its *last* byte
-    (``start + length - 1``): the message was complete when that chunk
-    arrived. Offsets outside the indexed range give -1.
-    """
+    """Host receive time (ns) of the chunk that holds each byte offset;
+    offsets outside the indexed range give -1. Decoded messages are stamped
+    with :func:`host_time_of_messages`."""
     arr = np.asarray(rows, dtype=np.int64).reshape(-1, 3)
     q = np.asarray(offsets, dtype=np.int64)
     out = np.full(q.shape, -1, dtype=np.int64)
@@ -106,6 +103,16 @@ def host_time_of_offsets(rows, offsets) -> np.ndarray:
     ok = (k >= 0) & (q < arr[np.clip(k, 0, None), 1] + arr[np.clip(k, 0, None), 2])
     out[ok] = arr[k[ok], 0]
     return out
+
+
+def host_time_of_messages(rows, start, length) -> np.ndarray:
+    """Host time (ns) of decoded messages ``start``, ``length`` (byte offsets
+    and lengths in the stream): that of the chunk holding each message's
+    LAST byte, when the whole message was on the host (a message split over
+    two reads was not usable before the second). The one rule for every byte
+    stream (GNSS, IMU; docs/recording-format.md); -1 outside the index."""
+    last = np.asarray(start, dtype=np.int64) + np.asarray(length, dtype=np.int64) - 1
+    return host_time_of_offsets(rows, last)
 
 
 # --------------------------------------------------------------------------

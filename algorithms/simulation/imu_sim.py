@@ -30,7 +30,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..sensors import witmotion as wm
-from ..sensors.host_index import byte_index_from_chunks, host_time_of_offsets
+from ..sensors.host_index import byte_index_from_chunks, host_time_of_messages
 
 ORDER = ("time", "accel", "gyro", "angle", "mag")
 SAMPLE_BYTES = wm.PACKET_LEN * len(ORDER)
@@ -175,7 +175,7 @@ def simulate_imu(t_s, heading_deg, speed_mps, rate_hz: float = 100.0, seed: int 
     offsets = k * SAMPLE_BYTES
     truth = {
         "t_s": ts, "device_time_s": dev_t, "offset": offsets,
-        "host_time_ns": host_time_of_offsets(index, offsets + SAMPLE_BYTES - 1),
+        "host_time_ns": host_time_of_messages(index, start=offsets, length=SAMPLE_BYTES),
         "heading_deg": np.mod(head_u, 360.0), "speed_mps": v, "yaw_rate_dps": yaw_rate,
         "accel_g": acc, "gyro_dps": gyro, "angle_deg": angle, "mag": mag, "temp_c": temp,
         "accel_g_clean": acc_clean, "gyro_dps_clean": gyro_clean,

@@ -99,7 +99,18 @@ def _camera_to_world(position, heading_deg, offset_cam):
     return position + offset_cam[0] * right - offset_cam[1] * up + offset_cam[2] * forward
 
 
-def simulate_recording(output, options=None, progress=SILENT):
+@dataclass
+class SimulatedRecording:
+    """The paths a simulation wrote."""
+    world: str             # the truth folder
+    recording: str         # the recording folder (contract 1)
+    truth: str             # world/truth.json
+    orthophoto: str
+    classes: str
+    reference: str         # the municipal-style reference layers (GeoPackage)
+
+
+def simulate_recording(output, options=None, progress=SILENT) -> SimulatedRecording:
     """Write ``output/world`` and ``output/recording``; return their paths."""
     options = options or SimulationOptions()
     options.validate()
@@ -119,12 +130,12 @@ def simulate_recording(output, options=None, progress=SILENT):
             os.replace(staging / name, target)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
-    world_dir, rec_dir = output / "world", output / "recording"
-    return {"world": str(world_dir), "recording": str(rec_dir),
-            "truth": str(world_dir / "truth.json"),
-            "orthophoto": str(world_dir / "orthophoto.tif"),
-            "classes": str(world_dir / "classes.tif"),
-            "reference": str(world_dir / "reference.gpkg")}
+    world_dir = output / "world"
+    return SimulatedRecording(world=str(world_dir), recording=str(output / "recording"),
+                              truth=str(world_dir / "truth.json"),
+                              orthophoto=str(world_dir / "orthophoto.tif"),
+                              classes=str(world_dir / "classes.tif"),
+                              reference=str(world_dir / "reference.gpkg"))
 
 
 def _simulate_into(root, opt, progress):
