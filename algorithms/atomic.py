@@ -19,6 +19,17 @@ def _remove_quietly(path):
             os.unlink(p)
 
 
+def _free_name(path, suffix):
+    """A new temporary name beside ``path`` (not created)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".tmp" + (path.suffix if suffix is None else suffix),
+                               dir=path.parent)
+    os.close(fd)
+    os.unlink(tmp)  # the writer creates it; some (OGR, GDAL) refuse an existing file
+    return Path(tmp)
+
+
 @contextlib.contextmanager
 def atomic_path(path, suffix=None):
     """Yield a temporary path beside ``path`` (not yet created, same extension
@@ -26,15 +37,52 @@ def atomic_path(path, suffix=None):
     OpenCV); on success rename it onto ``path``; on any exception, including
     KeyboardInterrupt and cancellation, remove it and its sidecars."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".tmp" + (path.suffix if suffix is None else suffix),
-                               dir=path.parent)
-    os.close(fd)
-    os.unlink(tmp)  # the writer creates it; some (OGR, GDAL) refuse an existing file
-    tmp = Path(tmp)
+    tmp = _free_name(path, suffix)
     try:
         yield tmp
         os.replace(tmp, path)
+    finally:
+        _remove_quietly(tmp)
+
+
+def _parts(tmp):
+    """The files a writer made from the temporary name: ``<tmp stem>.<ext>``."""
+    prefix = tmp.stem + "."
+    return [tmp.parent / name for name in os.listdir(tmp.parent) if name.startswith(prefix)]
+
+
+@contextlib.contextmanager
+def atomic_file_set(path, extensions):
+    """``atomic_path`` for a format that is several files differing only in
+    their extension (an ESRI Shapefile: .shp, .shx, .dbf, .prj, ...): yield a
+    temporary path with ``path``'s extension; on success every file the writer
+    made beside it replaces its namesake at ``path`` and the old set's other
+    ``extensions`` are removed, so the set is never a mix of two runs; on any
+    exception all the temporary files are removed."""
+    path = Path(path)
+    tmp = _free_name(path, None)
+    try:
+        yield tmp
+        made = {p.name[len(tmp.stem):].lower(): p for p in _parts(tmp)}
+        for part in made.values():
+            os.replace(part, path.with_suffix(part.name[len(tmp.stem):]))
+        for ext in extensions:
+            if ext.lower() not in made:
+                with contextlib.suppress(FileNotFoundError):
+                    os.unlink(path.with_suffix(ext))
+    finally:
+        for part in _parts(tmp):
+            _remove_quietly(part)
+
+
+@contextlib.contextmanager
+def scratch_path(beside, suffix=None):
+    """A temporary path beside ``beside`` (not created; its extension unless
+    ``suffix`` is given) for intermediate data that is never an output:
+    removed with its sidecars when the block ends, whatever happens."""
+    tmp = _free_name(beside, suffix)
+    try:
+        yield tmp
     finally:
         _remove_quietly(tmp)
 

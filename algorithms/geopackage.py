@@ -1,12 +1,20 @@
 """GeoPackage reading and writing through GDAL/OGR (the GPKG driver of the
-GDAL that QGIS uses), shared by the session, the tile map, the localized
-points, the world's reference layers and the polygons. Every GeoPackage is
-written under a temporary name and renamed onto its path when complete
-(``atomic_gpkg``)."""
+GDAL that QGIS uses), the one writer of the session, the tile map, the
+localized points, the world's reference layers and the polygons:
+
+* ``write_columns``: a point layer (or table) from numpy columns and lon/lat;
+* ``create_layer`` / ``add_features`` / ``write_features``: a layer of
+  geometries (WKB) with attribute rows (dicts), field types inferred;
+* ``store_default_styles``: QML styles in the ``layer_styles`` table, which
+  QGIS reads as each layer's default style.
+
+Every GeoPackage is written under a temporary name and renamed onto its path
+when complete (``atomic_gpkg``)."""
 from __future__ import annotations
 
 import shutil
 from contextlib import contextmanager
+from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -45,6 +53,23 @@ def open_geopackage(path, what, make_with, layers):
         raise UserError(f"{path} is not a Street2GIS {what.lower()} (no {', '.join(repr(n) for n in layers)} "
                         f"layers): make it with {make_with}.")
     return ds
+
+
+@contextmanager
+def gdal_exceptions():
+    """GDAL/OGR exceptions on for the block only: the process-wide switch is
+    shared with QGIS and other code, so it is restored on the way out."""
+    from osgeo import gdal, ogr
+    was = (gdal.GetUseExceptions(), ogr.GetUseExceptions())
+    gdal.UseExceptions()
+    ogr.UseExceptions()
+    try:
+        yield
+    finally:
+        if not was[1]:          # in the reverse order of switching on
+            ogr.DontUseExceptions()
+        if not was[0]:
+            gdal.DontUseExceptions()
 
 
 def ogr_field_type(ogr, values):
@@ -124,6 +149,93 @@ def write_columns(ds, name, columns: dict, lonlat=None, time_field="host_time_ns
             progress(i / n_rows, f"writing {name}")
     layer.CommitTransaction()
     return layer
+
+
+# ------------------------------------------- layers of geometries with attribute rows
+@dataclass
+class RowLayer:
+    """A layer made by ``create_layer``: its fields (in order) and OGR types."""
+    layer: object
+    keys: list
+    types: dict
+
+
+def row_field_type(values):
+    """The OGR type holding every non-None Python value of one attribute."""
+    from osgeo import ogr
+    vals = [v for v in values if v is not None]
+    if vals and all(isinstance(v, (bool, np.bool_)) for v in vals):
+        return ogr.OFTInteger
+    if vals and all(isinstance(v, (int, np.integer)) and not isinstance(v, bool) for v in vals):
+        return ogr.OFTInteger
+    if vals and all(isinstance(v, (int, float, np.integer, np.floating)) for v in vals):
+        return ogr.OFTReal
+    return ogr.OFTString
+
+
+def create_layer(ds, name, geom_type, srs, rows, order=(), force_types=None) -> RowLayer:
+    """A layer with one field per key of the row dicts: ``order`` first, then
+    the others in first-seen order; types inferred unless in ``force_types``
+    ({key: OGR type}). A spatial index on geometry layers."""
+    from osgeo import ogr
+    keys = list(order)
+    for r in rows:
+        for k in r:
+            if k not in keys:
+                keys.append(k)
+    opts = ["FID=fid"] + (["SPATIAL_INDEX=YES"] if geom_type != ogr.wkbNone else [])
+    layer = ds.CreateLayer(name, srs, geom_type, options=opts)
+    types = {}
+    for k in keys:
+        types[k] = (force_types or {}).get(k) or row_field_type([r.get(k) for r in rows])
+        layer.CreateField(ogr.FieldDefn(k, types[k]))
+    return RowLayer(layer=layer, keys=keys, types=types)
+
+
+def add_features(target: RowLayer, rows, geoms):
+    """One feature per row dict and geometry (WKB bytes, or None); a
+    DateTime field takes a (year, month, day, hour, minute, second, tz) tuple."""
+    from osgeo import ogr
+    defn = target.layer.GetLayerDefn()
+    for r, gwkb in zip(rows, geoms):
+        f = ogr.Feature(defn)
+        for k in target.keys:
+            v = r.get(k)
+            if v is None:
+                continue
+            t = target.types[k]
+            if t == ogr.OFTDateTime:
+                f.SetField(k, *v)
+            else:
+                f.SetField(k, int(v) if t == ogr.OFTInteger else float(v) if t == ogr.OFTReal else str(v))
+        if gwkb is not None:
+            f.SetGeometry(ogr.CreateGeometryFromWkb(gwkb))
+        target.layer.CreateFeature(f)
+
+
+def write_features(ds, name, geom_type, srs, rows, geoms, order=(), force_types=None) -> RowLayer:
+    """``create_layer`` then ``add_features`` in one transaction."""
+    target = create_layer(ds, name, geom_type, srs, rows, order=order, force_types=force_types)
+    target.layer.StartTransaction()
+    add_features(target, rows, geoms)
+    target.layer.CommitTransaction()
+    return target
+
+
+STYLES_TABLE = "layer_styles"
+STYLE_TIME = (2000, 1, 1, 0, 0, 0, 0)   # fixed, so that the same inputs give the same file
+
+
+def store_default_styles(ds, styles: dict, description: str):
+    """``styles`` ({layer name: QML}) as each layer's default style: the
+    ``layer_styles`` table QGIS reads when it opens a GeoPackage layer."""
+    from osgeo import ogr
+    rows = [dict(f_table_catalog="", f_table_schema="", f_table_name=name,
+                 f_geometry_column="geom", styleName=name, styleQML=qml, styleSLD="",
+                 useAsDefault=1, description=description, owner="", ui="", update_time=STYLE_TIME)
+            for name, qml in styles.items()]
+    return write_features(ds, STYLES_TABLE, ogr.wkbNone, None, rows, [None] * len(rows),
+                          force_types={"update_time": ogr.OFTDateTime})
 
 
 @contextmanager

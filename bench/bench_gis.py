@@ -67,11 +67,12 @@ def time_polygonize(repeat=2):
         for _ in range(repeat):
             gdal_t.append(_gdal_polygonize(src, os.path.join(tmp, "gdal.gpkg")))
             t = time.perf_counter()
-            stats = raster_to_polygons(src, os.path.join(tmp, "ours.gpkg"))
+            stats = raster_to_polygons(class_raster_path=src, output_path=os.path.join(tmp, "ours.gpkg"))
             full_t.append(time.perf_counter() - t)
-            trace_t.append(stats["timings"]["trace"])
+            trace_t.append(stats.timings["trace"])
             t = time.perf_counter()
-            bare = raster_to_polygons(src, os.path.join(tmp, "bare.gpkg"), classes=[0, 1, 2, 3, 4, 5],
+            bare = raster_to_polygons(class_raster_path=src, output_path=os.path.join(tmp, "bare.gpkg"),
+                                      classes=[0, 1, 2, 3, 4, 5],
                                       smooth_sigma_px=0, min_area_m2=0, simplify_m=0,
                                       closing_px=0, opening_px=0)
             bare_t.append(time.perf_counter() - t)
@@ -79,8 +80,8 @@ def time_polygonize(repeat=2):
         n_gdal = ds.GetLayer(0).GetFeatureCount()
         ds = None
         return dict(gdal=min(gdal_t), full=min(full_t), bare=min(bare_t), trace=min(trace_t),
-                    n_gdal=n_gdal, n_full=stats["n_polygons"], n_bare=bare["n_polygons"],
-                    timings=stats["timings"])
+                    n_gdal=n_gdal, n_full=stats.n_polygons, n_bare=bare.n_polygons,
+                    timings=stats.timings)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

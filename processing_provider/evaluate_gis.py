@@ -52,15 +52,15 @@ class EvaluateGisAlgorithm(Street2GisAlgorithm):
         from ..algorithms.gis.evaluate import evaluate_gis
         folder = self.parameterAsString(parameters, "OUTPUT_FOLDER", context)
         report = evaluate_gis(
-            self.parameterAsFile(parameters, "GENERATED", context),
-            self.parameterAsFile(parameters, "REFERENCE", context), folder,
+            generated=self.parameterAsFile(parameters, "GENERATED", context),
+            reference=self.parameterAsFile(parameters, "REFERENCE", context), output_folder=folder,
             tolerance_m=self.parameterAsDouble(parameters, "TOLERANCE", context),
             align=self.parameterAsBool(parameters, "ALIGN", context), progress=progress)
-        s = report["scores"]
+        s = report.scores
         for name, c in s["classes"].items():
             if c["f1"] is not None:
                 feedback.pushInfo(f"{name}: IoU {100 * c['iou']:.1f} %, F1 {100 * c['f1']:.1f} %")
-        feedback.pushInfo(f"macro F1 {100 * (s['macro_f1'] or 0):.1f} %, SSIM {report['ssim']:.3f}")
-        return {"OUTPUT_FOLDER": folder, "OUTPUT_HTML": report["files"]["html"],
-                "OUTPUT_JSON": report["files"]["json"], "OUTPUT_SSIM": report["files"]["ssim_map"],
-                "MACRO_F1": s["macro_f1"], "MACRO_IOU": s["macro_iou"], "SSIM": report["ssim"]}
+        feedback.pushInfo(f"macro F1 {100 * (s['macro_f1'] or 0):.1f} %, SSIM {report.ssim:.3f}")
+        return {"OUTPUT_FOLDER": folder, "OUTPUT_HTML": report.files.html,
+                "OUTPUT_JSON": report.files.json, "OUTPUT_SSIM": report.files.ssim_map,
+                "MACRO_F1": s["macro_f1"], "MACRO_IOU": s["macro_iou"], "SSIM": report.ssim}

@@ -62,16 +62,16 @@ class RasterToPolygonsAlgorithm(Street2GisAlgorithm):
             raise QgsProcessingException("OUTPUT must be a GeoPackage (.gpkg) or an ESRI Shapefile (.shp).")
         given = parameters.get("CLASSES") not in (None, "", [])   # unset must mean "all", not [0]
         codes = (self.parameterAsEnums(parameters, "CLASSES", context) or None) if given else None
-        stats = raster_to_polygons(
-            layer.source().split("|")[0], out, classes=codes,
+        result = raster_to_polygons(
+            class_raster_path=layer.source().split("|")[0], output_path=out, classes=codes,
             smooth_sigma_px=self.parameterAsDouble(parameters, "SMOOTH_SIGMA", context),
             min_area_m2=self.parameterAsDouble(parameters, "MIN_AREA", context),
             simplify_m=self.parameterAsDouble(parameters, "SIMPLIFY", context),
             closing_px=self.parameterAsInt(parameters, "CLOSING", context),
             opening_px=self.parameterAsInt(parameters, "OPENING", context),
             progress=progress)
-        for w in stats["warnings"]:
+        for w in result.warnings:
             feedback.pushWarning(w)
-        for name, c in stats["classes"].items():
-            feedback.pushInfo(f"{name}: {c['polygons']} polygons, {c['area_m2']:.1f} m²")
-        return {"OUTPUT": out, "POLYGONS": stats["n_polygons"]}
+        for name, c in result.classes.items():
+            feedback.pushInfo(f"{name}: {c.polygons} polygons, {c.area_m2:.1f} m²")
+        return {"OUTPUT": out, "POLYGONS": result.n_polygons}

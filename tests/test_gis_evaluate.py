@@ -93,16 +93,16 @@ def test_evaluate_gis_report_with_a_shifted_map(world_dir, tmp_path):
     moved, _ = _shifted(a, 4.0, 3.0)
     gen = write_like(tmp_path / "generated.tif", moved, prof)
     rep = evaluate_gis(gen, world_dir / "reference.gpkg", tmp_path / "report", tolerance_m=0.5)
-    files = rep["files"]
-    for p in [files["json"], files["html"], files["ssim_map"], *files["images"]]:
+    files = rep.files
+    for p in [files.json, files.html, files.ssim_map, *files.images]:
         assert (tmp_path / "report" / p.split("/")[-1]).exists(), p
-    assert json.loads(open(files["json"]).read())["format"] == "street2gis-evaluation/1"
-    assert "<table>" in open(files["html"]).read()
-    sx, sy = rep["alignment"]["shift_px"]
+    assert json.loads(open(files.json).read())["format"] == "street2gis-evaluation/1"
+    assert "<table>" in open(files.html).read()
+    sx, sy = rep.alignment.shift_px
     assert sx == pytest.approx(-4.0, abs=0.3) and sy == pytest.approx(-3.0, abs=0.3)
-    assert rep["scores_aligned"]["macro_f1"] > 0.97 > rep["scores"]["macro_f1"]
-    assert rep["boundary_f1_aligned"]["building"]["f1"] > rep["boundary_f1"]["building"]["f1"]
-    with rasterio.open(files["ssim_map"]) as ds, rasterio.open(gen) as g:
+    assert rep.scores_aligned["macro_f1"] > 0.97 > rep.scores["macro_f1"]
+    assert rep.boundary_f1_aligned["building"]["f1"] > rep.boundary_f1["building"]["f1"]
+    with rasterio.open(files.ssim_map) as ds, rasterio.open(gen) as g:
         assert ds.crs == g.crs and ds.transform == g.transform and ds.shape == g.shape
         smap = ds.read(1, masked=True)
         assert 0.5 < float(smap.mean()) <= 1.0
@@ -116,12 +116,12 @@ def test_reference_in_another_crs_gives_the_same_scores(world_dir, tmp_path):
     gdal.VectorTranslate(ref3301, ref, dstSRS="EPSG:3301", reproject=True, format="GPKG")
     a = evaluate_gis(world_dir / "classes.tif", ref, tmp_path / "a", align=False)
     b = evaluate_gis(world_dir / "classes.tif", ref3301, tmp_path / "b", align=False)
-    for name, s in a["scores"]["classes"].items():
-        assert b["scores"]["classes"][name]["iou"] == pytest.approx(s["iou"], abs=0.01), name
-    assert a["scores"]["macro_f1"] > 0.99
+    for name, s in a.scores["classes"].items():
+        assert b.scores["classes"][name]["iou"] == pytest.approx(s["iou"], abs=0.01), name
+    assert a.scores["macro_f1"] > 0.99
     # a reference raster works too and equals itself
     c = evaluate_gis(world_dir / "classes.tif", world_dir / "classes.tif", tmp_path / "c", align=False)
-    assert c["scores"]["macro_f1"] == 1.0 and c["ssim"] == pytest.approx(1.0)
+    assert c.scores["macro_f1"] == 1.0 and c.ssim == pytest.approx(1.0)
 
 
 def test_bad_inputs_give_clear_messages(world_dir, tmp_path):

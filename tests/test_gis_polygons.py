@@ -36,7 +36,7 @@ def test_polygons_rasterise_back_to_the_class_raster(world_dir, tmp_path, ext):
     srs = lyr.GetSpatialRef()
     srs.AutoIdentifyEPSG()
     assert srs.GetAuthorityCode(None) == "32635"
-    assert lyr.GetFeatureCount() == stats["n_polygons"] > 100
+    assert lyr.GetFeatureCount() == stats.n_polygons > 100
     for f in lyr:
         from street2gis.algorithms.classes import CLASS_NAMES
         assert f.GetField("class") == CLASS_NAMES[f.GetField("code")]
@@ -53,17 +53,17 @@ def test_min_area_and_class_filters(world_dir, tmp_path):
     classes = world_dir / "classes.tif"
     small = raster_to_polygons(classes, tmp_path / "all.gpkg", min_area_m2=0)
     big = raster_to_polygons(classes, tmp_path / "big.gpkg", min_area_m2=60)
-    assert big["n_polygons"] < small["n_polygons"]
+    assert big.n_polygons < small.n_polygons
     _, lyr = _layer(tmp_path / "big.gpkg")
     assert min(f.GetGeometryRef().GetArea() for f in lyr) >= 60
     default = raster_to_polygons(classes, tmp_path / "default.gpkg")
     # a tiny memory budget: 64-row strips and a temporary label GeoTIFF, same result
     lowmem = raster_to_polygons(classes, tmp_path / "lowmem.gpkg", memory_mb=1)
-    assert lowmem["n_polygons"] == default["n_polygons"]
-    assert lowmem["classes"] == default["classes"]
+    assert lowmem.n_polygons == default.n_polygons
+    assert lowmem.classes == default.classes
     assert _no_temp_files(tmp_path) == []
     only = raster_to_polygons(classes, tmp_path / "buildings.gpkg", classes=[3])
-    assert set(only["classes"]) == {"building"}
+    assert set(only.classes) == {"building"}
     _, lyr = _layer(tmp_path / "buildings.gpkg")
     assert {f.GetField("code") for f in lyr} == {3}
 
@@ -93,7 +93,7 @@ def test_empty_and_bad_rasters_give_clear_messages(world_dir, tmp_path):
     truth, prof = read_band(world_dir / "classes.tif")
     zeros = write_like(tmp_path / "zeros.tif", np.zeros_like(truth), prof)
     stats = raster_to_polygons(zeros, tmp_path / "empty.gpkg")
-    assert stats["n_polygons"] == 0 and "empty" in stats["warnings"][0]
+    assert stats.n_polygons == 0 and "empty" in stats.warnings[0]
     ds, lyr = _layer(tmp_path / "empty.gpkg")   # keep ds: a layer dies with its dataset
     assert lyr.GetFeatureCount() == 0
     del lyr, ds

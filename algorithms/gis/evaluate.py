@@ -14,27 +14,92 @@ would (issue 5, METHOD.md §6 items 7–8 and §7):
 * ``report.json``, ``report.html`` with PNG images beside it
   (``compare.png``, ``errors.png``, ``ssim.png``) and ``ssim_map.tif``.
 
-Every file is written under a temporary name and renamed into place; the
-JSON is written last.
+Every file is written under a temporary name and renamed into place
+(``algorithms/atomic.py``); the JSON is written last.
 """
 from __future__ import annotations
 
+import dataclasses
 import html
 import json
 import math
 import os
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
-from ..progress import SILENT, Progress, UserError
+from ..atomic import atomic_path, atomic_write_bytes
 from ..classes import CLASS_COLORS, CLASS_NAMES, NODATA
+from ..progress import SILENT, Progress, UserError
 from . import alignment as al
 from .metrics import DEFAULT_CODES, boundary_f1, class_scores, read_reference_features, rasterize_reference
 
 RASTER_EXTS = (".tif", ".tiff", ".vrt", ".img", ".jp2", ".png")
 MAX_PIXELS = 64_000_000    # the evaluation holds a few full-size arrays
 SSIM_NODATA = -9999.0
+FORMAT = "street2gis-evaluation/1"
+
+
+# ------------------------------------------------------------------ results
+@dataclass
+class EvaluationGrid:
+    """The generated raster's grid, on which everything is compared."""
+    crs: str
+    transform: list       # the affine's six coefficients (a, b, c, d, e, f)
+    rows: int
+    cols: int
+    pixel_m: float
+
+
+@dataclass
+class AlignmentSummary:
+    """The thesis's alignment of the generated map onto the reference."""
+    H: list               # 3x3 homography, generated -> reference pixels
+    best: dict            # n_orb, ratio, ransac_px, good, inliers, method
+    ssim_before: float
+    ssim_after: float
+    ecc_correlation: float | None
+    search_scale: float
+    shift_px: list        # (x, y) at the centre
+    shift_m: list
+    grid: list            # one entry per combination tried
+
+
+@dataclass
+class ReportFiles:
+    json: str
+    html: str
+    ssim_map: str
+    images: list
+
+
+@dataclass
+class Evaluation:
+    """What ``evaluate_gis`` found, as written to ``report.json`` (``as_json``).
+    Scores are ``metrics.class_scores`` / ``boundary_f1`` dicts by class name;
+    NaN is None."""
+    format: str
+    generated: str
+    reference: str
+    tolerance_m: float
+    tolerance_px: float
+    grid: EvaluationGrid
+    scores: dict
+    boundary_f1: dict
+    alignment: AlignmentSummary | None   # None (and absent from the JSON) without ``align``
+    scores_aligned: dict | None
+    boundary_f1_aligned: dict | None
+    ssim: float
+    files: ReportFiles
+    seconds: float
+
+    def as_json(self) -> dict:
+        report = dataclasses.asdict(self)
+        for key in ("alignment", "scores_aligned", "boundary_f1_aligned"):
+            if report[key] is None:
+                del report[key]
+        return report
 
 
 def _is_raster(path):
@@ -153,29 +218,15 @@ def _reference_on_grid(reference, crs, transform, shape):
 
 
 # ----------------------------------------------------------------- writing
-def _tmp(path):
-    folder, name = os.path.split(path)
-    return os.path.join(folder, f".{name}.tmp{os.getpid()}")
-
-
-def _write_bytes(path, data):
-    tmp = _tmp(path)
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-    os.replace(tmp, path)
-
-
 def _write_ssim_tif(path, smap, valid, crs, transform):
     import rasterio
     data = np.where(valid, smap, SSIM_NODATA).astype(np.float32)
-    tmp = _tmp(path) + ".tif"
-    with rasterio.Env(GDAL_PAM_ENABLED="NO"):
+    with atomic_path(path) as tmp, rasterio.Env(GDAL_PAM_ENABLED="NO"):
         with rasterio.open(tmp, "w", driver="GTiff", width=data.shape[1], height=data.shape[0],
                            count=1, dtype="float32", crs=crs, transform=transform,
                            nodata=SSIM_NODATA, tiled=True, compress="deflate", predictor=3) as dst:
             dst.write(data, 1)
             dst.set_band_description(1, "SSIM")
-    os.replace(tmp, path)
 
 
 def ssim_qml() -> str:
@@ -218,16 +269,16 @@ def _images(folder, gen, ref, smap, valid):
     import cv2
     g, r = _thumb(_rgb(gen)), _thumb(_rgb(ref))
     gap = np.full((g.shape[0], 8, 3), 255, np.uint8)
-    _write_bytes(os.path.join(folder, "compare.png"), _png(np.hstack([g, gap, r])))
+    atomic_write_bytes(os.path.join(folder, "compare.png"), _png(np.hstack([g, gap, r])))
     err = np.full(gen.shape + (3,), 255, np.uint8)
     both = (gen != NODATA) & (ref != NODATA)
     err[both & (gen == ref)] = (215, 215, 215)
     err[both & (gen != ref)] = (220, 30, 30)
-    _write_bytes(os.path.join(folder, "errors.png"), _png(_thumb(err)))
+    atomic_write_bytes(os.path.join(folder, "errors.png"), _png(_thumb(err)))
     s = np.clip(np.nan_to_num(smap), 0, 1)
     col = cv2.applyColorMap((s * 255).astype(np.uint8), cv2.COLORMAP_VIRIDIS)[..., ::-1].copy()
     col[~valid] = 255
-    _write_bytes(os.path.join(folder, "ssim.png"), _png(_thumb(col)))
+    atomic_write_bytes(os.path.join(folder, "ssim.png"), _png(_thumb(col)))
     return ["compare.png", "errors.png", "ssim.png"]
 
 
@@ -237,10 +288,10 @@ def _fmt(v, pct=True):
     return f"{100 * v:.1f}" if pct else f"{v}"
 
 
-def _html(report):
+def _html(report: Evaluation):
     def table(scores, bf):
         rows = ["<tr><th>class</th><th>IoU %</th><th>precision %</th><th>recall %</th><th>F1 %</th>"
-                f"<th>boundary F1 % (±{report['tolerance_m']} m)</th><th>reference px</th><th>generated px</th></tr>"]
+                f"<th>boundary F1 % (±{report.tolerance_m} m)</th><th>reference px</th><th>generated px</th></tr>"]
         for name, s in scores["classes"].items():
             rows.append(f"<tr><td>{html.escape(name)}</td><td>{_fmt(s['iou'])}</td><td>{_fmt(s['precision'])}</td>"
                         f"<td>{_fmt(s['recall'])}</td><td>{_fmt(s['f1'])}</td>"
@@ -249,19 +300,19 @@ def _html(report):
                     f"<th>{_fmt(scores['macro_f1'])}</th><th></th><th colspan=2>pixel accuracy "
                     f"{_fmt(scores['pixel_accuracy'])} %</th></tr>")
         return "<table>" + "\n".join(rows) + "</table>"
-    a = report.get("alignment") or {}
-    parts = [f"<h1>Street2GIS evaluation</h1><p>generated: <code>{html.escape(report['generated'])}</code><br>"
-             f"reference: <code>{html.escape(report['reference'])}</code><br>grid: {report['grid']['cols']}×"
-             f"{report['grid']['rows']} px of {report['grid']['pixel_m']:.3g} m, {html.escape(report['grid']['crs'])}</p>",
-             "<h2>Scores as georeferenced</h2>", table(report["scores"], report["boundary_f1"])]
+    grid, a = report.grid, report.alignment
+    parts = [f"<h1>Street2GIS evaluation</h1><p>generated: <code>{html.escape(report.generated)}</code><br>"
+             f"reference: <code>{html.escape(report.reference)}</code><br>grid: {grid.cols}×"
+             f"{grid.rows} px of {grid.pixel_m:.3g} m, {html.escape(grid.crs)}</p>",
+             "<h2>Scores as georeferenced</h2>", table(report.scores, report.boundary_f1)]
     if a:
         parts += ["<h2>Alignment and similarity</h2>",
-                  f"<p>SSIM before alignment {a['ssim_before']:.4f}, after {a['ssim_after']:.4f}; "
-                  f"method {html.escape(a['best']['method'])}, N_ORB {a['best']['n_orb']}, τ {a['best']['ratio']}, "
-                  f"RANSAC {a['best']['ransac_px']} px, {a['best']['inliers']} inliers of {a['best']['good']} "
-                  f"ratio-test matches; shift {a['shift_px'][0]:.2f}, {a['shift_px'][1]:.2f} px "
+                  f"<p>SSIM before alignment {a.ssim_before:.4f}, after {a.ssim_after:.4f}; "
+                  f"method {html.escape(a.best['method'])}, N_ORB {a.best['n_orb']}, τ {a.best['ratio']}, "
+                  f"RANSAC {a.best['ransac_px']} px, {a.best['inliers']} inliers of {a.best['good']} "
+                  f"ratio-test matches; shift {a.shift_px[0]:.2f}, {a.shift_px[1]:.2f} px "
                   f"(x, y) at the centre.</p>",
-                  "<h2>Scores after alignment</h2>", table(report["scores_aligned"], report["boundary_f1_aligned"])]
+                  "<h2>Scores after alignment</h2>", table(report.scores_aligned, report.boundary_f1_aligned)]
     parts += ["<h2>Images</h2><p>generated | reference</p><img src='compare.png'>",
               "<p>errors (red: classes differ; grey: agree; white: no data)</p><img src='errors.png'>",
               "<p>SSIM map (viridis, 0 dark … 1 yellow)</p><img src='ssim.png'>"]
@@ -285,34 +336,57 @@ def _jsonable(obj):
     return obj
 
 
+# -------------------------------------------------------------------- steps
+def _generated_on_grid(generated, reference, cell_m):
+    """The generated classes and the grid they are compared on: the generated
+    raster's own, else the reference raster's, else a ``cell_m`` grid over
+    the generated polygons."""
+    if _is_raster(generated):
+        return _read_raster(generated, "generated raster")
+    if _is_raster(reference):
+        _, crs, transform = _read_raster(reference, "reference raster")
+        import rasterio
+        with rasterio.open(reference) as ds:
+            shape = (ds.height, ds.width)
+    else:
+        crs, transform, shape = _vector_grid(generated, cell_m)
+    items = read_reference_features(generated, crs.to_wkt())
+    return rasterize_reference(items, (crs.to_wkt(), transform, shape)), crs, transform
+
+
+def _aligned(gen, moving, mmask, fixed, fmask, pixel_m, progress):
+    """The thesis's alignment of the generated map onto the reference: (the
+    warped classes, grey image and mask, AlignmentSummary)."""
+    shape = gen.shape
+    res = al.align(moving, fixed, mmask, fmask, progress=progress)
+    aligned = al.warp(gen, res.H, shape, nearest=True, border=NODATA)
+    moving = al.warp(moving, res.H, shape)
+    mmask = al.warp(mmask.astype(np.uint8), res.H, shape, nearest=True) > 0
+    c = np.array([shape[1] / 2.0, shape[0] / 2.0, 1.0])
+    p = res.H @ c
+    shift = (p[:2] / p[2] - c[:2]).tolist()
+    summary = AlignmentSummary(**_jsonable(dict(
+        H=res.H.tolist(), best=res.best, ssim_before=res.ssim_before, ssim_after=res.ssim_after,
+        ecc_correlation=res.ecc_correlation, search_scale=res.scale, shift_px=shift,
+        shift_m=[s * pixel_m for s in shift], grid=res.grid)))
+    return aligned, moving, mmask, summary
+
+
 # -------------------------------------------------------------------- entry
 def evaluate_gis(generated, reference, output_folder, tolerance_m=1.0, align=True,
-                 codes=DEFAULT_CODES, cell_m=0.25, progress: Progress = SILENT) -> dict:
+                 codes=DEFAULT_CODES, cell_m=0.25, progress: Progress = SILENT) -> Evaluation:
     """Compare ``generated`` (class raster or polygons) with ``reference``
     (class raster or municipal vector layers, any CRS) and write the report.
 
     ``tolerance_m``: boundary-F1 tolerance in metres. ``align``: run the
     thesis's alignment (ORB/RANSAC grid search + ECC) and report scores after
     it too. ``codes``: classes scored. ``cell_m``: grid cell when both inputs
-    are vectors. Returns the report dict (also ``report.json``): inputs, grid,
-    scores, boundary_f1, alignment (H, best parameters, grid, SSIM before /
-    after, shift), scores_aligned, boundary_f1_aligned, ssim, files."""
+    are vectors. Returns the ``Evaluation`` (also ``report.json``)."""
     t0 = time.perf_counter()
     os.makedirs(str(output_folder), exist_ok=True)
     generated, reference = str(generated), str(reference)
     progress(0.0, "reading inputs")
-    if _is_raster(generated):
-        gen, crs, transform = _read_raster(generated, "generated raster")
-    else:
-        if _is_raster(reference):
-            _, crs, transform = _read_raster(reference, "reference raster")
-            import rasterio
-            with rasterio.open(reference) as ds:
-                shape = (ds.height, ds.width)
-        else:
-            crs, transform, shape = _vector_grid(generated, cell_m)
-        items = read_reference_features(generated, crs.to_wkt())
-        gen = rasterize_reference(items, (crs.to_wkt(), transform, shape))
+    gen, crs, transform = _generated_on_grid(generated, reference, cell_m)
     shape = gen.shape
     if not (gen != NODATA).any():
         raise UserError(f"The generated raster {generated} has no valid pixel (all nodata).")
@@ -325,47 +399,37 @@ def evaluate_gis(generated, reference, output_folder, tolerance_m=1.0, align=Tru
                         "overlap (check their extents and CRSs).")
     progress(0.15, "scoring")
     tol_px = tolerance_m / pixel_m
-    scores = class_scores(gen, ref, codes)
-    bf = {CLASS_NAMES.get(c, str(c)): boundary_f1(gen, ref, c, tol_px) for c in codes}
-    report = dict(format="street2gis-evaluation/1", generated=generated, reference=reference,
-                  tolerance_m=tolerance_m, tolerance_px=tol_px,
-                  grid=dict(crs=crs.to_string(), transform=list(transform)[:6], rows=shape[0],
-                            cols=shape[1], pixel_m=pixel_m),
-                  scores=scores, boundary_f1=bf)
+
+    def boundary_scores(pred):
+        return {CLASS_NAMES.get(c, str(c)): boundary_f1(pred, ref, c, tol_px) for c in codes}
+
+    scores, bf = class_scores(gen, ref, codes), boundary_scores(gen)
     fixed, fmask = al.class_gray(ref)
     moving, mmask = al.class_gray(gen)
-    aligned = gen
+    aligned, alignment, scores_aligned, bf_aligned = gen, None, None, None
     if align:
-        res = al.align(moving, fixed, mmask, fmask, progress=progress.sub(0.2, 0.8))
-        aligned = al.warp(gen, res.H, shape, nearest=True, border=NODATA)
-        moving = al.warp(moving, res.H, shape)
-        mmask = al.warp(mmask.astype(np.uint8), res.H, shape, nearest=True) > 0
-        c = np.array([shape[1] / 2.0, shape[0] / 2.0, 1.0])
-        p = res.H @ c
-        shift = (p[:2] / p[2] - c[:2]).tolist()
-        report["alignment"] = dict(H=res.H.tolist(), best=res.best, ssim_before=res.ssim_before,
-                                   ssim_after=res.ssim_after, ecc_correlation=res.ecc_correlation,
-                                   search_scale=res.scale, shift_px=shift,
-                                   shift_m=[s * pixel_m for s in shift], grid=res.grid)
-        report["scores_aligned"] = class_scores(aligned, ref, codes)
-        report["boundary_f1_aligned"] = {CLASS_NAMES.get(c, str(c)): boundary_f1(aligned, ref, c, tol_px)
-                                         for c in codes}
+        aligned, moving, mmask, alignment = _aligned(gen, moving, mmask, fixed, fmask, pixel_m,
+                                                     progress.sub(0.2, 0.8))
+        scores_aligned, bf_aligned = class_scores(aligned, ref, codes), boundary_scores(aligned)
     progress(0.85, "SSIM map")
     valid = mmask & fmask
     score, smap = al.ssim(fixed, np.where(mmask, moving, 0).astype(np.float32), valid)
-    report["ssim"] = score
     folder = str(output_folder)
     ssim_path = os.path.join(folder, "ssim_map.tif")
     _write_ssim_tif(ssim_path, smap, valid, crs, transform)
-    _write_bytes(os.path.join(folder, "ssim_map.qml"), ssim_qml().encode("utf-8"))
+    atomic_write_bytes(os.path.join(folder, "ssim_map.qml"), ssim_qml().encode("utf-8"))
     progress(0.9, "report")
     images = _images(folder, aligned, ref, smap, valid)
-    report["files"] = dict(json=os.path.join(folder, "report.json"),
-                           html=os.path.join(folder, "report.html"), ssim_map=ssim_path,
-                           images=[os.path.join(folder, i) for i in images])
-    report["seconds"] = time.perf_counter() - t0
-    report = _jsonable(report)
-    _write_bytes(report["files"]["html"], _html(report).encode("utf-8"))
-    _write_bytes(report["files"]["json"], json.dumps(report, indent=1).encode("utf-8"))
+    files = ReportFiles(json=os.path.join(folder, "report.json"), html=os.path.join(folder, "report.html"),
+                        ssim_map=ssim_path, images=[os.path.join(folder, i) for i in images])
+    grid = EvaluationGrid(**_jsonable(dict(crs=crs.to_string(), transform=list(transform)[:6],
+                                           rows=shape[0], cols=shape[1], pixel_m=pixel_m)))
+    report = Evaluation(format=FORMAT, generated=generated, reference=reference,
+                        tolerance_m=_jsonable(tolerance_m), tolerance_px=_jsonable(tol_px), grid=grid,
+                        scores=_jsonable(scores), boundary_f1=_jsonable(bf), alignment=alignment,
+                        scores_aligned=_jsonable(scores_aligned), boundary_f1_aligned=_jsonable(bf_aligned),
+                        ssim=_jsonable(score), files=files, seconds=time.perf_counter() - t0)
+    atomic_write_bytes(files.html, _html(report).encode("utf-8"))
+    atomic_write_bytes(files.json, json.dumps(report.as_json(), indent=1).encode("utf-8"))
     progress(1.0, "done")
     return report

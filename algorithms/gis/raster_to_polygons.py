@@ -37,26 +37,67 @@ raster's CRS; GeoPackage unless the path ends in ``.shp`` (ESRI Shapefile).
 Written under a temporary name in the target folder and renamed into place,
 with a QML style beside it (``<output>.qml``; also stored as the default style
 inside a GeoPackage). An empty result (no polygon of the asked classes) is an
-empty, valid layer and a warning in ``stats["warnings"]``, so models and batch
-runs continue; a raster with no valid pixel at all is a ``UserError``.
+empty, valid layer and a warning in ``PolygonsResult.warnings``, so models and
+batch runs continue; a raster with no valid pixel at all is a ``UserError``.
 """
 from __future__ import annotations
 
 import math
 import os
 import time
+import traceback
+from contextlib import ExitStack, contextmanager
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..progress import SILENT, Progress, UserError
+from ..atomic import atomic_file_set, atomic_write_text, scratch_path
 from ..classes import CLASS_NAMES, NODATA
+from ..geopackage import atomic_gpkg, gdal_exceptions, store_default_styles
+from ..progress import SILENT, Progress, UserError
 from ..styles import polygons_qml
 
 BACKGROUND = 254      # internal label of valid pixels outside the asked classes
 STRIP_ROWS = 1024     # rows per filtering strip (reduced to fit memory_mb)
 FILTER_THREADS = 2    # strips filtered at once (OpenCV/numpy release the GIL)
+SHAPEFILE_PARTS = (".shp", ".shx", ".dbf", ".prj", ".cpg", ".qpj", ".sbn", ".sbx")
 
 
+# ------------------------------------------------------------------ results
+@dataclass
+class ClassPolygons:
+    """The polygons kept of one class."""
+    code: int
+    polygons: int = 0
+    area_m2: float = 0.0
+
+
+@dataclass
+class PolygonsResult:
+    output: str           # the polygon file
+    style: str            # its QML style, beside it
+    layer: str            # the layer's name (the file's stem)
+    driver: str           # "GPKG" or "ESRI Shapefile"
+    crs: str              # the raster's CRS, WKT
+    n_polygons: int
+    classes: dict         # {class name: ClassPolygons}
+    dropped_small: int    # polygons under min_area_m2 after simplification
+    valid_pixels: int
+    pixel_area_m2: float
+    timings: dict         # seconds per step: filter, sieve, trace, simplify_write, total
+    warnings: list
+
+
+@dataclass(frozen=True)
+class _Options:
+    classes: list | None  # codes to convert, None: all present but 0
+    smooth_sigma_px: float
+    min_area_m2: float
+    simplify_m: float
+    closing_px: int
+    opening_px: int
+    threshold: float
+    memory_mb: float
 
 
 # ------------------------------------------------------------ raster input
@@ -90,6 +131,33 @@ def _metres_per_unit(ds):
     except Exception:  # unknown units: assume metres
         pass
     return factor, factor
+
+
+@dataclass(frozen=True)
+class _Grid:
+    """The raster's grid and what a metre is on it."""
+    rows: int
+    cols: int
+    geotransform: tuple
+    crs_wkt: str
+    geographic: bool
+    mx: float             # metres per CRS unit along x
+    my: float             # ... along y
+    pixel_area_m2: float
+
+    @classmethod
+    def of(cls, ds):
+        mx, my = _metres_per_unit(ds)
+        return cls(rows=ds.height, cols=ds.width, geotransform=ds.transform.to_gdal(),
+                   crs_wkt=ds.crs.to_wkt(), geographic=ds.crs.is_geographic, mx=mx, my=my,
+                   pixel_area_m2=abs(ds.transform.a * mx * ds.transform.e * my))
+
+    def srs(self):
+        from osgeo import osr
+        srs = osr.SpatialReference()
+        srs.ImportFromWkt(self.crs_wkt)
+        srs.SetAxisMappingStrategy(osr.OAMS_TRADITIONAL_GIS_ORDER)
+        return srs
 
 
 def _band_codes(ds, classes):
@@ -277,27 +345,90 @@ def _filtered_labels(ds, classes, sigma, closing_px, opening_px, threshold, memo
     return found, n_valid
 
 
-# ------------------------------------------------------------------ output
-def _tmp_path(path):
-    folder, name = os.path.split(os.path.abspath(path))
-    stem, ext = os.path.splitext(name)
-    return os.path.join(folder, f".{stem}.tmp{os.getpid()}{ext}")
+@dataclass(frozen=True)
+class _Target:
+    """The output file: GeoPackage, or ESRI Shapefile when the path ends in .shp."""
+    path: str             # absolute
+    layer: str            # the file's stem
+
+    @classmethod
+    def of(cls, output_path):
+        path = os.path.abspath(str(output_path))
+        return cls(path=path, layer=os.path.splitext(os.path.basename(path))[0])
+
+    @property
+    def shapefile(self):
+        return self.path.lower().endswith(".shp")
+
+    @property
+    def driver(self):
+        return "ESRI Shapefile" if self.shapefile else "GPKG"
+
+    @property
+    def style(self):
+        return os.path.splitext(self.path)[0] + ".qml"
+
+    @property
+    def scratch(self):
+        """Beside which the label raster goes when it does not fit in memory."""
+        return os.path.join(os.path.dirname(self.path), self.layer + "_labels.tif")
+
+    def atomic(self):
+        """A temporary name renamed onto the path (every shapefile part) on success."""
+        return atomic_file_set(self.path, SHAPEFILE_PARTS) if self.shapefile else atomic_gpkg(self.path)
 
 
-SHP_EXTS = (".shp", ".shx", ".dbf", ".prj", ".cpg", ".qpj", ".sbn", ".sbx")
+# ------------------------------------------------------------------ steps
+class _StepTimer:
+    """Seconds per named step, and in all: the one place the run is timed."""
+
+    def __init__(self):
+        self._start = time.perf_counter()
+        self.seconds = {}
+
+    @contextmanager
+    def step(self, name):
+        t = time.perf_counter()
+        yield
+        self.seconds[name] = time.perf_counter() - t
+
+    def with_total(self):
+        return dict(self.seconds, total=time.perf_counter() - self._start)
 
 
-def _remove_quiet(paths):
-    for p in paths:
+@dataclass
+class _LabelRaster:
+    """The filtered labels (band 1) and a mask (band 2): a GDAL dataset over a
+    numpy array (``arr``) when it fits the memory budget, else over a scratch
+    GeoTIFF (``arr`` None)."""
+    ds: object
+    arr: object = None
+
+    def labels_out(self):
+        """Where the filtering writes: the array's band 1, else the GDAL band."""
+        return self.arr[0] if self.arr is not None else self.ds.GetRasterBand(1)
+
+
+@contextmanager
+def _label_raster(grid: _Grid, memory_mb, beside):
+    """A georeferenced ``_LabelRaster``, closed (its scratch file removed) at
+    the end of the block."""
+    from osgeo import gdal, gdal_array
+    with ExitStack() as stack:
+        if grid.rows * grid.cols * 2 <= memory_mb * 2 ** 20:
+            arr = np.empty((2, grid.rows, grid.cols), np.uint8)   # no copies: GDAL works on it
+            labels = _LabelRaster(ds=gdal_array.OpenArray(arr), arr=arr)
+        else:
+            path = stack.enter_context(scratch_path(beside))
+            labels = _LabelRaster(ds=gdal.GetDriverByName("GTiff").Create(
+                str(path), grid.cols, grid.rows, 2, gdal.GDT_Byte,
+                options=["TILED=YES", "COMPRESS=LZW", "SPARSE_OK=TRUE"]))
         try:
-            os.remove(p)
-        except FileNotFoundError:
-            pass
-
-
-def _sidecars(path):
-    stem = os.path.splitext(path)[0]
-    return [stem + e for e in SHP_EXTS]
+            labels.ds.SetGeoTransform(grid.geotransform)
+            labels.ds.SetProjection(grid.crs_wkt)
+            yield labels
+        finally:
+            labels.ds = labels.arr = None   # closed before its file is removed
 
 
 def _gdal_progress(progress, label):
@@ -310,9 +441,125 @@ def _gdal_progress(progress, label):
     return cb
 
 
+def _remove_small_regions(labels: _LabelRaster, grid: _Grid, n_valid, min_area_m2, memory_mb, progress):
+    """Step 5 (sieve), then band 2 = the pixels to trace (neither nodata nor
+    background)."""
+    from osgeo import gdal
+    lband, mband = labels.ds.GetRasterBand(1), labels.ds.GetRasterBand(2)
+    # mask band, line by line: band 2 = valid (for the sieve), then = to trace
+    step = max(1, int(memory_mb * 2 ** 20 // max(grid.cols * 4, 1)))
+    all_valid = n_valid == grid.rows * grid.cols
+    if not all_valid:
+        _mask_pass(lband, mband, labels.arr, grid.rows, grid.cols, step, (NODATA,))
+    sieve_px = int(math.floor(min_area_m2 / grid.pixel_area_m2)) if grid.pixel_area_m2 > 0 else 0
+    if sieve_px >= 2:
+        gdal.SieveFilter(lband, None if all_valid else mband, lband, sieve_px, 4,
+                         callback=_gdal_progress(progress, "removing small regions"))
+    progress.check()
+    _mask_pass(lband, mband, labels.arr, grid.rows, grid.cols, step, (NODATA, BACKGROUND))
+
+
+def _trace(labels: _LabelRaster, grid: _Grid, progress):
+    """Step 6: the masked labels traced into an in-memory OGR layer (field ``code``)."""
+    from osgeo import gdal, ogr
+    mem = ogr.GetDriverByName("Memory").CreateDataSource("traced")
+    layer = mem.CreateLayer("traced", grid.srs(), ogr.wkbPolygon)
+    layer.CreateField(ogr.FieldDefn("code", ogr.OFTInteger))
+    gdal.Polygonize(labels.ds.GetRasterBand(1), labels.ds.GetRasterBand(2), layer, 0, [],
+                    callback=_gdal_progress(progress, "tracing polygons"))
+    progress.check()
+    return mem
+
+
+def _simplified(g, tol):
+    """Plain Douglas-Peucker (2-3x faster), GEOS's topology-preserving variant
+    wherever DP gives an invalid or empty polygon or drops a ring."""
+    simple = g.Simplify(tol)
+    if simple is None or simple.IsEmpty() or not simple.IsValid() or _rings(simple) != _rings(g):
+        simple = g.SimplifyPreserveTopology(tol)
+    return simple
+
+
+@dataclass
+class _Kept:
+    """What step 7 wrote."""
+    classes: dict = field(default_factory=dict)   # {name: ClassPolygons}
+    dropped: int = 0
+    n_out: int = 0
+
+
+def _write_polygons(ods, traced, target: _Target, grid: _Grid, opts: _Options, warnings, progress) -> _Kept:
+    """Step 7: simplify each traced polygon, drop those still under
+    ``min_area_m2``, write the rest (fields class, code) as a layer of ``ods``."""
+    from osgeo import ogr
+    lco = ["ENCODING=UTF-8"] if target.shapefile else ["FID=fid", "SPATIAL_INDEX=YES"]
+    olyr = ods.CreateLayer(target.layer, grid.srs(), ogr.wkbMultiPolygon, options=lco)
+    fd = ogr.FieldDefn("class", ogr.OFTString)
+    fd.SetWidth(16)
+    olyr.CreateField(fd)
+    olyr.CreateField(ogr.FieldDefn("code", ogr.OFTInteger))
+    defn = olyr.GetLayerDefn()
+    mx, my = grid.mx, grid.my
+    tol = opts.simplify_m / ((mx + my) / 2.0)
+    px_size = (abs(grid.geotransform[1]) + abs(grid.geotransform[5])) / 2.0
+    if tol >= px_size:
+        warnings.append(f"simplify_m={opts.simplify_m} is one pixel or more: edges may shift by up "
+                        f"to a pixel; below {0.9 * px_size * (mx + my) / 2:.3g} m keeps them.")
+    min_area_units = opts.min_area_m2 / (mx * my)
+    kept = _Kept()
+    mlyr = traced.GetLayer(0)
+    total = max(mlyr.GetFeatureCount(), 1)
+    olyr.StartTransaction()
+    for i, feat in enumerate(mlyr):
+        if i % 2000 == 0:
+            progress(i / total, "simplifying and writing")
+        code = feat.GetField(0)
+        g = feat.GetGeometryRef()
+        if tol > 0:
+            g = _simplified(g, tol)
+        area = g.GetArea() if g is not None else 0.0
+        if g is None or g.IsEmpty() or area < min_area_units:
+            kept.dropped += 1
+            continue
+        of = ogr.Feature(defn)
+        name = CLASS_NAMES.get(code, str(code))
+        of.SetField(0, name)
+        of.SetField(1, int(code))
+        of.SetGeometryDirectly(ogr.ForceToMultiPolygon(g))
+        olyr.CreateFeature(of)
+        pc = kept.classes.setdefault(name, ClassPolygons(code=int(code)))
+        pc.polygons += 1
+        pc.area_m2 += area * mx * my
+    olyr.CommitTransaction()
+    kept.n_out = olyr.GetFeatureCount()
+    return kept
+
+
+def _write_output(path, traced, target: _Target, grid: _Grid, found, opts: _Options, warnings, progress):
+    """The polygon file at ``path`` (a temporary name), with its style stored
+    in a GeoPackage; returns (_Kept, the style's QML)."""
+    from osgeo import ogr
+    ods = ogr.GetDriverByName(target.driver).CreateDataSource(str(path))
+    try:
+        kept = _write_polygons(ods, traced, target, grid, opts, warnings, progress)
+        qml = polygons_qml(sorted(found | {c.code for c in kept.classes.values()}) or None)
+        if not target.shapefile:
+            store_default_styles(ods, {target.layer: qml}, description="Street2GIS polygons")
+        ods.FlushCache()
+        return kept, qml
+    except BaseException as err:
+        # frames of the traceback hold the dataset: free them so it closes
+        # before the temporary file is removed
+        traceback.clear_frames(err.__traceback__)
+        raise
+    finally:
+        ods = None   # closed before the rename
+
+
+# ------------------------------------------------------------------ entry
 def raster_to_polygons(class_raster_path, output_path, classes=None, smooth_sigma_px=1.0,
                        min_area_m2=2.0, simplify_m=0.2, closing_px=1, opening_px=1,
-                       threshold=0.5, memory_mb=256, progress: Progress = SILENT) -> dict:
+                       threshold=0.5, memory_mb=256, progress: Progress = SILENT) -> PolygonsResult:
     """Convert a class raster (contract 4) to one polygon layer.
 
     ``class_raster_path``: a hard class raster (one integer band of codes,
@@ -323,209 +570,59 @@ def raster_to_polygons(class_raster_path, output_path, classes=None, smooth_sigm
     ``simplify_m``: simplification tolerance, metres (0: none).
     ``closing_px``/``opening_px``: morphology radii in pixels (0: none).
     ``threshold``: smallest score a soft raster's pixel needs (ignored for
-    hard rasters). ``memory_mb``: budget for the filtering strips.
-
-    Returns stats: output, style, layer, driver, crs, n_polygons, per-class
-    ``classes`` {name: {code, polygons, area_m2}}, dropped_small, valid_pixels,
-    seconds per step (``timings``), ``warnings``."""
-    from osgeo import gdal, ogr
-    # GDAL/OGR exceptions on for this call only (the process-wide switch is
-    # shared with QGIS and other code): restored on the way out
-    was = (gdal.GetUseExceptions(), ogr.GetUseExceptions())
-    gdal.UseExceptions()
-    ogr.UseExceptions()
-    try:
-        return _raster_to_polygons(class_raster_path, output_path, classes, smooth_sigma_px,
-                                   min_area_m2, simplify_m, closing_px, opening_px, threshold,
-                                   memory_mb, progress)
-    finally:
-        if not was[1]:          # in the reverse order of switching on
-            ogr.DontUseExceptions()
-        if not was[0]:
-            gdal.DontUseExceptions()
-
-
-def _raster_to_polygons(class_raster_path, output_path, classes, smooth_sigma_px, min_area_m2,
-                        simplify_m, closing_px, opening_px, threshold, memory_mb, progress):
-    from osgeo import gdal, ogr, osr
-    t_start = time.perf_counter()
-    timings = {}
-    classes = [int(c) for c in classes] if classes else None
+    hard rasters). ``memory_mb``: budget for the filtering strips."""
+    opts = _Options(classes=[int(c) for c in classes] if classes else None,
+                    smooth_sigma_px=smooth_sigma_px, min_area_m2=min_area_m2, simplify_m=simplify_m,
+                    closing_px=closing_px, opening_px=opening_px, threshold=threshold, memory_mb=memory_mb)
     if smooth_sigma_px < 0 or min_area_m2 < 0 or simplify_m < 0 or closing_px < 0 or opening_px < 0:
         raise UserError("smooth_sigma_px, min_area_m2, simplify_m, closing_px and opening_px "
                         "must not be negative.")
-    output_path = os.path.abspath(str(output_path))
-    out_dir = os.path.dirname(output_path)
-    if not os.path.isdir(out_dir):
-        os.makedirs(out_dir, exist_ok=True)
-    shp = output_path.lower().endswith(".shp")
-    driver_name = "ESRI Shapefile" if shp else "GPKG"
-    layer_name = os.path.splitext(os.path.basename(output_path))[0]
-    warnings = []
+    with gdal_exceptions():
+        return _raster_to_polygons(class_raster_path, _Target.of(output_path), opts, progress)
 
-    src = _open_input(class_raster_path)
-    label_tmp = arr = lds = None
-    try:
-        mx, my = _metres_per_unit(src)
-        px_area_m2 = abs(src.transform.a * mx * src.transform.e * my)
-        if src.crs.is_geographic:
+
+def _raster_to_polygons(source, target: _Target, opts: _Options, progress) -> PolygonsResult:
+    timer = _StepTimer()
+    os.makedirs(os.path.dirname(target.path), exist_ok=True)
+    warnings = []
+    with ExitStack() as stack:
+        src = stack.enter_context(_open_input(source))
+        grid = _Grid.of(src)
+        if grid.geographic:
             warnings.append("The raster is in a geographic CRS (degrees): areas and the "
                             "simplification tolerance are converted approximately at its centre "
                             "latitude; reproject it to a metric CRS for exact results.")
-        crs_wkt = src.crs.to_wkt()
-        gt = src.transform.to_gdal()
-        rows, cols = src.height, src.width
-        # label raster: in memory when it fits the budget, else a temp GeoTIFF
-        if rows * cols * 2 <= memory_mb * 2 ** 20:
-            # a MEM dataset over a numpy array (no copies): band 1 labels, band 2 mask
-            from osgeo import gdal_array
-            arr = np.empty((2, rows, cols), np.uint8)
-            lds = gdal_array.OpenArray(arr)
-        else:
-            label_tmp = _tmp_path(os.path.join(out_dir, layer_name + "_labels.tif"))
-            lds = gdal.GetDriverByName("GTiff").Create(
-                label_tmp, cols, rows, 2, gdal.GDT_Byte,
-                options=["TILED=YES", "COMPRESS=LZW", "SPARSE_OK=TRUE"])
-        lds.SetGeoTransform(gt)
-        lds.SetProjection(crs_wkt)
-        t = time.perf_counter()
-        found, n_valid = _filtered_labels(src, classes, float(smooth_sigma_px), int(closing_px),
-                                          int(opening_px), threshold, memory_mb,
-                                          arr[0] if arr is not None else lds.GetRasterBand(1),
-                                          progress.sub(0.0, 0.4))
-        timings["filter"] = time.perf_counter() - t
-    except BaseException:
-        lds = arr = None
-        if label_tmp:
-            _remove_quiet([label_tmp])
-        raise
-    finally:
-        src.close()
-    tmp = _tmp_path(output_path)
-    try:
+        labels = stack.enter_context(_label_raster(grid, opts.memory_mb, beside=target.scratch))
+        with timer.step("filter"):
+            found, n_valid = _filtered_labels(src, opts.classes, float(opts.smooth_sigma_px),
+                                              int(opts.closing_px), int(opts.opening_px), opts.threshold,
+                                              opts.memory_mb, labels.labels_out(), progress.sub(0.0, 0.4))
+        src.close()   # the GDAL steps read only the labels
         if n_valid == 0:
-            raise UserError(f"{class_raster_path} has no valid pixel (everything is nodata): "
-                            f"nothing to convert.")
-        lband = lds.GetRasterBand(1)
-        mband = lds.GetRasterBand(2)
-        # mask bands, line by line: band 2 = valid (for the sieve), then = to trace
-        step = max(1, int(memory_mb * 2 ** 20 // max(cols * 4, 1)))
-        all_valid = n_valid == rows * cols
-        if not all_valid:
-            _mask_pass(lband, mband, arr, rows, cols, step, (NODATA,))
-        t = time.perf_counter()
-        sieve_px = int(math.floor(min_area_m2 / px_area_m2)) if px_area_m2 > 0 else 0
-        if sieve_px >= 2:
-            gdal.SieveFilter(lband, None if all_valid else mband, lband, sieve_px, 4,
-                             callback=_gdal_progress(progress.sub(0.4, 0.55), "removing small regions"))
-        progress.check()
-        timings["sieve"] = time.perf_counter() - t
-        _mask_pass(lband, mband, arr, rows, cols, step, (NODATA, BACKGROUND))
-
-        # trace into a memory layer
-        t = time.perf_counter()
-        srs = osr.SpatialReference()
-        srs.ImportFromWkt(crs_wkt)
-        srs.SetAxisMappingStrategy(osr.OAMS_TRADITIONAL_GIS_ORDER)
-        mem = ogr.GetDriverByName("Memory").CreateDataSource("traced")
-        mlyr = mem.CreateLayer("traced", srs, ogr.wkbPolygon)
-        mlyr.CreateField(ogr.FieldDefn("code", ogr.OFTInteger))
-        gdal.Polygonize(lband, mband, mlyr, 0, [],
-                        callback=_gdal_progress(progress.sub(0.55, 0.8), "tracing polygons"))
-        progress.check()
-        timings["trace"] = time.perf_counter() - t
-
-        # simplify, drop small, write
-        t = time.perf_counter()
-        drv = ogr.GetDriverByName(driver_name)
-        if shp:
-            _remove_quiet(_sidecars(tmp))
-        else:
-            _remove_quiet([tmp])
-        ods = drv.CreateDataSource(tmp)
-        lco = ["ENCODING=UTF-8"] if shp else ["FID=fid", "SPATIAL_INDEX=YES"]
-        olyr = ods.CreateLayer(layer_name, srs, ogr.wkbMultiPolygon, options=lco)
-        fd = ogr.FieldDefn("class", ogr.OFTString)
-        fd.SetWidth(16)
-        olyr.CreateField(fd)
-        olyr.CreateField(ogr.FieldDefn("code", ogr.OFTInteger))
-        defn = olyr.GetLayerDefn()
-        tol = simplify_m / ((mx + my) / 2.0)
-        px_size = (abs(gt[1]) + abs(gt[5])) / 2.0
-        if tol >= px_size:
-            warnings.append(f"simplify_m={simplify_m} is one pixel or more: edges may shift by up "
-                            f"to a pixel; below {0.9 * px_size * (mx + my) / 2:.3g} m keeps them.")
-        min_area_units = min_area_m2 / (mx * my)
-        per_class, dropped = {}, 0
-        total = max(mlyr.GetFeatureCount(), 1)
-        olyr.StartTransaction()
-        for i, feat in enumerate(mlyr):
-            if i % 2000 == 0:
-                progress.sub(0.8, 0.98)(i / total, "simplifying and writing")
-            code = feat.GetField(0)
-            g = feat.GetGeometryRef()
-            if tol > 0:
-                # plain Douglas-Peucker (2-3x faster), GEOS's topology-preserving
-                # variant wherever DP gives an invalid or empty polygon or drops a ring
-                simple = g.Simplify(tol)
-                if (simple is None or simple.IsEmpty() or not simple.IsValid()
-                        or _rings(simple) != _rings(g)):
-                    simple = g.SimplifyPreserveTopology(tol)
-                g = simple
-            area = g.GetArea() if g is not None else 0.0
-            if g is None or g.IsEmpty() or area < min_area_units:
-                dropped += 1
-                continue
-            of = ogr.Feature(defn)
-            name = CLASS_NAMES.get(code, str(code))
-            of.SetField(0, name)
-            of.SetField(1, int(code))
-            of.SetGeometryDirectly(ogr.ForceToMultiPolygon(g))
-            olyr.CreateFeature(of)
-            pc = per_class.setdefault(name, dict(code=int(code), polygons=0, area_m2=0.0))
-            pc["polygons"] += 1
-            pc["area_m2"] += area * mx * my
-        olyr.CommitTransaction()
-        n_out = olyr.GetFeatureCount()
-        qml = polygons_qml(sorted(found | {v["code"] for v in per_class.values()}) or None)
-        if not shp:
-            _store_gpkg_style(ods, layer_name, qml)
-        ods.FlushCache()
-        olyr = ods = None
-        mlyr = mem = None
-        timings["simplify_write"] = time.perf_counter() - t
-        progress.check()
-        if n_out == 0:
-            warnings.append(f"No polygon of the asked classes "
-                            f"({', '.join(CLASS_NAMES.get(c, str(c)) for c in classes) if classes else 'any class but other'}) "
-                            f"remained after filtering (min_area_m2={min_area_m2}): the layer is empty.")
-        # commit: rename into place
-        if shp:
-            _remove_quiet(_sidecars(output_path))
-            stem_tmp, stem_out = os.path.splitext(tmp)[0], os.path.splitext(output_path)[0]
-            for ext in SHP_EXTS:
-                if os.path.exists(stem_tmp + ext):
-                    os.replace(stem_tmp + ext, stem_out + ext)
-        else:
-            os.replace(tmp, output_path)
-    except BaseException:
-        olyr = ods = None
-        _remove_quiet(_sidecars(tmp) if shp else [tmp, tmp + "-journal", tmp + "-wal", tmp + "-shm"])
-        raise
-    finally:
-        lds = arr = None
-        if label_tmp:
-            _remove_quiet([label_tmp])
-    style = os.path.splitext(output_path)[0] + ".qml"
-    _write_text(style, qml)
+            raise UserError(f"{source} has no valid pixel (everything is nodata): nothing to convert.")
+        with timer.step("sieve"):
+            _remove_small_regions(labels, grid, n_valid, opts.min_area_m2, opts.memory_mb,
+                                  progress.sub(0.4, 0.55))
+        with timer.step("trace"):
+            traced = _trace(labels, grid, progress.sub(0.55, 0.8))
+        with target.atomic() as tmp:
+            with timer.step("simplify_write"):
+                kept, qml = _write_output(tmp, traced, target, grid, found, opts, warnings,
+                                          progress.sub(0.8, 0.98))
+            progress.check()
+    if kept.n_out == 0:
+        asked = (", ".join(CLASS_NAMES.get(c, str(c)) for c in opts.classes) if opts.classes
+                 else "any class but other")
+        warnings.append(f"No polygon of the asked classes ({asked}) remained after filtering "
+                        f"(min_area_m2={opts.min_area_m2}): the layer is empty.")
+    atomic_write_text(target.style, qml)
     for w in warnings:
         progress.log("Warning: " + w)
     progress(1.0, "done")
-    timings["total"] = time.perf_counter() - t_start
-    return dict(output=output_path, style=style, layer=layer_name, driver=driver_name,
-                crs=crs_wkt, n_polygons=int(n_out), classes=per_class, dropped_small=int(dropped),
-                valid_pixels=int(n_valid), pixel_area_m2=px_area_m2, timings=timings,
-                warnings=warnings)
+    return PolygonsResult(output=target.path, style=target.style, layer=target.layer, driver=target.driver,
+                          crs=grid.crs_wkt, n_polygons=int(kept.n_out), classes=kept.classes,
+                          dropped_small=int(kept.dropped), valid_pixels=int(n_valid),
+                          pixel_area_m2=grid.pixel_area_m2, timings=timer.with_total(), warnings=warnings)
 
 
 def _rings(g):
@@ -551,23 +648,3 @@ def _mask_pass(lband, mband, arr, rows, cols, step, excluded):
             arr[1, r0:r0 + n] = m
         else:
             mband.WriteArray(m, 0, r0)
-
-
-def _write_text(path, text):
-    tmp = _tmp_path(path)
-    with open(tmp, "w", encoding="utf-8", newline="\n") as fh:
-        fh.write(text)
-    os.replace(tmp, path)
-
-
-def _store_gpkg_style(ds, layer_name, qml):
-    """The QML as the layer's default style (the layer_styles table QGIS reads)."""
-    from ..simulation.world_files import _add_features, _create_layer
-    from osgeo import ogr
-    rows = [dict(f_table_catalog="", f_table_schema="", f_table_name=layer_name,
-                 f_geometry_column="geom", styleName=layer_name, styleQML=qml, styleSLD="",
-                 useAsDefault=1, description="Street2GIS polygons", owner="", ui="",
-                 update_time=(2000, 1, 1, 0, 0, 0, 0))]
-    lyr, keys, types = _create_layer(ds, "layer_styles", ogr.wkbNone, None, rows,
-                                     force_types={"update_time": ogr.OFTDateTime})
-    _add_features(lyr, keys, types, rows, [None])

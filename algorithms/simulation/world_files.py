@@ -3,44 +3,31 @@ rasters (GeoTIFF, overviews, CRS + geotransform) and the reference vector
 layers (one GeoPackage), each with a QGIS style beside it.
 
 Every file is written under a temporary name in the same folder and renamed
-into place when complete, so a failure never leaves a half-written file.
+into place when complete (``algorithms/atomic.py``), so a failure never leaves
+a half-written file; the GeoPackage goes through the project's one GeoPackage
+writer (``algorithms/geopackage.py``).
 """
 from __future__ import annotations
 
 import os
+import traceback
 
 import numpy as np
 import rasterio
 from rasterio.crs import CRS
 from rasterio.enums import Resampling
 from rasterio.transform import Affine
-from shapely.geometry import MultiPolygon
+from shapely.geometry import MultiPolygon, Point
 
+from ..atomic import atomic_path, atomic_write_text
+from ..classes import CLASS_CODES, CLASS_COLORS, NODATA, REFERENCE_CLASSES
+from ..geopackage import atomic_gpkg, gdal_exceptions, store_default_styles, write_features
 from ..styles import classes_qml, heights_qml, layer_styles
 from .orthophoto import orthophoto
-from ..classes import CLASS_CODES, CLASS_COLORS, NODATA, REFERENCE_CLASSES
 from .world_model import World
 
 HEIGHT_NODATA = -9999.0
 POLYGON_LAYERS = REFERENCE_CLASSES  # the reference GeoPackage's polygon layers
-
-
-# -------------------------------------------------------------- helpers
-def _tmp(path):
-    folder, name = os.path.split(path)
-    stem, ext = os.path.splitext(name)
-    return os.path.join(folder, f".{stem}.tmp{os.getpid()}{ext}")
-
-
-def _commit(tmp, path):
-    os.replace(tmp, path)
-    return path
-
-
-def _discard(tmp):
-    for p in (tmp, tmp + "-journal", tmp + "-wal", tmp + "-shm"):
-        if os.path.exists(p):
-            os.remove(p)
 
 
 def _overview_factors(shape, smallest=128):
@@ -49,17 +36,6 @@ def _overview_factors(shape, smallest=128):
         out.append(f)
         f *= 2
     return out
-
-
-def _write_text(path, text):
-    tmp = _tmp(path)
-    try:
-        with open(tmp, "w", encoding="utf-8", newline="\n") as fh:
-            fh.write(text)
-        return _commit(tmp, path)
-    except BaseException:
-        _discard(tmp)
-        raise
 
 
 def _write_raster(path, data, world, nodata=None, resampling=Resampling.average,
@@ -77,41 +53,24 @@ def _write_raster(path, data, world, nodata=None, resampling=Resampling.average,
         profile["nodata"] = nodata
     if photometric:
         profile["photometric"] = photometric
-    tmp = _tmp(path)
-    try:
-        # No .aux.xml side files: everything needed lives in the TIFF.
-        with rasterio.Env(GDAL_PAM_ENABLED="NO", COMPRESS_OVERVIEW="DEFLATE"):
-            with rasterio.open(tmp, "w", **profile) as dst:
-                dst.write(data)
-                if colormap:
-                    dst.write_colormap(1, colormap)
-                if description:
-                    for b in range(count):
-                        dst.set_band_description(b + 1, description[b] if isinstance(description, (list, tuple)) else description)
-            factors = _overview_factors((rows, cols))
-            if factors:
-                with rasterio.open(tmp, "r+") as dst:
-                    dst.build_overviews(factors, resampling)
-                    dst.update_tags(ns="rio_overview", resampling=resampling.name)
-        return _commit(tmp, path)
-    except BaseException:
-        _discard(tmp)
-        raise
+    # No .aux.xml side files: everything needed lives in the TIFF.
+    with atomic_path(path) as tmp, rasterio.Env(GDAL_PAM_ENABLED="NO", COMPRESS_OVERVIEW="DEFLATE"):
+        with rasterio.open(tmp, "w", **profile) as dst:
+            dst.write(data)
+            if colormap:
+                dst.write_colormap(1, colormap)
+            if description:
+                for b in range(count):
+                    dst.set_band_description(b + 1, description[b] if isinstance(description, (list, tuple)) else description)
+        factors = _overview_factors((rows, cols))
+        if factors:
+            with rasterio.open(tmp, "r+") as dst:
+                dst.build_overviews(factors, resampling)
+                dst.update_tags(ns="rio_overview", resampling=resampling.name)
+    return path
 
 
 # ------------------------------------------------------------ GeoPackage
-def _field_type(values):
-    from osgeo import ogr
-    vals = [v for v in values if v is not None]
-    if vals and all(isinstance(v, (bool, np.bool_)) for v in vals):
-        return ogr.OFTInteger
-    if vals and all(isinstance(v, (int, np.integer)) and not isinstance(v, bool) for v in vals):
-        return ogr.OFTInteger
-    if vals and all(isinstance(v, (int, float, np.integer, np.floating)) for v in vals):
-        return ogr.OFTReal
-    return ogr.OFTString
-
-
 def _scalar(v):
     if isinstance(v, np.generic):
         return v.item()
@@ -120,106 +79,55 @@ def _scalar(v):
     return v
 
 
-def _create_layer(ds, name, geom_type, srs, rows, order=None, force_types=None):
-    """A layer with fields inferred from the row dicts (first-seen order)."""
-    from osgeo import ogr
-    keys = list(order or [])
-    for r in rows:
-        for k in r:
-            if k not in keys:
-                keys.append(k)
-    opts = ["FID=fid"] + (["SPATIAL_INDEX=YES"] if geom_type != ogr.wkbNone else [])
-    lyr = ds.CreateLayer(name, srs, geom_type, options=opts)
-    types = {}
-    for k in keys:
-        t = (force_types or {}).get(k) or _field_type([r.get(k) for r in rows])
-        types[k] = t
-        fd = ogr.FieldDefn(k, t)
-        lyr.CreateField(fd)
-    return lyr, keys, types
+def _class_layer(name, features):
+    """Rows and MultiPolygon WKBs of one class's (geometry, attributes) features."""
+    rows, geoms = [], []
+    for geom, attrs in features:
+        row = {"id": attrs.get("id"), "class": name, "code": CLASS_CODES[name]}
+        row.update({k: _scalar(v) for k, v in attrs.items() if k not in row})
+        rows.append(row)
+        mp = geom if geom.geom_type == "MultiPolygon" else MultiPolygon([geom])
+        geoms.append(mp.wkb)
+    return rows, geoms
 
 
-def _add_features(lyr, keys, types, rows, geoms):
-    from osgeo import ogr
-    defn = lyr.GetLayerDefn()
-    for r, gwkb in zip(rows, geoms):
-        f = ogr.Feature(defn)
-        for k in keys:
-            v = r.get(k)
-            if v is None:
-                continue
-            t = types[k]
-            if t == ogr.OFTDateTime:
-                f.SetField(k, *v)
-            else:
-                f.SetField(k, int(v) if t == ogr.OFTInteger else float(v) if t == ogr.OFTReal else str(v))
-        if gwkb is not None:
-            f.SetGeometry(ogr.CreateGeometryFromWkb(gwkb))
-        lyr.CreateFeature(f)
+def _point_layers(world: World):
+    """(name, rows, point WKBs, field order) of the landmarks and the trees."""
+    lm_rows = [dict(id=lm.id, name=lm.name, kind=lm.kind, height=float(lm.height),
+                    color="#%02x%02x%02x" % tuple(int(c) for c in lm.color[:3]))
+               for lm in world.landmarks]
+    lm_geoms = [Point(lm.x, lm.y).wkb for lm in world.landmarks]
+    tr_rows = [dict(id=i + 1, crown_radius=round(float(t.crown_radius), 3),
+                    crown_bottom=round(float(t.crown_bottom), 3),
+                    height=round(float(t.crown_top), 3)) for i, t in enumerate(world.trees)]
+    tr_geoms = [Point(t.x, t.y).wkb for t in world.trees]
+    return (("landmarks", lm_rows, lm_geoms, ("id", "name", "kind", "height")),
+            ("trees", tr_rows, tr_geoms, ("id", "crown_radius", "height")))
 
 
 def _write_gpkg(path, world: World, styles: dict):
     from osgeo import ogr, osr
-    tmp = _tmp(path)
-    _discard(tmp)
-    was = ogr.GetUseExceptions()
-    ogr.UseExceptions()
-    ds = None
-    try:
-        srs = osr.SpatialReference()
-        srs.ImportFromEPSG(int(world.crs_epsg))
-        srs.SetAxisMappingStrategy(osr.OAMS_TRADITIONAL_GIS_ORDER)
-        ds = ogr.GetDriverByName("GPKG").CreateDataSource(tmp)
-        for name in POLYGON_LAYERS:
-            feats = world.features.get(name, [])
-            rows, geoms = [], []
-            for geom, attrs in feats:
-                row = {"id": attrs.get("id"), "class": name, "code": CLASS_CODES[name]}
-                row.update({k: _scalar(v) for k, v in attrs.items() if k not in row})
-                rows.append(row)
-                mp = geom if geom.geom_type == "MultiPolygon" else MultiPolygon([geom])
-                geoms.append(mp.wkb)
-            lyr, keys, types = _create_layer(ds, name, ogr.wkbMultiPolygon, srs, rows,
-                                             order=("id", "class", "code"))
-            lyr.StartTransaction()
-            _add_features(lyr, keys, types, rows, geoms)
-            lyr.CommitTransaction()
-        from shapely.geometry import Point
-        lm_rows = [dict(id=lm.id, name=lm.name, kind=lm.kind, height=float(lm.height),
-                        color="#%02x%02x%02x" % tuple(int(c) for c in lm.color[:3]))
-                   for lm in world.landmarks]
-        lm_geoms = [Point(lm.x, lm.y).wkb for lm in world.landmarks]
-        tr_rows = [dict(id=i + 1, crown_radius=round(float(t.crown_radius), 3),
-                        crown_bottom=round(float(t.crown_bottom), 3),
-                        height=round(float(t.crown_top), 3)) for i, t in enumerate(world.trees)]
-        tr_geoms = [Point(t.x, t.y).wkb for t in world.trees]
-        for name, rows, geoms, order in (("landmarks", lm_rows, lm_geoms, ("id", "name", "kind", "height")),
-                                         ("trees", tr_rows, tr_geoms, ("id", "crown_radius", "height"))):
-            lyr, keys, types = _create_layer(ds, name, ogr.wkbPoint, srs, rows, order=order)
-            lyr.StartTransaction()
-            _add_features(lyr, keys, types, rows, geoms)
-            lyr.CommitTransaction()
-        # QGIS loads a layer's default style from this table when it opens the layer.
-        st_rows = [dict(f_table_catalog="", f_table_schema="", f_table_name=n,
-                        f_geometry_column="geom", styleName=n, styleQML=q, styleSLD="",
-                        useAsDefault=1, description="Street2GIS simulated world", owner="",
-                        ui="", update_time=(2000, 1, 1, 0, 0, 0, 0))   # fixed: reproducible files
-                   for n, q in styles.items()]
-        lyr, keys, types = _create_layer(ds, "layer_styles", ogr.wkbNone, None, st_rows,
-                                         force_types={"update_time": ogr.OFTDateTime})
-        lyr.StartTransaction()
-        _add_features(lyr, keys, types, st_rows, [None] * len(st_rows))
-        lyr.CommitTransaction()
-        ds.FlushCache()
-        ds = None
-        return _commit(tmp, path)
-    except BaseException:
-        ds = None
-        _discard(tmp)
-        raise
-    finally:
-        if not was:
-            ogr.DontUseExceptions()
+    with gdal_exceptions(), atomic_gpkg(path) as tmp:
+        ds = ogr.GetDriverByName("GPKG").CreateDataSource(str(tmp))
+        try:
+            srs = osr.SpatialReference()
+            srs.ImportFromEPSG(int(world.crs_epsg))
+            srs.SetAxisMappingStrategy(osr.OAMS_TRADITIONAL_GIS_ORDER)
+            for name in POLYGON_LAYERS:
+                rows, geoms = _class_layer(name, world.features.get(name, []))
+                write_features(ds, name, ogr.wkbMultiPolygon, srs, rows, geoms, order=("id", "class", "code"))
+            for name, rows, geoms, order in _point_layers(world):
+                write_features(ds, name, ogr.wkbPoint, srs, rows, geoms, order=order)
+            store_default_styles(ds, styles, description="Street2GIS simulated world")
+            ds.FlushCache()
+        except BaseException as err:
+            # frames of the traceback hold the dataset: free them so it closes
+            # before the temporary file is removed
+            traceback.clear_frames(err.__traceback__)
+            raise
+        finally:
+            ds = None  # close before rename
+    return path
 
 
 # -------------------------------------------------------------------- entry
@@ -242,10 +150,10 @@ def write_world(world: World, folder: str, season: str = "summer") -> dict:
     paths["heights"] = _write_raster(os.path.join(folder, "heights.tif"),
                                      world.surface_height().astype(np.float32), world,
                                      nodata=HEIGHT_NODATA, description="surface height (m)")
-    paths["classes_style"] = _write_text(os.path.join(folder, "classes.qml"), classes_qml())
-    paths["heights_style"] = _write_text(os.path.join(folder, "heights.qml"), heights_qml())
+    paths["classes_style"] = str(atomic_write_text(os.path.join(folder, "classes.qml"), classes_qml()))
+    paths["heights_style"] = str(atomic_write_text(os.path.join(folder, "heights.qml"), heights_qml()))
     styles = layer_styles()
     paths["reference"] = _write_gpkg(os.path.join(folder, "reference.gpkg"), world, styles)
     for name, qml in styles.items():
-        paths[f"{name}_style"] = _write_text(os.path.join(folder, f"reference_{name}.qml"), qml)
+        paths[f"{name}_style"] = str(atomic_write_text(os.path.join(folder, f"reference_{name}.qml"), qml))
     return paths
