@@ -2,7 +2,7 @@
 PY := .venv/bin/python
 export QT_QPA_PLATFORM := offscreen
 
-.PHONY: setup test demo bench train clean
+.PHONY: setup test demo bench train clean package
 
 setup:
 	@bash scripts/setup.sh
@@ -21,3 +21,7 @@ train: setup
 
 clean:
 	rm -rf .build demo out .pytest_cache
+
+# The plugin ZIP for the QGIS plugin repository (.build/street2gis-<version>.zip).
+package:
+	python3 scripts/package.py $(if $(OUT),--output $(OUT),)

@@ -6,8 +6,9 @@ algorithms/ that those import (found by reading the imports with ``ast``, so
 training-only and evaluation-only modules stay out without a list to keep up
 to date), the shipped models (.onnx, .model3), the docs, LICENSE and the
 requirements the install dialog pins from. Tests, bench, scripts and the
-torch training code are left out. Files come from ``git ls-files`` when the
-checkout is a git repository, so nothing untracked is shipped.
+torch training code are left out. Files come from ``git ls-files`` (tracked
+and untracked, less what .gitignore excludes: no venv, build or cache) when the
+checkout is a git repository.
 
     python scripts/package.py [--output DIR] [--release]
 
@@ -35,11 +36,12 @@ PLACEHOLDER = "example.org"
 
 
 def tracked_files(root: Path) -> list[str]:
-    """Relative paths of the checkout's files (git's list when there is one)."""
+    """Relative paths of the checkout's files that git does not ignore."""
     try:
-        out = subprocess.run(["git", "-C", str(root), "ls-files", "-z"], capture_output=True, check=True)
+        out = subprocess.run(["git", "-C", str(root), "ls-files", "-z", "--cached", "--others",
+                              "--exclude-standard"], capture_output=True, check=True)
         names = [n for n in out.stdout.decode().split("\0") if n]
-        return sorted(n for n in names if (root / n).is_file())
+        return sorted(set(n for n in names if (root / n).is_file()))
     except (OSError, subprocess.CalledProcessError):
         return sorted(str(p.relative_to(root)) for p in root.rglob("*") if p.is_file())
 
