@@ -21,7 +21,7 @@ def _replicate(tm, n_tiles):
     """A synthetic map of ``n_tiles`` tiles: the held-out map's generated map and
     tiles copied side by side on a grid (real generated content, more ground)."""
     from street2gis.algorithms.street2sat.composite import Composite
-    from street2gis.algorithms.street2sat.localize import descriptors
+    from street2gis.algorithms.street2sat.generated_view import descriptors
     from street2gis.algorithms.street2sat.tilemap import TileMap
     copies = math.ceil(n_tiles / tm.count)
     g = math.ceil(math.sqrt(copies))
@@ -39,10 +39,15 @@ def _replicate(tm, n_tiles):
 
 
 def run():
+    from street2gis.algorithms.camera.images import read_rgb
     from street2gis.algorithms.simulation.street2sat_pairs import make_pair
-    from street2gis.algorithms.street2sat.localize import ImprovedMatcher, Options, run_localization, thesis_match
+    from street2gis.algorithms.street2sat.build import build_tilemap
+    from street2gis.algorithms.street2sat.frames import query_frames
+    from street2gis.algorithms.street2sat.generated_view import GeneratedViewMatcher
+    from street2gis.algorithms.street2sat.localize import Options, run_localization
     from street2gis.algorithms.street2sat.models import Generator
-    from street2gis.algorithms.street2sat.tilemap import build_tilemap, load_tilemap, mosaic, read_image
+    from street2gis.algorithms.street2sat.thesis import thesis_match
+    from street2gis.algorithms.street2sat.tilemap import load_tilemap, mosaic
     figures = []
     pair = make_pair(CACHE, SEED, LOOP_M)
     tm_path = CACHE / "bench_map.gpkg"
@@ -50,29 +55,28 @@ def run():
     reports = {}
     for name, opt in (("thesis", Options(method="thesis")), ("improved", Options(method="improved")),
                       ("improved+smoothing", Options(method="improved", smooth=True))):
-        _, reports[name] = run_localization(pair["query"], tm_path, opt, truth=pair["query_truth"])
+        reports[name] = run_localization(pair["query"], tm_path, options=opt, truth=pair["query_truth"]).evaluation
     th = reports["thesis"]
     for name in ("improved", "improved+smoothing"):
         r = reports[name]
-        figures.append(Figure(f"held-out seed {SEED} {name}: median error", r["median_m"], "m", "thesis method",
-                              th["median_m"], "<= 3 m (thesis paper 73.9 m)"))
-        figures.append(Figure(f"held-out seed {SEED} {name}: mean error", r["mean_m"], "m", "thesis method",
-                              th["mean_m"], "<= 8 m (thesis paper 117.5 m)"))
-        figures.append(Figure(f"held-out seed {SEED} {name}: p95 error", r["p95_m"], "m", "thesis method",
-                              th["p95_m"], "<= 10 m with smoothing"))
+        figures.append(Figure(f"held-out seed {SEED} {name}: median error", r.median_m, "m", "thesis method",
+                              th.median_m, "<= 3 m (thesis paper 73.9 m)"))
+        figures.append(Figure(f"held-out seed {SEED} {name}: mean error", r.mean_m, "m", "thesis method",
+                              th.mean_m, "<= 8 m (thesis paper 117.5 m)"))
+        figures.append(Figure(f"held-out seed {SEED} {name}: p95 error", r.p95_m, "m", "thesis method",
+                              th.p95_m, "<= 10 m with smoothing"))
 
     # time per query: one real query view against maps of 1,600 .. 100,000 tiles
     tm = load_tilemap(tm_path)
     gen = Generator()
-    from street2gis.algorithms.street2sat.localize import read_query
-    q = read_query(pair["query"])
-    views = gen(np.stack([read_image(p, gen.input_px) for p in q.paths[10:16]]))
+    q = query_frames(pair["query"])
+    views = gen(np.stack([read_rgb(p, gen.input_px) for p in q.paths[10:16]]))
     heads = q.heading[10:16]
     opt = Options(method="improved")
     timings = {}
     for n in (1600, 10000, 100000):
         big, desc = _replicate(tm, n)
-        m = ImprovedMatcher(big, opt, desc=desc)
+        m = GeneratedViewMatcher(big, top_k=opt.top_k, landmark_weight=opt.landmark_weight, desc=desc)
         m_exact = None
         if n == 1600:
             m_exact = m
@@ -86,10 +90,10 @@ def run():
                             mosaic(_views_of(tm, n), rs), tm.views_north[:1])
             t_thesis = best_time(lambda: thesis_match(fake, views[0], []), repeat=2)
         if n == 1600:   # the same map through the two-stage path (IVF/exact descriptors + windowed NCC)
-            keep = ImprovedMatcher.GLOBAL_MAX_PX
-            ImprovedMatcher.GLOBAL_MAX_PX = 0
-            m2 = ImprovedMatcher(big, opt, desc=desc)
-            ImprovedMatcher.GLOBAL_MAX_PX = keep
+            keep = GeneratedViewMatcher.GLOBAL_MAX_PX
+            GeneratedViewMatcher.GLOBAL_MAX_PX = 0
+            m2 = GeneratedViewMatcher(big, top_k=opt.top_k, landmark_weight=opt.landmark_weight, desc=desc)
+            GeneratedViewMatcher.GLOBAL_MAX_PX = keep
             two_stage = best_time(lambda: [m2.candidates(v, [h]) for v, h in zip(views, heads)],
                                   repeat=3) / len(views)
         del big, desc
@@ -162,13 +166,11 @@ def _ground_figures(tm, opt, paths, heads):
     """Time per query of the ground path (improved default), projection included:
     two-stage search on the held-out map, on a 1,600-tile map and with the shortlist
     index grown to 10,000 and 100,000 tiles; the whole-map FFT matcher for comparison."""
-    from dataclasses import replace
-
+    from street2gis.algorithms.street2sat.ground_candidates import GroundCandidates
     from street2gis.algorithms.street2sat.ground_search import GroundSearch
-    from street2gis.algorithms.street2sat.localize import GroundCandidates
     out = []
-    search = GroundCandidates(tm, opt)
-    exhaustive = GroundCandidates(tm, replace(opt, exhaustive_ground=True))
+    search = GroundCandidates(tm, top_k=opt.top_k, landmark_weight=opt.landmark_weight)
+    exhaustive = GroundCandidates(tm, top_k=opt.top_k, landmark_weight=opt.landmark_weight, exhaustive=True)
     items = search.query_items(paths)
 
     def per_query(gc, n=len(items), repeat=5):

@@ -39,12 +39,13 @@ class BuildTilemapAlgorithm(Street2GisAlgorithm):
         self.addOutput(QgsProcessingOutputFile("MOSAIC", "Mosaic"))
 
     def execute(self, parameters, context, progress, feedback):
-        from ..algorithms.street2sat.tilemap import build_tilemap
+        # imported here, after the base class has checked REQUIRES (onnxruntime, OpenCV)
+        from ..algorithms.street2sat.build import build_tilemap
         output = self.parameterAsFileOutput(parameters, "OUTPUT", context)
         summary = build_tilemap(self.parameterAsFile(parameters, "INPUT", context), output,
-                                self.parameterAsFile(parameters, "GENERATOR", context) or None,
-                                self.parameterAsFile(parameters, "LANDMARKS", context) or None,
+                                generator_path=self.parameterAsFile(parameters, "GENERATOR", context) or None,
+                                landmarks_path=self.parameterAsFile(parameters, "LANDMARKS", context) or None,
                                 progress=progress)
-        feedback.pushInfo(f"{summary['tiles']} tiles; skipped {summary['skipped_no_position']} frames without "
-                          f"a position and {summary['skipped_undecodable']} images that do not decode")
-        return {"OUTPUT": output, "TILES": summary["tiles"], "MOSAIC": summary["mosaic"]}
+        feedback.pushInfo(f"{summary.tiles} tiles; skipped {summary.skipped_no_position} frames without "
+                          f"a position and {summary.skipped_undecodable} images that do not decode")
+        return {"OUTPUT": output, "TILES": summary.tiles, "MOSAIC": summary.mosaic}

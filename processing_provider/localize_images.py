@@ -24,7 +24,8 @@ class LocalizeImagesAlgorithm(Street2GisAlgorithm):
         "route, then masked normalised cross-correlation around each (the whole map is searched, no GNSS "
         "needed; <b>USE_GROUND</b> off: its generated view turned north-up is matched over the generated "
         "map), landmark agreement, multi-tile refinement; <b>SMOOTH</b> adds Viterbi smoothing along the "
-        "route (frames whose candidates all miss are interpolated and flagged); <b>PRIOR_RADIUS</b> (m, 0 = off) restricts the search around the GNSS fix.<br>"
+        "route (frames whose candidates all miss are interpolated and flagged); <b>PRIOR_RADIUS</b> (m, 0 = off) "
+        "restricts the search around the GNSS fix.<br>"
         "<b>INPUT</b>: session GeoPackage of a query run, or a folder of images (no heading: 8 headings "
         "are tried). <b>TRUTH</b> (optional): a simulated world's truth.json or a GeoPackage with a "
         "<i>trajectory</i> layer; without it the session's GNSS is the reference.<br>"
@@ -62,6 +63,7 @@ class LocalizeImagesAlgorithm(Street2GisAlgorithm):
             self.addOutput(QgsProcessingOutputNumber(key, label))
 
     def execute(self, parameters, context, progress, feedback):
+        # imported here, after the base class has checked REQUIRES (onnxruntime, OpenCV)
         from ..algorithms.street2sat.localize import Options, run_localization
         method = self.parameterAsEnumString(parameters, "METHOD", context) or "improved"
         options = Options(method=method, smooth=self.parameterAsBool(parameters, "SMOOTH", context),
@@ -70,13 +72,17 @@ class LocalizeImagesAlgorithm(Street2GisAlgorithm):
                           prior_radius_m=self.parameterAsDouble(parameters, "PRIOR_RADIUS", context))
         output = self.parameterAsFileOutput(parameters, "OUTPUT", context)
         report = self.parameterAsFileOutput(parameters, "REPORT", context) or None
-        _, s = run_localization(self.parameterAsFile(parameters, "INPUT", context),
-                                self.parameterAsFile(parameters, "TILEMAP", context), options, output, report,
-                                self.parameterAsFile(parameters, "TRUTH", context) or None,
-                                self.parameterAsFile(parameters, "GENERATOR", context) or None,
-                                self.parameterAsFile(parameters, "LANDMARKS", context) or None, progress)
-        feedback.pushInfo(f"{s['queries']} queries on {s['tiles']} tiles, reference {s['reference']}: "
-                          f"mean {s.get('mean_m', float('nan')):.1f} m, median {s.get('median_m', float('nan')):.1f} m; "
-                          f"flags {s['flags']}")
-        return {"OUTPUT": output, "REPORT": s.get("report_json", ""), "MEAN_M": s.get("mean_m"),
-                "MEDIAN_M": s.get("median_m"), "P95_M": s.get("p95_m")}
+        run = run_localization(self.parameterAsFile(parameters, "INPUT", context),
+                               self.parameterAsFile(parameters, "TILEMAP", context), options=options, output=output,
+                               report=report, truth=self.parameterAsFile(parameters, "TRUTH", context) or None,
+                               generator_path=self.parameterAsFile(parameters, "GENERATOR", context) or None,
+                               landmarks_path=self.parameterAsFile(parameters, "LANDMARKS", context) or None,
+                               progress=progress)
+        e = run.evaluation
+
+        def metres(v):
+            return "n/a" if v is None else f"{v:.1f} m"
+        feedback.pushInfo(f"{e.queries} queries on {run.result.tiles} tiles, reference {run.reference}: "
+                          f"mean {metres(e.mean_m)}, median {metres(e.median_m)}; flags {e.flags}")
+        return {"OUTPUT": output, "REPORT": run.report_json or "", "MEAN_M": e.mean_m, "MEDIAN_M": e.median_m,
+                "P95_M": e.p95_m}

@@ -16,7 +16,8 @@ VARIANTS = {"thesis": dict(method="thesis"),
             "improved, generated view": dict(method="improved", use_ground=False),
             "improved, generated view + smoothing": dict(method="improved", use_ground=False, smooth=True),
             "improved, whole-map ground match": dict(method="improved", exhaustive_ground=True),
-            "improved + smoothing, whole-map ground match": dict(method="improved", smooth=True, exhaustive_ground=True),
+            "improved + smoothing, whole-map ground match": dict(method="improved", smooth=True,
+                                                                 exhaustive_ground=True),
             "improved, no landmark term": dict(method="improved", use_landmarks=False),
             "improved + smoothing": dict(method="improved", smooth=True),
             "improved + GNSS prior 15 m": dict(method="improved", prior_radius_m=15.0),
@@ -29,8 +30,8 @@ KEYS = ("mean_m", "median_m", "std_m", "p95_m", "max_m", "mae_lat_deg", "mae_lon
 def main():
     import numpy as np
     from street2gis.algorithms.simulation.street2sat_pairs import make_pair
+    from street2gis.algorithms.street2sat.build import build_tilemap
     from street2gis.algorithms.street2sat.localize import Options, run_localization
-    from street2gis.algorithms.street2sat.tilemap import build_tilemap
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seeds", nargs="*", type=int, default=[3, 4, 7, 9])
     ap.add_argument("--lengths", nargs="*", type=float, default=None)
@@ -50,10 +51,10 @@ def main():
         out["seeds"][seed] = {"build_s": round(time.time() - t0, 1)}
         for name, kw in VARIANTS.items():
             rep = Path(args.cache) / f"seed{seed}_{name.replace(' ', '_').replace(',', '')}.json"
-            res, s = run_localization(pair["query"], tm, Options(**kw), report=rep, truth=pair["query_truth"])
-            pooled[name].append(np.asarray(res["error_m"], float))
-            out["seeds"][seed][name] = {k: s.get(k) for k in KEYS}
-            print(seed, name, {k: round(s[k], 2) for k in ("mean_m", "median_m", "p95_m")}, flush=True)
+            run = run_localization(pair["query"], tm, options=Options(**kw), report=rep, truth=pair["query_truth"])
+            pooled[name].append(np.asarray(run.evaluation.errors_m, float))
+            out["seeds"][seed][name] = {k: run.report.get(k) for k in KEYS}
+            print(seed, name, {k: round(run.report[k], 2) for k in ("mean_m", "median_m", "p95_m")}, flush=True)
     for name, errs in pooled.items():
         e = np.concatenate(errs)
         e = e[np.isfinite(e)]

@@ -145,12 +145,12 @@ def test_undecodable_and_landmark_free_images(app, pair, tilemap, tmp_path):
         run_processing("street2gis:localize_images", {"INPUT": str(bad), "TILEMAP": str(tilemap),
                                                       "METHOD": "thesis", "OUTPUT": str(tmp_path / "o.gpkg")})
     # one broken file, a street image in which the landmark model sees no landmark, one that shows one
+    from street2gis.algorithms.camera.images import read_rgb
     from street2gis.algorithms.street2sat.landmarks import landmarks_seen
     from street2gis.algorithms.street2sat.models import LandmarkModel
-    from street2gis.algorithms.street2sat.tilemap import read_image
     model = LandmarkModel()
     frames = sorted((pair["query"].parent / "recording" / "stereo" / "left").glob("*.png"))
-    seen = [landmarks_seen(model(read_image(f, model.input_px)[None])[0]) for f in frames]
+    seen = [landmarks_seen(model(read_rgb(f, model.input_px)[None])[0]) for f in frames]
     empty = next(f for f, s in zip(frames, seen) if not s)
     some = next((f for f, s in zip(frames, seen) if s), frames[0])
     cv2.imwrite(str(bad / "001.png"), cv2.imread(str(empty)))

@@ -5,7 +5,9 @@ import pytest
 
 from street2gis.algorithms.street2sat import landmarks as lm
 from street2gis.algorithms.street2sat.index import DescriptorIndex
-from street2gis.algorithms.street2sat.localize import Options, viterbi
+from street2gis.algorithms.street2sat.candidates import Candidates, Estimates
+from street2gis.algorithms.street2sat.localize import Options
+from street2gis.algorithms.street2sat.smoothing import interpolate_skipped, viterbi
 from street2gis.algorithms.street2sat.views import (camera_from_footprint, footprint_centre, satellite_view,
                                                     to_north_up, disc_mask)
 
@@ -43,9 +45,9 @@ def test_viterbi_rejects_a_jump():
     opt = Options(max_speed_mps=2.0, smooth_temperature=0.05, jump_log_prob=-8.0)
     # three frames, two candidates each: A near the track, B far away; frame 1 prefers B slightly
     cx = np.array([0.0, 100.0])
-    cands = [(np.array([0, 1]), np.array([0.9, 0.5]), cx + 0, np.zeros(2)),
-             (np.array([0, 1]), np.array([0.80, 0.82]), cx + 1, np.zeros(2)),
-             (np.array([0, 1]), np.array([0.9, 0.5]), cx + 2, np.zeros(2))]
+    cands = [Candidates(np.array([0, 1]), np.array([0.9, 0.5]), cx + 0, np.zeros(2)),
+             Candidates(np.array([0, 1]), np.array([0.80, 0.82]), cx + 1, np.zeros(2)),
+             Candidates(np.array([0, 1]), np.array([0.9, 0.5]), cx + 2, np.zeros(2))]
     t = np.array([1, 2, 3]) * 1_000_000_000
     assert viterbi(cands, t, opt) == [0, 0, 0]
 
@@ -130,17 +132,18 @@ def test_viterbi_coasts_through_a_frame_whose_candidates_all_miss():
     """Frame 1 has only a far-away candidate: the path skips it (-1) rather than
     jump there and back, and is still on the track after it."""
     opt = Options(max_speed_mps=2.0, smooth_temperature=0.05, jump_log_prob=-8.0, coast_score=0.2)
-    near = lambda x: (np.array([0]), np.array([0.9]), np.array([x]), np.zeros(1))   # noqa: E731
-    cands = [near(0.0), (np.array([1]), np.array([0.95]), np.array([100.0]), np.zeros(1)), near(3.0), near(4.0)]
+    near = lambda x: Candidates(np.array([0]), np.array([0.9]), np.array([x]), np.zeros(1))   # noqa: E731
+    cands = [near(0.0), Candidates(np.array([1]), np.array([0.95]), np.array([100.0]), np.zeros(1)), near(3.0),
+             near(4.0)]
     t = np.array([1, 2, 3, 4]) * 1_000_000_000
     path = viterbi(cands, t, opt)
     assert path == [0, -1, 0, 0]
     # the skipped frame's position is interpolated in time between the kept ones, and flagged
-    from street2gis.algorithms.street2sat.localize import _interpolate_skipped
     est_x, est_y = np.array([0.0, np.nan, 3.0, 4.0]), np.zeros(4)
     tile, score, flags = np.ones(4, int), np.ones(4), [""] * 4
-    _interpolate_skipped(np.arange(4), np.array(path), t, est_x, est_y, tile, score, flags,
-                         np.array([0.0, 1.5, 100.0]), np.zeros(3))
+    interpolate_skipped(order=np.arange(4), path=np.array(path), time_ns=t,
+                        estimates=Estimates(x=est_x, y=est_y, tile=tile, score=score, flags=flags),
+                        tile_x=np.array([0.0, 1.5, 100.0]), tile_y=np.zeros(3))
     assert est_x[1] == pytest.approx(1.5) and tile[1] == 2 and np.isnan(score[1])   # tile numbers from 1
     assert "interpolated" in flags[1] and not flags[0]
     # with a candidate on the track, nothing is skipped

@@ -11,7 +11,10 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+import rasterio
+from rasterio.transform import from_origin
 
+from ..atomic import atomic_path
 from .views import disc_mask
 
 COMPOSITE_RES = 1.0     # m / px
@@ -70,23 +73,19 @@ def build_composite(views_north, fx, fy, view_res):
 
 
 def write_map_raster(path, data, epsg, x0, y1, res, descriptions):
-    """A north-up georeferenced map (bands, rows, cols) as a GeoTIFF, written to a
-    temporary name and moved into place (the generated map, the ground map)."""
-    import rasterio
-    from rasterio.transform import from_origin
-    tmp = path.with_name("." + path.name + ".tmp.tif")
-    with rasterio.open(tmp, "w", driver="GTiff", width=data.shape[2], height=data.shape[1], count=len(data),
-                       dtype=data.dtype.name, crs=f"EPSG:{epsg}", compress="deflate",
-                       transform=from_origin(x0, y1, res, res)) as ds:
-        ds.write(data)
-        for band, text in descriptions.items():
-            ds.set_band_description(band, text)
-    tmp.replace(path)
+    """A north-up georeferenced map (bands, rows, cols) as a GeoTIFF, written
+    atomically (the generated map, the ground map)."""
+    with atomic_path(path) as tmp:
+        with rasterio.open(tmp, "w", driver="GTiff", width=data.shape[2], height=data.shape[1], count=len(data),
+                           dtype=data.dtype.name, crs=f"EPSG:{epsg}", compress="deflate",
+                           transform=from_origin(x0, y1, res, res)) as ds:
+            ds.write(data)
+            for band, text in descriptions.items():
+                ds.set_band_description(band, text)
 
 
 def read_map_raster(path):
     """(data (bands, rows, cols), x0, y1, res) of a map written by ``write_map_raster``."""
-    import rasterio
     with rasterio.open(path) as ds:
         data = ds.read()
         t = ds.transform

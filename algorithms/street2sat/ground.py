@@ -24,11 +24,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
+from scipy import fft
 
 from ..camera.depth import MonoDepth
 from ..camera.images import read_rgb
 from ..camera.projection import splat_ground
+from .composite import best_of, peaks, read_map_raster, write_map_raster
 
 GROUND_RES = 0.5      # m / px of the ground map and of the query's projection
 HALF_M = 32.0         # the query's projection: a square of 2 * HALF_M around the camera
@@ -55,8 +58,6 @@ def opponent(rgb):
 def project(street_u8, depth, heading_deg, height_m, fov_deg, res=GROUND_RES, half=HALF_M):
     """One street image with its depth -> (features float32 (3, W, W): ``opponent`` colours of
     the ground points, seen bool (W, W)), in a north-up square of 2 * half metres centred on the camera."""
-    import cv2
-
     h, w = depth.shape
     rgb = street_u8 if street_u8.shape[:2] == (h, w) else cv2.resize(street_u8, (w, h), interpolation=cv2.INTER_AREA)
     fx = (w / 2.0) / np.tan(np.radians(fov_deg) / 2.0)
@@ -95,7 +96,6 @@ def build_ground_map(views, x, y, res=GROUND_RES, half=HALF_M):
 
 
 def write_ground_map(path, gm, epsg):
-    from .composite import write_map_raster
     names = {i: f"mean {name} of the projected ground points (ground.opponent)"
              for i, name in enumerate(("luminance", "red - green", "yellow - blue"), start=1)}
     write_map_raster(path, np.concatenate([gm.rgb, gm.count[None]]).astype(np.float32), epsg, gm.x0, gm.y1,
@@ -103,7 +103,6 @@ def write_ground_map(path, gm, epsg):
 
 
 def read_ground_map(path):
-    from .composite import read_map_raster
     data, x0, y1, res = read_map_raster(path)
     return GroundMap(data[:3], data[3], x0, y1, res)
 
@@ -149,7 +148,6 @@ class GroundMatcher:
     """Masked NCC of query projections over the whole ground map (FFT)."""
 
     def __init__(self, gm, half=HALF_M):
-        from scipy import fft
         self.fft = fft
         self.gm, self.half = gm, half
         self.n = window_px(gm.res, half)
@@ -171,7 +169,6 @@ class GroundMatcher:
     def candidates(self, projections, top_k):
         """``projections``: (rgb, seen) per heading tried. Returns (score, heading index, x, y)
         of the best ``top_k`` camera positions."""
-        from .composite import best_of, peaks
         best, arg = best_of(self.score(rgb, seen) for rgb, seen in projections)
         if best is None:
             return np.zeros(0), np.zeros(0, int), np.zeros(0), np.zeros(0)

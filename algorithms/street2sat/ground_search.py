@@ -23,8 +23,11 @@ square root of the anchors.
 from __future__ import annotations
 
 import numpy as np
+from scipy import fft
+from scipy.ndimage import distance_transform_edt, maximum_filter
 
 from .ground import HALF_M, masked_ncc, shrink, window_px
+from .index import DescriptorIndex
 
 # chosen on held-out seeds 11-14 (1 m coarse cells: better shortlist recall, but 5 s of PCA per map load)
 COARSE_M = 2.0          # m, cells of the shortlist descriptors
@@ -84,10 +87,6 @@ class GroundSearch:
     """Same ``candidates`` as ``ground.GroundMatcher``, in two stages."""
 
     def __init__(self, gm, positions, half=HALF_M, ivf=None):
-        from scipy import fft
-        from scipy.ndimage import distance_transform_edt
-
-        from .index import DescriptorIndex
         self.fft, self.gm, self.half = fft, gm, half
         seen = (gm.count > 0).astype(np.float32)
         # coarse map and anchors (coarse top-left corners of the camera's window)
@@ -110,7 +109,7 @@ class GroundSearch:
         on_grid = (ar % step == 0) & (ac % step == 0)
         ar, ac = ar[on_grid], ac[on_grid]
         self.anchor_rc = np.column_stack([ar, ac])
-        self._fit_descriptors(ivf, DescriptorIndex)
+        self._fit_descriptors(ivf)
         # fine map, padded so every anchor's search window fits
         self.ff = int(round(FINE_M / gm.res))
         fine, fshare = block_mean(gm.rgb, seen, self.ff)
@@ -127,7 +126,7 @@ class GroundSearch:
         cc = (c[:, None] + idx)[:, None, :]
         return self.coarse[:, rr, cc].transpose(1, 0, 2, 3), self.coarse_seen[rr, cc]
 
-    def _fit_descriptors(self, ivf, index_cls):
+    def _fit_descriptors(self, ivf):
         rng = np.random.default_rng(0)
         n = len(self.anchor_rc)
         sample = self.anchor_rc[rng.choice(n, min(n, PCA_SAMPLE), replace=False)] if n else self.anchor_rc
@@ -137,7 +136,7 @@ class GroundSearch:
         for s in range(0, n, 2048):
             desc[s:s + 2048] = centred(*self._windows(self.anchor_rc[s:s + 2048])) @ self.basis
         desc /= np.maximum(np.linalg.norm(desc, axis=1, keepdims=True), 1e-6)
-        self.index = index_cls(desc, ivf=ivf)
+        self.index = DescriptorIndex(desc, ivf=ivf)
 
     def _shortlist(self, rgb, seen):
         v, share = block_mean(rgb, seen, self.fc)
@@ -187,7 +186,6 @@ class GroundSearch:
     def candidates(self, projections, top_k):
         """``projections``: (rgb, seen) per heading tried. Returns (score, heading index, x, y)
         of the best ``top_k`` camera positions, at least NMS_M apart."""
-        from scipy.ndimage import maximum_filter
         s_all, h_all, r_all, c_all = [], [], [], []
         nms = int(round(NMS_M / FINE_M))
         for h, (rgb, seen) in enumerate(projections):

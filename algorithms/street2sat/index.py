@@ -7,6 +7,7 @@ faiss is not a dependency; it is the IVF-Flat scheme faiss implements."""
 from __future__ import annotations
 
 import numpy as np
+from scipy.cluster.vq import kmeans2
 
 IVF_MIN_TILES = 5000
 
@@ -18,7 +19,6 @@ class DescriptorIndex:
         self.ivf = (n >= IVF_MIN_TILES) if ivf is None else ivf
         self.nprobe = nprobe
         if self.ivf:
-            from scipy.cluster.vq import kmeans2
             nlist = max(4, int(np.sqrt(n)))
             rng = np.random.default_rng(seed)
             sample = self.desc[rng.choice(n, min(n, 20 * nlist), replace=False)]

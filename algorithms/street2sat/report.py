@@ -1,15 +1,20 @@
-"""Evaluation of localized positions against a reference, as the thesis
-reports it (Tables 11-12): Haversine error mean / median / std in metres,
-MAE / RMSE of latitude and longitude in degrees, plus percentiles and the
-share under 5 / 10 / 25 m; written as JSON and as HTML with an error CDF."""
+"""Reporting of a localization: the reference positions, the evaluation
+against them as the thesis reports it (Tables 11-12: Haversine error mean /
+median / std in metres, MAE / RMSE of latitude and longitude in degrees, plus
+percentiles and the share under 5 / 10 / 25 m), the report as JSON and as
+HTML with an error CDF, and the output point layer ``localized``."""
 from __future__ import annotations
 
 import html
 import json
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+from pyproj import Transformer
 
+from ..atomic import atomic_write_text
+from ..geopackage import atomic_gpkg, ogr_modules, write_columns
 from ..progress import UserError
 
 EARTH_RADIUS_M = 6371008.8
@@ -22,29 +27,35 @@ def haversine_m(lat1, lon1, lat2, lon2):
     return 2 * EARTH_RADIUS_M * np.arcsin(np.sqrt(np.clip(a, 0, 1)))
 
 
+@dataclass
+class Reference:
+    lat: np.ndarray   # true position of every query, NaN where unknown
+    lon: np.ndarray
+    name: str         # where it comes from
+
+
 def reference_positions(result, truth=None):
-    """(lat, lon, source) of the true position of every query: a truth.json of a
-    simulated recording (frames_stereo by frame number), a GeoPackage with a
-    ``trajectory`` layer (interpolated at the query times), else the query's own GNSS."""
-    n = len(result["frame"])
+    """The true position of every query of ``result`` (``localize.Localization``): a
+    truth.json of a simulated recording (frames_stereo by frame number), a GeoPackage
+    with a ``trajectory`` layer (interpolated at the query times), else the query's own GNSS."""
+    n = len(result.frame)
     if not truth:
-        return np.asarray(result["gnss_lat"], float), np.asarray(result["gnss_lon"], float), "session GNSS"
+        return Reference(lat=np.asarray(result.gnss_lat, float), lon=np.asarray(result.gnss_lon, float),
+                         name="session GNSS")
     truth = Path(truth)
     if not truth.is_file():
         raise UserError(f"TRUTH {truth} does not exist.")
     if truth.suffix.lower() == ".json":
-        from pyproj import Transformer
         try:
             data = json.loads(truth.read_text())
             frames = {int(f["frame"]): (f["x"], f["y"]) for f in data["frames_stereo"]}
             epsg = int(data["crs_epsg"])
         except (ValueError, KeyError) as err:
             raise UserError(f"TRUTH {truth} is not a simulated world's truth.json ({err}).") from err
-        xy = np.array([frames.get(int(f), (np.nan, np.nan)) for f in result["frame"]], float).reshape(n, 2)
+        xy = np.array([frames.get(int(f), (np.nan, np.nan)) for f in result.frame], float).reshape(n, 2)
         lon, lat = Transformer.from_crs(epsg, 4326, always_xy=True).transform(xy[:, 0], xy[:, 1])
-        return np.asarray(lat, float), np.asarray(lon, float), f"truth.json ({truth.name})"
-    from osgeo import ogr
-    ogr.UseExceptions()
+        return Reference(lat=np.asarray(lat, float), lon=np.asarray(lon, float), name=f"truth.json ({truth.name})")
+    ogr, _ = ogr_modules()
     try:
         ds = ogr.Open(str(truth))
     except RuntimeError as err:
@@ -57,34 +68,61 @@ def reference_positions(result, truth=None):
     if not rows:
         raise UserError(f"TRUTH {truth}: the trajectory layer has no positions.")
     t, la, lo = (np.array(c, float) for c in zip(*sorted(rows)))
-    qt = np.asarray(result["time_ns"], float)
+    qt = np.asarray(result.time_ns, float)
     inside = (qt >= t[0]) & (qt <= t[-1])
     lat = np.where(inside, np.interp(qt, t, la), np.nan)
     lon = np.where(inside, np.interp(qt, t, lo), np.nan)
-    return lat, lon, f"trajectory layer of {truth.name}"
+    return Reference(lat=lat, lon=lon, name=f"trajectory layer of {truth.name}")
 
 
-def evaluate(result, ref_lat, ref_lon):
-    err = haversine_m(result["lat"], result["lon"], ref_lat, ref_lon)
+@dataclass
+class Evaluation:
+    """The figures of a localization against its reference; the error figures are
+    None when no query has a reference."""
+    queries: int
+    evaluated: int           # queries with both an estimate and a reference
+    not_localized: int
+    flags: dict              # flag -> number of queries
+    errors_m: np.ndarray     # Haversine error per query, NaN where not evaluated
+    mean_m: float = None
+    median_m: float = None
+    std_m: float = None
+    p95_m: float = None
+    max_m: float = None
+    mae_lat_deg: float = None
+    mae_lon_deg: float = None
+    rmse_lat_deg: float = None
+    rmse_lon_deg: float = None
+    share_under_5m: float = None
+    share_under_10m: float = None
+    share_under_25m: float = None
+
+    def figures(self):
+        """The figures as the report writes them (no per-query errors, none that are None)."""
+        return {k: v for k, v in asdict(self).items() if k != "errors_m" and v is not None}
+
+
+def evaluate(result, reference):
+    lat, lon = np.asarray(result.lat, float), np.asarray(result.lon, float)
+    err = haversine_m(result.lat, result.lon, reference.lat, reference.lon)
     valid = np.isfinite(err)
     e = err[valid]
-    out = {"queries": int(len(err)), "evaluated": int(valid.sum()),
-           "not_localized": int((~np.isfinite(np.asarray(result["lat"], float))).sum()),
-           "flags": {}}
-    for f in result["flag"]:
+    flags = {}
+    for f in result.flag:
         if f:
-            out["flags"][f] = out["flags"].get(f, 0) + 1
+            flags[f] = flags.get(f, 0) + 1
+    out = Evaluation(queries=int(len(err)), evaluated=int(valid.sum()), not_localized=int((~np.isfinite(lat)).sum()),
+                     flags=flags, errors_m=err)
     if len(e):
-        dlat = np.abs(np.asarray(result["lat"], float) - ref_lat)[valid]
-        dlon = np.abs(np.asarray(result["lon"], float) - ref_lon)[valid]
-        out.update({"mean_m": float(e.mean()), "median_m": float(np.median(e)), "std_m": float(e.std()),
-                    "p95_m": float(np.percentile(e, 95)), "max_m": float(e.max()),
-                    "mae_lat_deg": float(dlat.mean()), "mae_lon_deg": float(dlon.mean()),
-                    "rmse_lat_deg": float(np.sqrt((dlat ** 2).mean())),
-                    "rmse_lon_deg": float(np.sqrt((dlon ** 2).mean())),
-                    "share_under_5m": float((e < 5).mean()), "share_under_10m": float((e < 10).mean()),
-                    "share_under_25m": float((e < 25).mean())})
-    return err, out
+        dlat = np.abs(lat - reference.lat)[valid]
+        dlon = np.abs(lon - reference.lon)[valid]
+        out.mean_m, out.median_m, out.std_m = float(e.mean()), float(np.median(e)), float(e.std())
+        out.p95_m, out.max_m = float(np.percentile(e, 95)), float(e.max())
+        out.mae_lat_deg, out.mae_lon_deg = float(dlat.mean()), float(dlon.mean())
+        out.rmse_lat_deg, out.rmse_lon_deg = float(np.sqrt((dlat ** 2).mean())), float(np.sqrt((dlon ** 2).mean()))
+        out.share_under_5m, out.share_under_10m = float((e < 5).mean()), float((e < 10).mean())
+        out.share_under_25m = float((e < 25).mean())
+    return out
 
 
 THESIS = {"mean_m": 117.5, "median_m": 73.9, "std_m": 121.9, "mae_lat_deg": 0.00093, "mae_lon_deg": 0.00070,
@@ -116,14 +154,15 @@ def _cdf_svg(errors, width=520, height=300):
 
 
 def write_report(path, summary, errors, title="street2sat localization"):
-    """``path``: the .json report; the .html goes beside it. Returns (json, html)."""
+    """``summary``: the report's figures (a dict, as JSON writes it), ``errors``: per
+    query. ``path``: the .json report; the .html goes beside it. Returns (json, html)."""
     path = Path(path)
     if path.suffix.lower() == ".html":
         path = path.with_suffix(".json")
     path.parent.mkdir(parents=True, exist_ok=True)
     summary = dict(summary, thesis=THESIS, errors_m=[None if not np.isfinite(v) else round(float(v), 3)
                                                      for v in errors])
-    path.write_text(json.dumps(summary, indent=1))
+    atomic_write_text(path, json.dumps(summary, indent=1))
     rows = "".join(f"<tr><td>{html.escape(k)}</td><td>{v:.6g}</td><td>{THESIS.get(k, '')}</td></tr>"
                    for k, v in summary.items() if isinstance(v, (int, float)) and not isinstance(v, bool))
     flags = "".join(f"<li>{html.escape(k)}: {v}</li>" for k, v in summary.get("flags", {}).items())
@@ -134,5 +173,30 @@ def write_report(path, summary, errors, title="street2sat localization"):
             f"<h2>Figures</h2><table border='1' cellpadding='3'><tr><th>figure</th><th>value</th><th>thesis</th></tr>"
             f"{rows}</table><h2>Flags</h2><ul>{flags or '<li>none</li>'}</ul></body></html>")
     html_path = path.with_suffix(".html")
-    html_path.write_text(page)
+    atomic_write_text(html_path, page)
     return str(path), str(html_path)
+
+
+def write_points(path, *, result, reference, errors):
+    """The estimated positions of ``result`` (``localize.Localization``) as a GeoPackage
+    point layer ``localized`` (EPSG:4326)."""
+    path = Path(path)
+    if path.suffix.lower() != ".gpkg":
+        raise UserError(f"OUTPUT must be a GeoPackage (.gpkg), not {path.name}.")
+    n = len(result.frame)
+    cols = {"frame": np.asarray(result.frame, np.int64), "host_time_ns": np.asarray(result.time_ns, np.int64),
+            "method": np.array([result.method] * n, dtype=object),
+            "tile": np.asarray(result.tile, np.int64), "score": np.asarray(result.score, float),
+            "error_m": np.asarray(errors, float), "flag": np.array(result.flag, dtype=object),
+            "landmarks": np.array(result.landmarks, dtype=object),
+            "lat": np.asarray(result.lat, float), "lon": np.asarray(result.lon, float),
+            "ref_lat": np.asarray(reference.lat, float), "ref_lon": np.asarray(reference.lon, float),
+            "file": np.array(result.file, dtype=object)}
+    ogr, _ = ogr_modules()
+    with atomic_gpkg(path) as tmp:
+        ds = ogr.GetDriverByName("GPKG").CreateDataSource(str(tmp))
+        try:
+            write_columns(ds, "localized", cols, (cols["lon"], cols["lat"]))
+        finally:
+            ds = None
+    return str(path)
