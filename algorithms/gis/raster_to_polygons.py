@@ -431,14 +431,22 @@ def _label_raster(grid: _Grid, memory_mb, beside):
             labels.ds = labels.arr = None   # closed before its file is removed
 
 
+@contextmanager
 def _gdal_progress(progress, label):
+    """A GDAL progress callback reporting to ``progress``; a cancel stops GDAL,
+    whose "User terminated" error then leaves the block as ``Cancelled``."""
     def cb(fraction, _msg, _data):
         try:
             progress(fraction, label)
         except Exception:   # Cancelled: tell GDAL to stop
             return 0
         return 1
-    return cb
+    try:
+        yield cb
+    except RuntimeError:
+        progress.check()
+        raise
+    progress.check()
 
 
 def _remove_small_regions(labels: _LabelRaster, grid: _Grid, n_valid, min_area_m2, memory_mb, progress):
@@ -452,10 +460,9 @@ def _remove_small_regions(labels: _LabelRaster, grid: _Grid, n_valid, min_area_m
     if not all_valid:
         _mask_pass(lband, mband, labels.arr, grid.rows, grid.cols, step, (NODATA,))
     sieve_px = int(math.floor(min_area_m2 / grid.pixel_area_m2)) if grid.pixel_area_m2 > 0 else 0
-    if sieve_px >= 2:
-        gdal.SieveFilter(lband, None if all_valid else mband, lband, sieve_px, 4,
-                         callback=_gdal_progress(progress, "removing small regions"))
-    progress.check()
+    with _gdal_progress(progress, "removing small regions") as callback:
+        if sieve_px >= 2:
+            gdal.SieveFilter(lband, None if all_valid else mband, lband, sieve_px, 4, callback=callback)
     _mask_pass(lband, mband, labels.arr, grid.rows, grid.cols, step, (NODATA, BACKGROUND))
 
 
@@ -465,9 +472,9 @@ def _trace(labels: _LabelRaster, grid: _Grid, progress):
     mem = ogr.GetDriverByName("Memory").CreateDataSource("traced")
     layer = mem.CreateLayer("traced", grid.srs(), ogr.wkbPolygon)
     layer.CreateField(ogr.FieldDefn("code", ogr.OFTInteger))
-    gdal.Polygonize(labels.ds.GetRasterBand(1), labels.ds.GetRasterBand(2), layer, 0, [],
-                    callback=_gdal_progress(progress, "tracing polygons"))
-    progress.check()
+    with _gdal_progress(progress, "tracing polygons") as callback:
+        gdal.Polygonize(labels.ds.GetRasterBand(1), labels.ds.GetRasterBand(2), layer, 0, [],
+                        callback=callback)
     return mem
 
 
