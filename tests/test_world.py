@@ -10,12 +10,17 @@ from shapely import wkb as shapely_wkb
 
 from street2gis.algorithms.simulation.orthophoto import (cast_shadow, orthophoto, sun_angles,
                                                           surface_albedo)
-from street2gis.algorithms.simulation.layout_procedural import N_LANDMARKS
+from street2gis.algorithms.simulation.landmarks import LANDMARK_KINDS
+from street2gis.algorithms.simulation.layout import LandmarkSite, Layout, LayoutFeature
+from street2gis.algorithms.simulation.layout_procedural import N_LANDMARKS, procedural_layout
+from street2gis.algorithms.simulation.painter import paint
+from street2gis.algorithms.simulation.shapes import rect
 from street2gis.algorithms.simulation.world import (choose_loop, generate_world,
                                                      loop_length)
 from street2gis.algorithms.simulation.world_files import (POLYGON_LAYERS,
                                                            write_world)
 from street2gis.algorithms.classes import CLASS_CODES, CLASS_COLORS
+from street2gis.algorithms.simulation.world_model import Tree
 
 ROAD, SIDEWALK, BUILDING, VEGETATION, CROSSWALK = 1, 2, 3, 4, 5
 SEED = 7
@@ -57,6 +62,59 @@ def _gpkg_content(path):
 def _arrays(w):
     return (w.ground_height, w.ground_class, w.overhang_bottom, w.overhang_top,
             w.overhang_class, w.object_id, w.landmark_id)
+
+
+
+# ------------------------------------------------------------------ painter
+def _hand_layout():
+    """A 40 x 30 m street corner typed by hand, as a real-data source would give it."""
+    x0, y0 = 659000.0, 6474000.0
+    feats = {
+        "road": [LayoutFeature(geometry=rect(x0, y0, x0 + 40, y0 + 8), attributes={"name": "Riia"})],
+        "sidewalk": [LayoutFeature(geometry=rect(x0, y0 + 8, x0 + 40, y0 + 11))],
+        "building": [LayoutFeature(geometry=rect(x0 + 5, y0 + 14, x0 + 25, y0 + 26),
+                                   attributes={"height": 12.0, "osm_id": 987654})],
+        "vegetation": [LayoutFeature(geometry=rect(x0 + 28, y0 + 11, x0 + 40, y0 + 30))],
+    }
+    return Layout(crs_epsg=3301, extent=(x0, y0, x0 + 40, y0 + 30), features=feats,
+                  trees=[Tree(x=x0 + 34, y=y0 + 20, crown_radius=3.0, crown_bottom=3.0, crown_top=8.0)],
+                  landmarks=[LandmarkSite(kind="statue", x=x0 + 15, y=y0 + 12.5, name="town_statue")])
+
+
+def test_painter_paints_any_layout():
+    layout = _hand_layout()
+    w = paint(layout=layout, seed=3, cell=0.25)
+    assert w.shape == (120, 160) and w.crs_epsg == 3301 and w.loops == []
+    assert (w.origin_x, w.origin_y) == (659000.0, 6474030.0)
+
+    def at(dx, dy):
+        r, c = w.to_cell(659000.0 + dx, 6474000.0 + dy)
+        return int(r), int(c)
+
+    assert w.ground_class[at(20, 4)] == ROAD and w.ground_height[at(20, 4)] == 0.0
+    assert w.ground_class[at(35, 9.5)] == SIDEWALK and np.isclose(w.ground_height[at(35, 9.5)], 0.15)
+    # A building without a roof: flat, 12 m rim around a deck 0.35 m lower, object id 1000.
+    assert w.ground_class[at(10, 20)] == BUILDING and w.object_id[at(10, 20)] == 1000
+    assert np.isclose(w.ground_height[at(10, 20)], 12.0 - 0.35)
+    assert np.isclose(w.ground_height[at(5.1, 20)], 12.0)
+    (_, attrs), = w.features["building"]
+    assert attrs["id"] == 1000 and attrs["osm_id"] == 987654
+    assert [a["id"] for _, a in w.features["road"]] == [1]
+    # The tree's crown hangs over the grass; the landmark keeps its name.
+    assert w.overhang_class[at(34, 22)] == VEGETATION and w.overhang_top[at(34, 22)] > 5.0
+    (lm,) = w.landmarks
+    assert lm.name == "town_statue" and lm.id == 1 and lm.kind == "statue"
+    assert w.landmark_id[at(15, 12.5)] == 1 and w.ground_class[at(15, 12.5)] == 0
+    assert paint(layout=layout, seed=3, cell=0.25).landmarks == w.landmarks
+
+
+def test_landmark_kinds_table():
+    layout = procedural_layout(seed=SEED)
+    assert {s.kind for s in layout.landmarks} <= set(LANDMARK_KINDS)
+    layout = _hand_layout()
+    layout.landmarks = [LandmarkSite(kind="windmill", x=659010.0, y=6474012.0)]
+    with pytest.raises(ValueError, match="windmill"):
+        paint(layout=layout, seed=3)
 
 
 # ------------------------------------------------------------------ layout

@@ -99,8 +99,8 @@ def _layers(world: World, season: str):
     gh = world.ground_height
     # Noise fields, in cells: fine grain, mid (~1 m) and low (~10 m) frequency.
     n_fine = rng.standard_normal((rows, cols)).astype(np.float32)
-    n_mid = value_noise(rng, (rows, cols), 1.0 / cell, 2)
-    n_low = value_noise(rng, (rows, cols), 10.0 / cell, 3)
+    n_mid = value_noise(rng=rng, shape=(rows, cols), scale_cells=1.0 / cell, octaves=2)
+    n_low = value_noise(rng=rng, shape=(rows, cols), scale_cells=10.0 / cell, octaves=3)
     col = np.arange(cols)
     row = np.arange(rows)
     X = ((col + 0.5) * cell)[None, :]                  # metres east of the origin
@@ -352,7 +352,7 @@ def orthophoto(world: World, season: str) -> np.ndarray:
     rgb = np.where(has_o[..., None], ov, top_g)
     if winter:
         # Leafless crowns: the ground shows through the branches.
-        see = np.clip(0.45 + 0.25 * value_noise(rng, world.shape, 0.5 / world.cell, 1), 0.2, 0.7)
+        see = np.clip(0.45 + 0.25 * value_noise(rng=rng, shape=world.shape, scale_cells=0.5 / world.cell, octaves=1), 0.2, 0.7)
         rgb[crown] = _lerp(ov, top_g, see)[crown]
 
     dsm = world.surface_height()

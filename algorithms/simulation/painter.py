@@ -185,7 +185,7 @@ class _Canvas:
         landmarks, overhangs, footprints = [], [], []
         for lid, site in enumerate(sites, start=1):
             cname, rgb = colours[lid - 1]
-            shape = landmark_shape(site, self.rng)
+            shape = landmark_shape(site=site, rng=self.rng)
             for part in shape.parts:
                 if part.layer == GROUND:
                     self._paint_part(part, lid)
@@ -252,7 +252,7 @@ class _Canvas:
             wt[m] = nt[m]
             oc[rs, cs][m] = VEGETATION
         # Leafy relief on the crown tops (shading in the orthophoto).
-        noise = value_noise(self.rng, (self.rows, self.cols), 0.75 / self.cell, 2)
+        noise = value_noise(rng=self.rng, shape=(self.rows, self.cols), scale_cells=0.75 / self.cell, octaves=2)
         crown = (ot > 0) & (oc == VEGETATION)
         ot[crown] = np.maximum(ot[crown] + 0.45 * noise[crown], ob[crown] + 0.3)
         # Crowns never cut into roofs or landmark bodies: drop those cells.

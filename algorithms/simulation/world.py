@@ -38,5 +38,5 @@ def generate_world(seed: int, center_lat: float = 58.38, center_lon: float = 26.
     Deterministic: the same seed (and centre, cell) gives identical arrays,
     landmarks, trees, features and loops."""
     rng = np.random.default_rng(int(seed))
-    layout = procedural_layout(seed, center_lat=center_lat, center_lon=center_lon, cell=cell, rng=rng)
-    return paint(layout, seed=seed, rng=rng, cell=cell)
+    layout = procedural_layout(seed=seed, center_lat=center_lat, center_lon=center_lon, cell=cell, rng=rng)
+    return paint(layout=layout, seed=seed, rng=rng, cell=cell)
