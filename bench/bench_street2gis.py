@@ -19,7 +19,7 @@ SPACING = float(os.environ.get("S2G_EVAL_SPACING", "4.0"))
 
 def evaluate(seed=SEED, spacing=SPACING):
     from street2gis.algorithms.simulation.street2gis_evaluation import evaluate_seed
-    from street2gis.algorithms.street2gis.pipeline import Models
+    from street2gis.algorithms.street2gis.models import Models
     models = Models(threads=2)
     out = {"seed": seed, "spacing_m": spacing}
     t = time.time()

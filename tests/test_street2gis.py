@@ -95,7 +95,7 @@ def _tiny_onnx(path, task, channels=3, meaning="log_depth_m"):
 
 def test_depth_step_refuses_mismatched_models(tmp_path):
     from street2gis.algorithms.camera.depth import MonoDepth
-    from street2gis.algorithms.street2gis.pipeline import Models
+    from street2gis.algorithms.street2gis.models import Models
     # graph has 4 input channels, the contract says 3
     with pytest.raises(UserError, match="dimension 1"):
         MonoDepth(_tiny_onnx(tmp_path / "bad_channels.onnx", "street_depth", channels=4))

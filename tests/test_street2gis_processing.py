@@ -173,8 +173,8 @@ def test_memory_budget_gives_the_same_map(session, tmp_path):
     for mb in (512, 0.1):
         r = street_to_gis(frames, ortho, str(tmp_path / f"c{mb}.tif"), None, None, radius_m=30,
                           memory_mb=mb, frame_spacing_m=10.0)
-        assert r["mapped_memory"] == (mb < 1)
-        with rasterio.open(r["classes"]) as c:
+        assert r.mapped_memory == (mb < 1)
+        with rasterio.open(r.classes) as c:
             maps.append(c.read(1))
     assert np.array_equal(maps[0], maps[1])
     assert not [n for n in os.listdir(tmp_path) if n.startswith(".")]
