@@ -139,7 +139,8 @@ def evaluate_seed(seed, season="summer", use_street_options=(True, False), spaci
     under canopy. ``occluded``: a key of OCCLUSIONS (the orthophoto degraded that way;
     adds the scores under the hidden cells). Returns {"with_street": {...}, "without_street": {...}}."""
     from ..gis.metrics import class_scores
-    from ..street2gis.pipeline import Models, street_to_gis
+    from ..street2gis.models import Models
+    from ..street2gis.pipeline import street_to_gis
     if seed >= 1000:
         raise ValueError("evaluation seeds are the held-out ones (< 1000)")
     models = models or Models()
@@ -157,14 +158,15 @@ def evaluate_seed(seed, season="summer", use_street_options=(True, False), spaci
         for use in use_street_options:
             key = "with_street" if use else "without_street"
             out = workdir / key
-            r = street_to_gis(frames, ortho_path, str(out / "classes.tif"), str(out / "elevation.tif"),
-                              None, models=models, use_street=use, progress=progress)
-            pred, ref, transform = reference_on_grid(paths["classes"], r["classes"])
+            r = street_to_gis(frames=frames, orthophoto=ortho_path, output_classes=str(out / "classes.tif"),
+                              output_elevation=str(out / "elevation.tif"), models=models, use_street=use,
+                              progress=progress)
+            pred, ref, transform = reference_on_grid(paths["classes"], r.classes)
             if use:
-                seen = street_seen(r["confidence"])
+                seen = street_seen(r.confidence)
             observed = seen if seen is not None else np.zeros(pred.shape, bool)
             canopy = canopy_sidewalk_mask(world, transform, pred.shape)
-            near = near_route_mask(frames, transform, pred.shape, r["crs"], near_m)
+            near = near_route_mask(frames, transform, pred.shape, r.crs, near_m)
             all_s = class_scores(pred, ref, EVAL_CODES)
             near_s = class_scores(np.where(near, pred, 255), ref, EVAL_CODES)
             under = canopy & (pred != 255)
@@ -190,7 +192,7 @@ def evaluate_seed(seed, season="summer", use_street_options=(True, False), spaci
                 "canopy_seen_sidewalk_recall": (float((pred[under & observed] == 2).mean())
                                                 if (under & observed).any() else float("nan")),
                 "canopy_seen_sidewalk_pixels": int((under & observed).sum()),
-                "seconds_per_frame": r["seconds_per_frame"], "frames": r["frames_mapped"], **extra,
+                "seconds_per_frame": r.seconds_per_frame, "frames": r.frames_mapped, **extra,
             }
     finally:
         if own:

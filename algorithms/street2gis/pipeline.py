@@ -62,10 +62,6 @@ class StreetToGisResult:
     mapped_memory: bool           # vote accumulators memory-mapped (over the budget)
     warnings: list = field(default_factory=list)
 
-    def __getitem__(self, key):
-        # for callers still reading the result as a dict (algorithms/simulation/street2gis_evaluation.py)
-        return getattr(self, key)
-
 
 def frame_depth(frame, rgb, source, models):
     """Depth (FRAME_SIZE x FRAME_SIZE, m) of one frame and the RGB at that size."""
