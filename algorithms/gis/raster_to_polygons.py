@@ -449,6 +449,23 @@ def _gdal_progress(progress, label):
     progress.check()
 
 
+def _mask_pass(lband, mband, arr, rows, cols, step, excluded):
+    """Mask band = 1 where the label is not in ``excluded``, strip by strip
+    (or on the numpy array behind an in-memory dataset)."""
+    import cv2
+    for r0 in range(0, rows, step):
+        n = min(step, rows - r0)
+        lab = arr[0, r0:r0 + n] if arr is not None else lband.ReadAsArray(0, r0, cols, n)
+        m = cv2.compare(lab, excluded[0], cv2.CMP_NE)
+        for e in excluded[1:]:
+            cv2.bitwise_and(m, cv2.compare(lab, e, cv2.CMP_NE), dst=m)
+        m = cv2.bitwise_and(m, 1)
+        if arr is not None:
+            arr[1, r0:r0 + n] = m
+        else:
+            mband.WriteArray(m, 0, r0)
+
+
 def _remove_small_regions(labels: _LabelRaster, grid: _Grid, n_valid, min_area_m2, memory_mb, progress):
     """Step 5 (sieve), then band 2 = the pixels to trace (neither nodata nor
     background)."""
@@ -476,6 +493,14 @@ def _trace(labels: _LabelRaster, grid: _Grid, progress):
         gdal.Polygonize(labels.ds.GetRasterBand(1), labels.ds.GetRasterBand(2), layer, 0, [],
                         callback=callback)
     return mem
+
+
+def _rings(g):
+    """Number of rings of a (multi)polygon."""
+    from osgeo import ogr
+    if ogr.GT_Flatten(g.GetGeometryType()) == ogr.wkbPolygon:
+        return g.GetGeometryCount()
+    return sum(g.GetGeometryRef(i).GetGeometryCount() for i in range(g.GetGeometryCount()))
 
 
 def _simplified(g, tol):
@@ -630,28 +655,3 @@ def _raster_to_polygons(source, target: _Target, opts: _Options, progress) -> Po
                           crs=grid.crs_wkt, n_polygons=int(kept.n_out), classes=kept.classes,
                           dropped_small=int(kept.dropped), valid_pixels=int(n_valid),
                           pixel_area_m2=grid.pixel_area_m2, timings=timer.with_total(), warnings=warnings)
-
-
-def _rings(g):
-    """Number of rings of a (multi)polygon."""
-    from osgeo import ogr
-    if ogr.GT_Flatten(g.GetGeometryType()) == ogr.wkbPolygon:
-        return g.GetGeometryCount()
-    return sum(g.GetGeometryRef(i).GetGeometryCount() for i in range(g.GetGeometryCount()))
-
-
-def _mask_pass(lband, mband, arr, rows, cols, step, excluded):
-    """Mask band = 1 where the label is not in ``excluded``, strip by strip
-    (or on the numpy array behind an in-memory dataset)."""
-    import cv2
-    for r0 in range(0, rows, step):
-        n = min(step, rows - r0)
-        lab = arr[0, r0:r0 + n] if arr is not None else lband.ReadAsArray(0, r0, cols, n)
-        m = cv2.compare(lab, excluded[0], cv2.CMP_NE)
-        for e in excluded[1:]:
-            cv2.bitwise_and(m, cv2.compare(lab, e, cv2.CMP_NE), dst=m)
-        m = cv2.bitwise_and(m, 1)
-        if arr is not None:
-            arr[1, r0:r0 + n] = m
-        else:
-            mband.WriteArray(m, 0, r0)
