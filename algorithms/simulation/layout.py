@@ -9,10 +9,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from ..classes import BURN_ORDER
+
 # The layout classes the painter burns: the reference classes of
 # algorithms/classes.py plus "other", surfaces painted as class other but not
 # published as reference layers (paved yards).
 OTHER_SURFACE = "other"
+DEFAULT_BURN_ORDER = (OTHER_SURFACE,) + tuple(BURN_ORDER)
 
 
 @dataclass
@@ -51,11 +54,12 @@ class Layout:
     crs_epsg: int                  # metric CRS of every coordinate
     extent: tuple                  # (xmin, ymin, xmax, ymax) of the world, CRS units
     # Layout class name (the reference classes, and OTHER_SURFACE) -> [LayoutFeature].
-    # Where features overlap, the painter burns classes in algorithms.classes.BURN_ORDER
-    # (OTHER_SURFACE first) and, within a class, in list order: later on top.
     features: dict = field(default_factory=dict)
     trees: list = field(default_factory=list)       # [world_model.Tree]
     landmarks: list = field(default_factory=list)   # [LandmarkSite]; landmark ids follow this order
     # Closed sidewalk loops usable as routes, if the source knows them:
     # (N, 2) arrays of x, y, counter-clockwise, first vertex not repeated.
     loops: list = field(default_factory=list)
+    # Where features overlap (or share an edge through cell centres), later
+    # classes are burnt over earlier ones, and within a class later features.
+    burn_order: tuple = DEFAULT_BURN_ORDER

@@ -17,7 +17,7 @@ from pyproj import CRS, Transformer
 from shapely.geometry import LineString, Point
 from shapely.ops import unary_union
 
-from ..classes import REFERENCE_CLASSES
+from ..classes import BURN_ORDER, REFERENCE_CLASSES
 from ..geo import utm_epsg
 from .layout import OTHER_SURFACE, LandmarkSite, Layout, LayoutFeature, Roof
 from .painter import BUILDING_ID0, CURB_HEIGHT
@@ -62,6 +62,12 @@ _PLAZA_SIZE = {"water_tower": 10.0, "gazebo": 9.5, "tower": 9.0, "fountain": 9.0
                "round_tower": 9.0, "arch": 9.0}
 _NICHE_LENGTH = {"bus_shelter": 6.0, "sign_board": 6.0, "kiosk": 5.5}
 
+# Plazas are cut out of the blocks and park paths out of the lawns, so the
+# sidewalk class goes on top: on an edge through cell centres (a 9.5 m plaza
+# at 0.2 m cells) the plaza keeps the cell. Streets and lots are snapped to
+# the grid, so the other classes never compete for a cell.
+SIDEWALKS_ON_TOP = (OTHER_SURFACE,) + tuple(c for c in BURN_ORDER if c != "sidewalk") + ("sidewalk",)
+
 
 # ----------------------------------------------------------------- generator
 class _ProceduralCity:
@@ -77,7 +83,7 @@ class _ProceduralCity:
         self.ox = float(round(cx - self.W / 2))                  # south-west corner
         self.oy = float(round(cy + self.H / 2)) - self.H
         self.features = {name: [] for name in (OTHER_SURFACE,) + tuple(REFERENCE_CLASSES)}
-        self.landmark_sites = []   # dicts: kind, type, x, y, and block, normal, rect or span
+        self.landmark_sites = []   # dicts: kind, x, y, and block, normal, rect (the space taken) or span
         self.trees = []
         self.carveouts = {}   # block key -> list of polygons
 
@@ -96,7 +102,7 @@ class _ProceduralCity:
             attrs.setdefault("id", len(feats) + 1)
         feats.append(LayoutFeature(geometry=g, attributes=dict(attrs), top=float(top), roof=painted_roof))
 
-    # --- layout -----------------------------------------------------------
+    # --- streets ----------------------------------------------------------
     def roads(self):
         rng = self.rng
         nbx, nby = N_BLOCKS
@@ -235,7 +241,7 @@ class _ProceduralCity:
             east = rect(r["s1"], yb - 2.5, r["s1"] + 4.0, yb + 2.5)
             self.carveouts[(i, m)].append(west)
             self.carveouts[(i + 1, m)].append(east)
-            sites.append(dict(kind="footbridge", type="bridge", span=((r["s0"], yb), (r["s1"], yb)),
+            sites.append(dict(kind="footbridge", span=((r["s0"], yb), (r["s1"], yb)),
                               x=r["c"], y=yb))
         else:
             j = int(rng.integers(1, nby))
@@ -247,7 +253,7 @@ class _ProceduralCity:
             north = rect(xb - 2.5, e["s1"], xb + 2.5, e["s1"] + 4.0)
             self.carveouts[(k, j)].append(south)
             self.carveouts[(k, j + 1)].append(north)
-            sites.append(dict(kind="footbridge", type="bridge", span=((xb, e["s0"]), (xb, e["s1"])),
+            sites.append(dict(kind="footbridge", span=((xb, e["s0"]), (xb, e["s1"])),
                               x=xb, y=e["c"]))
 
         # Parks: one landmark in the middle, two near the edges.
@@ -255,13 +261,13 @@ class _ProceduralCity:
         for blk in parks:
             x0, y0, x1, y1 = self.block_rect(*blk)
             cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
-            sites.append(dict(kind=park_pool.pop(0), type="park", x=cx, y=cy, block=blk,
+            sites.append(dict(kind=park_pool.pop(0), x=cx, y=cy, block=blk,
                               normal=(0.0, -1.0)))
             sides = [("S", (cx, y0 + 9.0), (0.0, -1.0)), ("N", (cx, y1 - 9.0), (0.0, 1.0)),
                      ("W", (x0 + 9.0, cy), (-1.0, 0.0)), ("E", (x1 - 9.0, cy), (1.0, 0.0))]
             for idx in rng.permutation(4)[:per_park - 1]:
                 _, (px, py), nrm = sides[idx]
-                sites.append(dict(kind=park_pool.pop(0), type="park", x=px, y=py, block=blk,
+                sites.append(dict(kind=park_pool.pop(0), x=px, y=py, block=blk,
                                   normal=nrm))
 
         # The rest on corner plazas and frontage niches of the building blocks.
@@ -320,7 +326,7 @@ class _ProceduralCity:
             cx, cy = c.x, c.y
         if any(area.buffer(3.0).intersects(o) for o in self.carveouts[blk]):
             return None
-        return dict(kind=kind, type=stype, rect=area, x=cx, y=cy, block=blk, normal=nrm)
+        return dict(kind=kind, rect=area, x=cx, y=cy, block=blk, normal=nrm)
 
     # --- block contents ---------------------------------------------------
     def blocks(self):
@@ -629,4 +635,5 @@ def procedural_layout(seed: int, *, center_lat: float = 58.38, center_lon: float
     city.streets()
     city.blocks()
     return Layout(crs_epsg=city.epsg, extent=(city.ox, city.oy, city.ox + city.W, city.oy + city.H),
-                  features=city.features, trees=city.trees, landmarks=city.sites(), loops=city.loops())
+                  features=city.features, trees=city.trees, landmarks=city.sites(), loops=city.loops(),
+                  burn_order=SIDEWALKS_ON_TOP)

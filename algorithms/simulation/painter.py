@@ -18,9 +18,9 @@ from rasterio.transform import Affine
 from scipy.ndimage import binary_erosion
 from shapely.ops import unary_union
 
-from ..classes import BURN_ORDER, CLASS_CODES, REFERENCE_CLASSES
+from ..classes import CLASS_CODES, REFERENCE_CLASSES
 from .landmarks import GROUND, LANDMARK_COLOURS, landmark_shape
-from .layout import OTHER_SURFACE, Layout, Roof
+from .layout import Layout, Roof
 from .noise import value_noise
 from .shapes import clean
 from .world_model import Landmark, World
@@ -59,8 +59,7 @@ def paint(layout: Layout, *, seed: int, rng=None, cell: float = 0.25) -> World:
 
 def _burn_list(layout):
     """(layout class, feature) in burn order: later ones are painted on top."""
-    return [(name, f) for name in (OTHER_SURFACE,) + tuple(BURN_ORDER)
-            for f in layout.features.get(name, [])]
+    return [(name, f) for name in layout.burn_order for f in layout.features.get(name, [])]
 
 
 def _top(name, feature):
