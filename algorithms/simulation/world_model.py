@@ -1,5 +1,5 @@
-"""The data model of the simulated 2.5D city, shared by the generator, the
-renderers and the writers.
+"""The data model of the simulated 2.5D city, shared by the painter (which
+makes it from any layout), the renderers and the writers.
 
 The world is a north-up grid of square cells in a metric CRS (UTM). Each cell
 holds up to two solid intervals:
