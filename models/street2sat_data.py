@@ -19,7 +19,8 @@ import numpy as np
 from ..algorithms.atomic import atomic_path
 from ..algorithms.simulation.orthophoto import orthophoto, surface_albedo
 from ..algorithms.simulation.render import CameraIntrinsics, render_camera
-from ..algorithms.simulation.world import LANDMARK_COLOURS, generate_world
+from ..algorithms.simulation.landmarks import LANDMARK_COLOURS
+from ..algorithms.simulation.world import generate_world
 from ..algorithms.street2sat.views import STREET_PX, satellite_view, street_input
 
 LANDMARK_CLASSES = {0: "none", **{i + 1: name for i, (name, _) in enumerate(LANDMARK_COLOURS)}}

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from .landmarks import LANDMARK_COLOURS  # noqa: F401  (the landmark classes of the street2sat data)
 from .layout_procedural import procedural_layout
 from .painter import paint
 from .world_model import World
