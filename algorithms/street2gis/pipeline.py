@@ -297,8 +297,8 @@ def street_to_gis(frames, orthophoto, output_classes, output_elevation=None, out
             counts = _write_rasters(mosaic, transform, ortho.crs, tmps, progress.sub(0.85, 0.9))
             if output_polygons:
                 from ..gis.raster_to_polygons import raster_to_polygons
-                stats = raster_to_polygons(class_raster_path=tmps["classes"], output_path=output_polygons, progress=progress.sub(0.9, 1.0),
-                                           **dict(polygon_options or {}))
+                stats = raster_to_polygons(class_raster_path=tmps["classes"], output_path=output_polygons,
+                                           progress=progress.sub(0.9, 1.0), **dict(polygon_options or {}))
                 polygons, n_polygons = stats.output, stats.n_polygons
                 warnings.extend(stats.warnings)
     finally:
