@@ -51,11 +51,11 @@ def run():
     figures = []
     pair = make_pair(CACHE, SEED, LOOP_M)
     tm_path = CACHE / "bench_map.gpkg"
-    build_tilemap(pair["map"], tm_path)
+    build_tilemap(pair.map, tm_path)
     reports = {}
     for name, opt in (("thesis", Options(method="thesis")), ("improved", Options(method="improved")),
                       ("improved+smoothing", Options(method="improved", smooth=True))):
-        reports[name] = run_localization(pair["query"], tm_path, options=opt, truth=pair["query_truth"]).evaluation
+        reports[name] = run_localization(pair.query, tm_path, options=opt, truth=pair.query_truth).evaluation
     th = reports["thesis"]
     for name in ("improved", "improved+smoothing"):
         r = reports[name]
@@ -69,7 +69,7 @@ def run():
     # time per query: one real query view against maps of 1,600 .. 100,000 tiles
     tm = load_tilemap(tm_path)
     gen = Generator()
-    q = query_frames(pair["query"])
+    q = query_frames(pair.query)
     views = gen(np.stack([read_rgb(p, gen.input_px) for p in q.paths[10:16]]))
     heads = q.heading[10:16]
     opt = Options(method="improved")

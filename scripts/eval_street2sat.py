@@ -47,11 +47,11 @@ def main():
         pair = make_pair(Path(args.cache), seed, length)
         tm = Path(args.cache) / f"seed{seed}_map.gpkg"
         t0 = time.time()
-        build_tilemap(pair["map"], tm)
+        build_tilemap(pair.map, tm)
         out["seeds"][seed] = {"build_s": round(time.time() - t0, 1)}
         for name, kw in VARIANTS.items():
             rep = Path(args.cache) / f"seed{seed}_{name.replace(' ', '_').replace(',', '')}.json"
-            run = run_localization(pair["query"], tm, options=Options(**kw), report=rep, truth=pair["query_truth"])
+            run = run_localization(pair.query, tm, options=Options(**kw), report=rep, truth=pair.query_truth)
             pooled[name].append(np.asarray(run.evaluation.errors_m, float))
             out["seeds"][seed][name] = {k: run.report.get(k) for k in KEYS}
             print(seed, name, {k: round(run.report[k], 2) for k in ("mean_m", "median_m", "p95_m")}, flush=True)

@@ -36,14 +36,14 @@ def pair(tmp_path_factory):
 @pytest.fixture(scope="module")
 def tilemap(app, pair, tmp_path_factory):
     out = tmp_path_factory.mktemp("tm") / "map.gpkg"
-    res = run_processing("street2gis:build_tilemap", {"INPUT": str(pair["map"]), "OUTPUT": str(out)})
+    res = run_processing("street2gis:build_tilemap", {"INPUT": str(pair.map), "OUTPUT": str(out)})
     assert res["TILES"] > 30
     return out
 
 
 def _localize(pair, tilemap, tmp_path, method, **extra):
-    params = {"INPUT": str(pair["query"]), "TILEMAP": str(tilemap), "METHOD": method,
-              "TRUTH": str(pair["query_truth"]), "OUTPUT": str(tmp_path / f"{method}.gpkg"),
+    params = {"INPUT": str(pair.query), "TILEMAP": str(tilemap), "METHOD": method,
+              "TRUTH": str(pair.query_truth), "OUTPUT": str(tmp_path / f"{method}.gpkg"),
               "REPORT": str(tmp_path / f"{method}.json")}
     params.update(extra)
     res = run_processing("street2gis:localize_images", params)
@@ -107,14 +107,14 @@ def test_a_model_whose_contract_does_not_fit(app, pair, tmp_path):
     bare = tmp_path / "bare.onnx"
     onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)]), str(bare))
     with pytest.raises(QgsProcessingException, match="carries no Street2GIS model contract"):
-        run_processing("street2gis:build_tilemap", {"INPUT": str(pair["map"]), "GENERATOR": str(bare),
+        run_processing("street2gis:build_tilemap", {"INPUT": str(pair.map), "GENERATOR": str(bare),
                                                     "OUTPUT": str(tmp_path / "m.gpkg")})
     depth = tmp_path / "depth.onnx"
     onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)]), str(depth))
     attach_contract(depth, ModelContract("street_depth", [{"name": "x", "shape": [1, 3, 8, 8]}],
                                          [{"name": "y", "shape": [1, 3, 8, 8]}]))
     with pytest.raises(QgsProcessingException, match="'street_depth' model; this step needs a 'street_to_satellite'"):
-        run_processing("street2gis:build_tilemap", {"INPUT": str(pair["map"]), "GENERATOR": str(depth),
+        run_processing("street2gis:build_tilemap", {"INPUT": str(pair.map), "GENERATOR": str(depth),
                                                     "OUTPUT": str(tmp_path / "m.gpkg")})
     assert not (tmp_path / "m.gpkg").exists()
 
@@ -131,7 +131,7 @@ def test_empty_tilemap(app, pair, tmp_path):
                      time_field="")
     ds = None
     with pytest.raises(QgsProcessingException, match="holds no tiles"):
-        run_processing("street2gis:localize_images", {"INPUT": str(pair["query"]), "TILEMAP": str(empty),
+        run_processing("street2gis:localize_images", {"INPUT": str(pair.query), "TILEMAP": str(empty),
                                                       "METHOD": "improved", "OUTPUT": str(tmp_path / "o.gpkg")})
 
 
@@ -149,7 +149,7 @@ def test_undecodable_and_landmark_free_images(app, pair, tilemap, tmp_path):
     from street2gis.algorithms.street2sat.landmarks import landmarks_seen
     from street2gis.algorithms.street2sat.models import LandmarkModel
     model = LandmarkModel()
-    frames = sorted((pair["query"].parent / "recording" / "stereo" / "left").glob("*.png"))
+    frames = sorted((pair.query.parent / "recording" / "stereo" / "left").glob("*.png"))
     seen = [landmarks_seen(model(read_rgb(f, model.input_px)[None])[0]) for f in frames]
     empty = next(f for f, s in zip(frames, seen) if not s)
     some = next((f for f, s in zip(frames, seen) if s), frames[0])

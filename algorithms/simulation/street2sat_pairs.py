@@ -3,24 +3,33 @@
 held-out seed, imported into session GeoPackages."""
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
+from ..io.recording_reader import import_recording
 from ..progress import SILENT
+from .recording import SimulationOptions, simulate_recording
+from .world import choose_loop, generate_world, loop_length
+
+
+@dataclass
+class RecordingPair:
+    map: Path            # session GeoPackage of the mapping run (clockwise)
+    query: Path          # session GeoPackage of the query run (counter-clockwise)
+    map_truth: Path      # the truth.json of each
+    query_truth: Path
 
 
 def loop_route_length(seed, length_m):
     """Perimeter (less 0.5 m) of the loop ``simulate_recording`` picks for
     ``length_m``: both directions then ride the same, whole loop."""
-    from .world import choose_loop, generate_world, loop_length
     return loop_length(choose_loop(generate_world(seed), length_m)) - 0.5
 
 
-def make_pair(folder, seed, length_m=250.0, season="summer", light=True, progress=SILENT):
-    """{'map': session.gpkg, 'query': session.gpkg, 'map_truth'/'query_truth': truth.json}.
-    ``light``: LiDAR, action camera and audio at token rates (street2sat reads the
-    stereo frames, GNSS and IMU only; those are the same either way)."""
-    from ..io.recording_reader import import_recording
-    from .recording import SimulationOptions, simulate_recording
+def make_pair(folder, seed, length_m=250.0, *, season="summer", light=True, progress=SILENT):
+    """The two recordings of ``seed``'s loop under ``folder``, simulated and imported
+    unless already there. ``light``: LiDAR, action camera and audio at token rates
+    (street2sat reads the stereo frames, GNSS and IMU only; those are the same either way)."""
     folder = Path(folder)
     route = loop_route_length(seed, length_m)
     out = {}
@@ -35,4 +44,4 @@ def make_pair(folder, seed, length_m=250.0, season="summer", light=True, progres
             import_recording(root / "recording", gpkg)
         out[role] = gpkg
         out[f"{role}_truth"] = root / "world" / "truth.json"
-    return out
+    return RecordingPair(**out)

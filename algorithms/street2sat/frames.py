@@ -77,9 +77,6 @@ class GeneratedViews:
     views: np.ndarray   # (N, px, px, 3) uint8 heading-aligned generated views (zeros where not ok)
     seen: list          # per frame: sorted landmark classes seen
 
-    def __len__(self):
-        return len(self.ok)
-
 
 def generate_views(paths, *, generator, landmarks, progress=SILENT, batch=32):
     """Decode every image, generate its satellite view and list the landmarks it shows."""

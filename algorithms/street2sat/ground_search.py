@@ -193,7 +193,8 @@ class GroundSearch:
             if out is None:
                 continue
             sc, start = out
-            peak = (sc >= maximum_filter(sc, size=(1, 2 * nms + 1, 2 * nms + 1), mode="constant", cval=-1.0)) & (sc > -1)
+            local_max = maximum_filter(sc, size=(1, 2 * nms + 1, 2 * nms + 1), mode="constant", cval=-1.0)
+            peak = (sc >= local_max) & (sc > -1)
             k, dr, dc = np.nonzero(peak)
             s_all.append(sc[k, dr, dc])
             h_all.append(np.full(len(k), h))

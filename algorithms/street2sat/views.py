@@ -51,7 +51,7 @@ def satellite_view(ortho, origin_x, origin_y, cell, x, y, heading_deg,
     wy = y + right * r[1] + fwd * f[1]
     map_x = ((wx - origin_x) / cell - 0.5).astype(np.float32)
     map_y = ((origin_y - wy) / cell - 0.5).astype(np.float32)
-    return cv2.remap(ortho, map_x, map_y, cv2.INTER_AREA if False else cv2.INTER_LINEAR,
+    return cv2.remap(ortho, map_x, map_y, cv2.INTER_LINEAR,
                      borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
 
