@@ -10,8 +10,8 @@ from .base import Street2GisAlgorithm
 class CalibrateLidarCameraAlgorithm(Street2GisAlgorithm):
     NAME = "calibrate_lidar_camera"
     DISPLAY_NAME = "Calibrate LiDAR to camera"
-    GROUP = "Recordings"
-    GROUP_ID = "recordings"
+    GROUP = "Recording"
+    GROUP_ID = "recording"
     REQUIRES = (("cv2", "opencv-python-headless"), ("pypcd4", "pypcd4"), ("skimage", "scikit-image"))
     HELP = (
         "Estimates X_cam = R·X_lidar + t from a black square target seen by both sensors.<br><br>"

@@ -10,8 +10,8 @@ from .base import Street2GisAlgorithm
 class ImportRecordingAlgorithm(Street2GisAlgorithm):
     NAME = "import_recording"
     DISPLAY_NAME = "Import recording"
-    GROUP = "Recordings"
-    GROUP_ID = "recordings"
+    GROUP = "Recording"
+    GROUP_ID = "recording"
     REQUIRES = (("pyubx2", "pyubx2"), ("pynmeagps", "pynmeagps"), ("cv2", "opencv-python-headless"),
                 ("exifread", "exifread"))
     HELP = (

@@ -12,8 +12,8 @@ METHODS = ("auto", "audio", "image", "none")
 class SyncStreamsAlgorithm(Street2GisAlgorithm):
     NAME = "sync_streams"
     DISPLAY_NAME = "Sync streams"
-    GROUP = "Recordings"
-    GROUP_ID = "recordings"
+    GROUP = "Recording"
+    GROUP_ID = "recording"
     REQUIRES = (("scipy", "scipy"), ("cv2", "opencv-python-headless"))
     HELP = (
         "Puts every stream of a session on the host clock and matches it to the reference "

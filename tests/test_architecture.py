@@ -49,3 +49,20 @@ def test_no_private_name_across_packages():
 
 def test_class_table_written_once():
     assert arch.class_tables() == []
+
+
+def test_one_toolbox_group_per_stage():
+    """Each algorithm names its toolbox group; one spelling per group (no
+    "Recording" beside "Recordings")."""
+    import ast
+    groups = {}
+    for path in sorted((arch.ROOT / "processing_provider").glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Assign) and len(node.targets) == 1 and \
+                    isinstance(node.targets[0], ast.Name) and node.targets[0].id in ("GROUP", "GROUP_ID") \
+                    and isinstance(node.value, ast.Constant) and node.value.value:
+                groups.setdefault(node.targets[0].id, {})[path.stem] = node.value.value
+    names, ids = set(groups["GROUP"].values()), set(groups["GROUP_ID"].values())
+    assert len(names) == len(ids)
+    assert {n.lower() for n in names} == ids
+    assert all(n.rstrip("s") not in names for n in names if n.endswith("s")), names
