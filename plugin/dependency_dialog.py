@@ -48,6 +48,7 @@ class DependencyDialog(QDialog):
         self.progress.setValue(0)
         layout.addWidget(self.progress)
         self.status = QLabel("Nothing is installed until you click Install.")
+        self.status.setWordWrap(True)
         layout.addWidget(self.status)
         self.log = QPlainTextEdit()
         self.log.setReadOnly(True)

@@ -1,6 +1,7 @@
 """Desktop side: registers the provider, a Street2GIS menu that opens each
-algorithm's Processing dialog, and offers to install missing Python packages
-(never silently). Headless (qgis_process) ``iface`` is None and only the
+algorithm's Processing dialog and the Street2GIS panel (sessions, frame
+viewer, sync and calibration review), and offers to install missing Python
+packages (never silently). Headless (qgis_process) ``iface`` is None and only the
 provider is registered."""
 from qgis.core import Qgis, QgsApplication
 
@@ -14,6 +15,7 @@ class Street2GisPlugin:
         self.iface = iface
         self.provider = None
         self.actions = []
+        self.panel = None
 
     def initProcessing(self):  # noqa: N802 (called by QGIS and qgis_process)
         if self.provider is None:
@@ -25,6 +27,9 @@ class Street2GisPlugin:
         if self.iface is None:
             return
         from qgis.PyQt.QtWidgets import QAction
+        panel_action = QAction(self.provider.icon(), "Street2GIS panel", self.iface.mainWindow())
+        panel_action.triggered.connect(self.show_panel)
+        self._add_menu_action(panel_action)
         for alg in sorted(self.provider.algorithms(), key=lambda a: a.displayName()):
             action = QAction(alg.icon(), alg.displayName(), self.iface.mainWindow())
             action.triggered.connect(lambda _=False, alg_id=alg.id(): self._open_dialog(alg_id))
@@ -52,6 +57,16 @@ class Street2GisPlugin:
         item.layout().addWidget(button)
         bar.pushWidget(item, Qgis.Warning)
 
+    def show_panel(self, _checked=False):
+        from qgis.PyQt.QtCore import Qt
+        from .session_panel import SessionPanel
+        if self.panel is None:
+            self.panel = SessionPanel(self.iface, self.iface.mainWindow())
+            self.iface.addDockWidget(Qt.RightDockWidgetArea, self.panel)
+        self.panel.show()
+        self.panel.raise_()
+        return self.panel
+
     def show_dependency_dialog(self, _checked=False, python=None):
         from .dependency_dialog import DependencyDialog, missing_packages
         dialog = DependencyDialog(missing_packages(self.provider), self.iface.mainWindow(), python=python)
@@ -69,6 +84,11 @@ class Street2GisPlugin:
             for action in self.actions:
                 self.iface.removePluginMenu(MENU, action)
         self.actions = []
+        if self.panel is not None:
+            self.panel.pick_on_map(False)
+            self.iface.removeDockWidget(self.panel)
+            self.panel.deleteLater()
+            self.panel = None
         if self.provider is not None:
             QgsApplication.processingRegistry().removeProvider(self.provider)
             self.provider = None

@@ -187,3 +187,50 @@ def save_extrinsics(gpkg, ex: Extrinsics, stream="lidar", reference="stereo"):
     row = {"name": EXTRINSICS, "kind": "extrinsics", "stream": stream, "reference": reference, "offset_ns": 0,
            "confidence": 1.0, "method": REVIEW_METHOD, "created_utc": _now(), "value": value}
     return S.update_session(gpkg, calibration=[row])
+
+
+# ------------------------------------------------------------------ frame viewer
+MAX_LIDAR_GAP_NS = 250_000_000   # as frames_from_session: a scan farther away is not "this" frame's
+
+
+@dataclass
+class FrameView:
+    """What the panel's frame viewer shows for one reference frame."""
+    caption: str
+    left: str | None
+    right: str | None
+    camera: str | None
+    lidar_overlay: np.ndarray | None   # RGB: the matched scan projected into the left image
+    lidar_note: str
+
+
+def frame_view(gpkg, frame, reference="stereo") -> FrameView:
+    """The stereo pair, the camera frame at the same host time and the LiDAR scan
+    projected through the session's calibration, for frame number ``frame``."""
+    from ..algorithms.sync import associate
+    streams = S.frame_streams(gpkg)
+    ref = S.read_layer(gpkg, S.frames_layer(reference))
+    index = int(np.flatnonzero(np.asarray(ref["frame"]) == int(frame))[0])
+    folder = recording_folder(gpkg)
+    t = np.asarray(ref["host_time_ns"], np.int64)[[index]]
+    left = str(folder / reference / str(ref["file"][index]))
+    right = str(folder / reference / str(ref["file_right"][index])) if ref.get("file_right") is not None else None
+    nearest = {}
+    for stream in ("camera", "lidar"):
+        if stream in streams:
+            other = S.read_layer(gpkg, S.frames_layer(stream))
+            a = associate(t, np.asarray(other["host_time_ns"], np.int64))
+            nearest[stream] = (str(folder / stream / str(other["file"][a.index[0]])), abs(int(a.gap_ns[0])))
+    camera = nearest["camera"][0] if "camera" in nearest else None
+    overlay_rgb, note = None, "no LiDAR stream"
+    ex = session_extrinsics(gpkg)
+    if "lidar" in nearest:
+        scan, gap_ns = nearest["lidar"]
+        if ex is None:
+            note = "no LiDAR-camera calibration in the session yet (calibration review saves one)"
+        elif gap_ns > MAX_LIDAR_GAP_NS:
+            note = f"nearest scan {gap_ns / 1e6:.0f} ms away"
+        else:
+            overlay_rgb, note = overlay(ex, left, scan), f"scan {Path(scan).name}, {gap_ns / 1e6:.0f} ms away"
+    caption = f"{reference} frame {int(frame)} · {ref['time_utc'][index] if 'time_utc' in ref else ''}"
+    return FrameView(caption, left, right, camera, overlay_rgb, note)

@@ -10,7 +10,7 @@ say() { printf '[setup] %s\n' "$*"; }
 
 APT_PACKAGES="qgis python3-qgis qgis-providers python3-venv python3-pip python3-gdal \
 python3-rasterio python3-shapely python3-pyproj python3-scipy python3-skimage \
-gdal-bin proj-data"
+gdal-bin proj-data xvfb"  # xvfb: the desktop test runs the real qgis under xvfb-run
 missing=""
 for p in $APT_PACKAGES; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "ok installed" || missing="$missing $p"

@@ -1,0 +1,171 @@
+"""Runs INSIDE the real desktop QGIS (``qgis --code tests/desktop_driver.py``),
+driven by tests/test_desktop.py: it checks what a user would do with the
+plugin — Processing from the desktop, the panel, the review dialogs, the
+install dialog — records the outcome in a JSON file, takes screenshots and
+quits QGIS. Not a pytest module (no test functions); the configuration comes
+in the JSON file named by $S2G_DESKTOP_CONFIG.
+"""
+import json
+import os
+import sys
+import time
+import traceback
+from pathlib import Path
+
+from qgis.core import QgsApplication, QgsProject
+from qgis.PyQt.QtCore import QTimer, Qt
+from qgis.PyQt.QtGui import QGuiApplication
+from qgis.PyQt.QtTest import QTest
+from qgis.utils import iface, plugins
+
+CONFIG = json.load(open(os.environ["S2G_DESKTOP_CONFIG"]))
+RESULTS = {"steps": {}}
+
+
+def settle(seconds=0.3):
+    end = time.time() + seconds
+    while time.time() < end:
+        QgsApplication.processEvents()
+        time.sleep(0.02)
+
+
+def shot(widget, name):
+    settle()
+    path = os.path.join(CONFIG["screenshots"], name)
+    pixmap = widget.grab() if widget is not None else QGuiApplication.primaryScreen().grabWindow(0)
+    pixmap.save(path)
+    return path
+
+
+def step(function):
+    started = time.time()
+    try:
+        RESULTS["steps"][function.__name__] = {"ok": True, **(function() or {})}
+    except Exception:  # recorded for the test to show
+        RESULTS["steps"][function.__name__] = {"ok": False, "error": traceback.format_exc()}
+    RESULTS["steps"][function.__name__]["seconds"] = round(time.time() - started, 2)
+
+
+def environment():
+    import cv2
+    return {"plugin_loaded": "street2gis" in plugins, "pythonpath": os.environ.get("PYTHONPATH", ""),
+            "python": sys.version.split()[0], "cv2_file": cv2.__file__}
+
+
+def street_to_gis():
+    import processing
+    out = CONFIG["out"]
+    result = processing.run("street2gis:street_to_gis", {
+        "INPUT": CONFIG["session"], "ORTHOPHOTO": CONFIG["orthophoto"], "DEPTH_SOURCE": "mono",
+        "RADIUS": 20, "FRAME_SPACING": 20,
+        "OUTPUT_CLASSES": os.path.join(out, "classes.tif"), "OUTPUT_ELEVATION": os.path.join(out, "elevation.tif"),
+        "OUTPUT_POLYGONS": os.path.join(out, "polygons.gpkg")})
+    return {"frames": result["FRAMES"], "classes": result["OUTPUT_CLASSES"], "polygons": result["OUTPUT_POLYGONS"]}
+
+
+def calibrate():
+    import processing
+    result = processing.run("street2gis:calibrate_lidar_camera", {
+        "INPUT": CONFIG["recording"], "OUTPUT": os.path.join(CONFIG["out"], "extrinsics.json")})
+    CONFIG["extrinsics"] = result["OUTPUT"]
+    return {"rms_px": result["RMS_PX"]}
+
+
+def panel():
+    # the orthophoto first, as a user's basemap: the project takes its metric CRS
+    ortho = iface.addRasterLayer(CONFIG["orthophoto"], "orthophoto")
+    QgsProject.instance().setCrs(ortho.crs())
+    settle(0.5)  # QGIS zooms to the first layer a moment later
+    plugin = plugins["street2gis"]
+    dock = plugin.show_panel()
+    iface.mainWindow().resizeDocks([dock], [560], Qt.Horizontal)
+    layers = dock.open_session(CONFIG["session"])
+    RESULTS["panel"] = dock
+    return {"layers": [lyr.name() for lyr in layers],
+            "temporal": [lyr.name() for lyr in layers if lyr.temporalProperties().isActive()]}
+
+
+def sync_review():
+    from street2gis.processing_provider import session_review
+    dock = RESULTS["panel"]
+    dialog = dock.open_sync_review()
+    dialog.resize(900, 520)
+    start_offset = dialog.offset_ns
+    for key in (Qt.Key_Right, Qt.Key_Right, Qt.Key_Right, Qt.Key_Up):
+        QTest.keyClick(dialog, key)
+    after = {"index": dialog.index, "camera_index": dialog.camera_index,
+             "offset_change_ns": dialog.offset_ns - start_offset, "period_ns": dialog.streams.camera_period_ns}
+    QTest.keyClick(dialog, Qt.Key_Down)   # back to the estimate for the screenshot and the save
+    path = shot(dialog, "desktop_sync_review.png")
+    dialog.save()
+    saved = session_review.camera_clock(CONFIG["session"])
+    dialog.close()
+    return {**after, "screenshot": path, "saved_method": saved.method, "saved_offset_ns": saved.offset_ns,
+            "start_offset_ns": start_offset}
+
+
+def calibration_review():
+    from street2gis.processing_provider import session_review
+    dock = RESULTS["panel"]
+    dialog = dock.open_calibration_review(extrinsics_json=CONFIG["extrinsics"])
+    dialog.resize(720, 760)
+    base_rms = session_review.reprojection_rms(dialog.current)
+    dialog.sliders[2][0].setValue(150)     # yaw +1.5 degrees
+    moved_rms = session_review.reprojection_rms(dialog.current)
+    moved_text = dialog.rms_label.text()
+    dialog.sliders[2][0].setValue(20)      # a small nudge kept for the save: +0.2 degrees
+    path = shot(dialog, "desktop_calibration_review.png")
+    dialog.save()
+    saved = session_review.session_extrinsics(CONFIG["session"])
+    dialog.close()
+    return {"base_rms": base_rms, "moved_rms": moved_rms, "moved_label": moved_text, "screenshot": path,
+            "saved_reviewed": bool(saved and saved.value.get("reviewed")), "saved_rms": saved.value.get("rms_px")}
+
+
+def frame_viewer():
+    dock = RESULTS["panel"]
+    features = {f["frame"]: f.id() for f in dock.frames.getFeatures()}
+    dock.frames.selectByIds([features[CONFIG["frame"]]])   # as a click on the map does
+    settle(0.5)
+    iface.mapCanvas().refreshAllLayers()
+    settle(1.0)
+    return {"frame": dock.frame, "lidar_shown": dock.lidar_view.pixmap() is not None
+            and not dock.lidar_view.pixmap().isNull(), "label": dock.frame_label.text(),
+            "screenshot": shot(None, "desktop_panel.png")}
+
+
+def dependency_dialog():
+    from street2gis.plugin.dependency_dialog import DependencyDialog
+    fake_root = CONFIG["fake_plugin_root"]
+    dialog = DependencyDialog(["pyubx2", "rasterio"], iface.mainWindow(), python=CONFIG["fake_python"],
+                              plugin_root=Path(fake_root))
+    dialog.show()
+    settle()
+    before = os.path.exists(dialog.plan.target)
+    dialog.install_button.click()
+    end = time.time() + 20
+    while dialog.process.state() != 0 and time.time() < end:
+        settle(0.1)
+    settle(0.3)
+    path = shot(dialog, "desktop_dependency_dialog.png")
+    dialog.close()
+    return {"target_existed_before_click": before, "succeeded": dialog.succeeded,
+            "installed": sorted(os.listdir(dialog.plan.target)), "log": dialog.log.toPlainText(),
+            "system": dialog.plan.system_packages, "screenshot": path}
+
+
+def main():
+    iface.mainWindow().setGeometry(QGuiApplication.primaryScreen().geometry())  # no window manager to maximize
+    settle(1.0)
+    for function in (environment, street_to_gis, calibrate, panel, sync_review, calibration_review,
+                     frame_viewer, dependency_dialog):
+        step(function)
+    RESULTS.pop("panel", None)
+    with open(CONFIG["messages"]) as f:
+        RESULTS["messages"] = [json.loads(line) for line in f if line.strip()]
+    with open(CONFIG["results"], "w") as f:
+        json.dump(RESULTS, f, indent=1, default=str)
+    QgsApplication.instance().exit(0)
+
+
+QTimer.singleShot(500, main)
