@@ -66,3 +66,19 @@ def test_one_toolbox_group_per_stage():
     assert len(names) == len(ids)
     assert {n.lower() for n in names} == ids
     assert all(n.rstrip("s") not in names for n in names if n.endswith("s")), names
+
+
+def test_test_files_are_named_one_way():
+    """tests/test_<step>.py for a step's core (or core and Processing together);
+    tests/test_<step>_processing.py for a file that only goes through Processing,
+    and then test_<step>.py, where it exists, needs no QGIS."""
+    uses_qgis = {}
+    for path in (arch.ROOT / "tests").glob("test_*.py"):
+        text = path.read_text()
+        uses_qgis[path.stem] = any(k in text for k in ("qgis_app", "run_processing", "from qgis", "qgis_process"))
+    for stem, qgis in uses_qgis.items():
+        if stem.endswith("_processing"):
+            assert qgis, f"{stem}.py is named for Processing but never goes through it"
+            core = stem[:-len("_processing")]
+            assert not uses_qgis.get(core, False), f"{core}.py beside {stem}.py must be the core half, without QGIS"
+    assert not [s for s in uses_qgis if s.endswith("_core")], "core tests are test_<step>.py, not *_core"

@@ -1,170 +1,166 @@
-"""street2sat through Processing on a held-out seed: map the clockwise
-recording, query the counter-clockwise one; both methods end to end, the
-report, and bad input."""
-import json
-
+"""street2sat core without QGIS: view geometry, TileNumber, mAP50, Viterbi, index."""
 import cv2
 import numpy as np
 import pytest
 
-from .conftest import run_processing
-
-SEED = 7             # held out (training uses seeds >= 1000)
-LOOP_M = 200.0       # a short loop: about 45 frames per direction
-
-# The issue's targets; on this seed the improved method (ground map, no GNSS prior) measured
-# median 1.85 m, mean 4.8 m; with smoothing p95 5.0 m; with a 15 m prior p95 8.3 m
-# (scripts/eval_street2sat.py, docs/street2sat_eval.json). Pooled over seeds 3, 4, 7, 9: mean 6.11 m,
-# median 1.85 m, smoothed p95 8.97 m (docs/models.md).
-IMPROVED_MEDIAN_M = 3.0
-IMPROVED_MEAN_M = 8.0
-SMOOTHED_P95_M = 10.0
-PRIOR_P95_M = 10.0
+from street2gis.algorithms.street2sat import landmarks as lm
+from street2gis.algorithms.street2sat.index import DescriptorIndex
+from street2gis.algorithms.street2sat.candidates import Candidates, Estimates
+from street2gis.algorithms.street2sat.localize import Options
+from street2gis.algorithms.street2sat.smoothing import interpolate_skipped, viterbi
+from street2gis.algorithms.street2sat.views import (camera_from_footprint, footprint_centre, satellite_view,
+                                                    to_north_up, disc_mask)
 
 
-@pytest.fixture(scope="module")
-def app(qgis_app):
-    return qgis_app
+def test_north_up_view_is_the_north_aligned_square():
+    rng = np.random.default_rng(0)
+    ortho = (rng.random((400, 400, 3)) * 255).astype(np.uint8)
+    ortho = np.ascontiguousarray(np.repeat(np.repeat(ortho[::8, ::8], 8, 0), 8, 1)[:400, :400])
+    x, y = 50.0, -50.0   # origin (0, 0), 0.25 m cells: world 100 x 100 m
+    m = disc_mask(margin=4)
+    for heading in (0.0, 30.0, 90.0, 200.0):
+        view = satellite_view(ortho, 0.0, 0.0, 0.25, x, y, heading)
+        cx, cy = footprint_centre(x, y, heading)
+        north = satellite_view(ortho, 0.0, 0.0, 0.25, cx, cy, 0.0, ahead=0.0)
+        diff = np.abs(to_north_up(view, heading).astype(float) - north)[m].mean()
+        assert diff < 12, (heading, diff)
+        assert np.allclose(camera_from_footprint(cx, cy, heading), (x, y))
 
 
-@pytest.fixture(scope="module")
-def pair(tmp_path_factory):
-    from street2gis.algorithms.simulation.street2sat_pairs import make_pair
-    return make_pair(tmp_path_factory.mktemp("s2s"), SEED, LOOP_M)
+def test_map50_perfect_shifted_and_missing():
+    truth = np.zeros((40, 40), np.uint8)
+    truth[5:20, 5:20] = 3
+    truth[25:35, 25:35] = 7
+    perfect = lm.instances(truth)
+    assert lm.mask_map50([perfect], [truth])[0] == pytest.approx(1.0)
+    shifted = np.zeros_like(truth)
+    shifted[12:27, 12:27] = 3        # IoU 64/386 < 0.5 for class 3
+    shifted[25:35, 25:35] = 7
+    m, per_class, _, _ = lm.mask_map50([lm.instances(shifted)], [truth])
+    assert per_class[3] == 0.0 and per_class[7] == 1.0 and m == pytest.approx(0.5)
+    assert lm.landmarks_seen(truth) == [3, 7]
 
 
-@pytest.fixture(scope="module")
-def tilemap(app, pair, tmp_path_factory):
-    out = tmp_path_factory.mktemp("tm") / "map.gpkg"
-    res = run_processing("street2gis:build_tilemap", {"INPUT": str(pair.map), "OUTPUT": str(out)})
-    assert res["TILES"] > 30
-    return out
+def test_viterbi_rejects_a_jump():
+    opt = Options(max_speed_mps=2.0, smooth_temperature=0.05, jump_log_prob=-8.0)
+    # three frames, two candidates each: A near the track, B far away; frame 1 prefers B slightly
+    cx = np.array([0.0, 100.0])
+    cands = [Candidates(np.array([0, 1]), np.array([0.9, 0.5]), cx + 0, np.zeros(2)),
+             Candidates(np.array([0, 1]), np.array([0.80, 0.82]), cx + 1, np.zeros(2)),
+             Candidates(np.array([0, 1]), np.array([0.9, 0.5]), cx + 2, np.zeros(2))]
+    t = np.array([1, 2, 3]) * 1_000_000_000
+    assert viterbi(cands, t, opt) == [0, 0, 0]
 
 
-def _localize(pair, tilemap, tmp_path, method, **extra):
-    params = {"INPUT": str(pair.query), "TILEMAP": str(tilemap), "METHOD": method,
-              "TRUTH": str(pair.query_truth), "OUTPUT": str(tmp_path / f"{method}.gpkg"),
-              "REPORT": str(tmp_path / f"{method}.json")}
-    params.update(extra)
-    res = run_processing("street2gis:localize_images", params)
-    return res, json.loads((tmp_path / f"{method}.json").read_text())
+def test_ivf_index_finds_the_nearest_tiles():
+    rng = np.random.default_rng(1)
+    centres = rng.normal(size=(50, 32))
+    desc = np.repeat(centres, 40, axis=0) + 0.1 * rng.normal(size=(2000, 32))
+    desc /= np.linalg.norm(desc, axis=1, keepdims=True)
+    exact, ivf = DescriptorIndex(desc, ivf=False), DescriptorIndex(desc, ivf=True, nprobe=8)
+    hits = 0
+    for i in rng.choice(2000, 50, replace=False):
+        q = desc[i:i + 1] + 0.02 * rng.normal(size=(1, 32))
+        ids_e, s_e = exact.scores(q)
+        ids_i, s_i = ivf.scores(q)
+        hits += ids_e[np.argmax(s_e[0])] == ids_i[np.argmax(s_i[0])]
+        assert len(ids_i) < 2000
+    assert hits >= 45
 
 
-def test_tilemap_contract(tilemap):
-    from street2gis.algorithms.street2sat.tilemap import load_tilemap, tiles_folder
-    tm = load_tilemap(tilemap)
-    assert (tiles_folder(tilemap) / "mosaic.png").is_file()
-    assert tm.info["format"] == "street2gis-tilemap" and tm.count == len(tm.views_north)
-    assert {"tile", "frame", "host_time_ns", "heading", "landmarks", "lat", "lon"} <= set(tm.tiles)
-    assert sum(1 for s in tm.landmarks if s) > tm.count // 4   # landmarks are seen along the loop
-    # the ground map: georeferenced in the tile map's CRS, covering every mapped camera
-    import rasterio
-    with rasterio.open(tiles_folder(tilemap) / "ground_map.tif") as ds:
-        assert ds.count == 4 and ds.crs.to_epsg() == int(tm.info["crs_epsg"])
-        seen = ds.read(4)
-        for x, y in zip(tm.tiles["x"], tm.tiles["y"]):
-            r, c = ds.index(x, y)
-            assert seen[max(r - 20, 0):r + 20, max(c - 20, 0):c + 20].max() > 0
-    assert tm.ground is not None and tm.ground.count.max() >= 2
+def _textured_ground_map(blur_px):
+    """A textured ground map with a strip the mapping run never saw."""
+    from street2gis.algorithms.street2sat.ground import GroundMap
+    rng = np.random.default_rng(0)
+    rows, cols, res = 300, 260, 0.5
+    texture = cv2.GaussianBlur(rng.random((rows, cols, 3)).astype(np.float32), (0, 0), blur_px)
+    texture = (texture - texture.mean((0, 1))) / texture.std((0, 1))
+    count = np.ones((rows, cols), np.float32)
+    count[100:140, :] = 0
+    return GroundMap(np.moveaxis(texture, -1, 0) * (count > 0), count, 1000.0, 5000.0, res), texture
 
 
-def test_thesis_and_improved(pair, tilemap, tmp_path):
-    _, thesis = _localize(pair, tilemap, tmp_path, "thesis")
-    res, improved = _localize(pair, tilemap, tmp_path, "improved")
-    _, smoothed = _localize(pair, tilemap, tmp_path, "improved", SMOOTH=True)
-    _, prior = _localize(pair, tilemap, tmp_path, "improved", PRIOR_RADIUS=15.0)
-    print("thesis", {k: thesis.get(k) for k in ("mean_m", "median_m", "p95_m")})
-    print("improved", {k: improved.get(k) for k in ("mean_m", "median_m", "p95_m")})
-    print("smoothed", {k: smoothed.get(k) for k in ("mean_m", "median_m", "p95_m")})
-    for rep in (thesis, improved, smoothed):
-        assert rep["evaluated"] == rep["queries"] > 30
-        for key in ("mean_m", "median_m", "std_m", "mae_lat_deg", "rmse_lon_deg", "share_under_10m"):
-            assert np.isfinite(rep[key])
-        assert (tmp_path / "thesis.html").read_text().count("<svg") == 1
-    assert improved["median_m"] <= IMPROVED_MEDIAN_M
-    assert improved["mean_m"] <= IMPROVED_MEAN_M
-    assert smoothed["p95_m"] <= SMOOTHED_P95_M and smoothed["mean_m"] < improved["mean_m"]
-    assert prior["p95_m"] <= PRIOR_P95_M
-    assert improved["median_m"] < thesis["median_m"]
-    assert res["MEDIAN_M"] == pytest.approx(improved["median_m"])
-    from osgeo import ogr
-    ds = ogr.Open(str(tmp_path / "improved.gpkg"))   # keep the dataset alive while its layer is used
-    layer = ds.GetLayerByName("localized")
-    assert layer.GetFeatureCount() == improved["queries"]
-    assert {"score", "tile", "error_m", "flag"} <= {layer.GetLayerDefn().GetFieldDefn(i).GetName()
-                                                     for i in range(layer.GetLayerDefn().GetFieldCount())}
+def _wedge_patch(texture, r0, c0, n):
+    """The map's window at top-left (r0, c0), seen only in a wedge ahead, as a camera sees it."""
+    patch = np.moveaxis(texture[r0:r0 + n, c0:c0 + n], -1, 0).copy()
+    seen = np.zeros((n, n), bool)
+    seen[n // 2:, n // 4: 3 * n // 4] = True
+    return patch, seen
 
 
-def test_a_model_whose_contract_does_not_fit(app, pair, tmp_path):
-    import onnx
-    from onnx import TensorProto, helper
-    from qgis.core import QgsProcessingException
-    from street2gis.algorithms.model_contract import ModelContract
-    from street2gis.models.contract import attach_contract
-    graph = helper.make_graph([helper.make_node("Identity", ["x"], ["y"])], "tiny",
-                              [helper.make_tensor_value_info("x", TensorProto.FLOAT, [1, 3, 8, 8])],
-                              [helper.make_tensor_value_info("y", TensorProto.FLOAT, [1, 3, 8, 8])])
-    bare = tmp_path / "bare.onnx"
-    onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)]), str(bare))
-    with pytest.raises(QgsProcessingException, match="carries no Street2GIS model contract"):
-        run_processing("street2gis:build_tilemap", {"INPUT": str(pair.map), "GENERATOR": str(bare),
-                                                    "OUTPUT": str(tmp_path / "m.gpkg")})
-    depth = tmp_path / "depth.onnx"
-    onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)]), str(depth))
-    attach_contract(depth, ModelContract("street_depth", [{"name": "x", "shape": [1, 3, 8, 8]}],
-                                         [{"name": "y", "shape": [1, 3, 8, 8]}]))
-    with pytest.raises(QgsProcessingException, match="'street_depth' model; this step needs a 'street_to_satellite'"):
-        run_processing("street2gis:build_tilemap", {"INPUT": str(pair.map), "GENERATOR": str(depth),
-                                                    "OUTPUT": str(tmp_path / "m.gpkg")})
-    assert not (tmp_path / "m.gpkg").exists()
+def test_ground_matcher_finds_a_shifted_patch_despite_holes():
+    """Masked NCC (ground.py): a patch cut from a textured ground map, with holes
+    in both the patch and the map, is found at its true camera position."""
+    from street2gis.algorithms.street2sat.ground import GroundMatcher, window_px
+    half = 16.0
+    gm, texture = _textured_ground_map(2.0)
+    n = window_px(gm.res, half)
+    r0, c0 = 150, 70                                        # template top-left in the map
+    patch, seen = _wedge_patch(texture, r0, c0, n)
+    s, _, x, y = GroundMatcher(gm, half).candidates([(patch, seen)], top_k=3)
+    true_x, true_y = gm.x0 + c0 * gm.res + half, gm.y1 - r0 * gm.res - half
+    assert s[0] > 0.99 and abs(x[0] - true_x) < 0.3 and abs(y[0] - true_y) < 0.3
+    # nothing seen: no candidate rather than a guess
+    assert len(GroundMatcher(gm, half).candidates([(patch, np.zeros((n, n), bool))], top_k=3)[0]) == 0
 
 
-def test_empty_tilemap(app, pair, tmp_path):
-    from osgeo import ogr
-    from qgis.core import QgsProcessingException
-    from street2gis.algorithms.geopackage import write_columns
-    empty = tmp_path / "empty.gpkg"
-    ds = ogr.GetDriverByName("GPKG").CreateDataSource(str(empty))
-    write_columns(ds, "tiles", {"tile": np.zeros(0, np.int64)}, (np.zeros(0), np.zeros(0)))
-    write_columns(ds, "tilemap_info", {"key": np.array(["format"], dtype=object),
-                                          "value": np.array(['"street2gis-tilemap"'], dtype=object)}, None,
-                     time_field="")
-    ds = None
-    with pytest.raises(QgsProcessingException, match="holds no tiles"):
-        run_processing("street2gis:localize_images", {"INPUT": str(pair.query), "TILEMAP": str(empty),
-                                                      "METHOD": "improved", "OUTPUT": str(tmp_path / "o.gpkg")})
+def test_ground_search_finds_the_patch_from_its_shortlist():
+    """Two-stage search (ground_search.py): anchors along a mapped route, the
+    descriptor shortlist, then exact NCC at 1 m; the patch is found at its camera
+    position within a fine cell, among far more anchors than the shortlist keeps."""
+    from street2gis.algorithms.street2sat.ground import window_px
+    from street2gis.algorithms.street2sat.ground_search import FINE_M, SHORTLIST, GroundSearch
+    half = 16.0
+    gm, texture = _textured_ground_map(4.0)
+    n = window_px(gm.res, half)
+    xs = np.arange(gm.x0 + half, gm.x0 + 130 - half, 2.0)        # a mapped route: two east-west streets
+    route = (np.concatenate([xs, xs]), np.concatenate([np.full(len(xs), gm.y1 - 95.0), np.full(len(xs), gm.y1 - 40.0)]))
+    search = GroundSearch(gm, route, half)
+    assert len(search.anchor_rc) > 10 * SHORTLIST
+    for r0, c0 in ((158, 90), (30, 130)):                        # camera 95 m and 31 m south of the top edge
+        patch, seen = _wedge_patch(texture, r0, c0, n)
+        s, _, x, y = search.candidates([(patch, seen)], top_k=3)
+        true_x, true_y = gm.x0 + c0 * gm.res + half, gm.y1 - r0 * gm.res - half
+        assert s[0] > 0.9 and np.hypot(x[0] - true_x, y[0] - true_y) <= FINE_M, (r0, c0, x[0] - true_x, y[0] - true_y)
+    assert len(search.candidates([(patch, np.zeros((n, n), bool))], top_k=3)[0]) == 0
+    # a map with no mapped positions has no anchors: no candidates, no error
+    empty = GroundSearch(gm, (np.zeros(0), np.zeros(0)), half)
+    assert len(empty.candidates([(patch, seen)], top_k=3)[0]) == 0
 
 
-def test_undecodable_and_landmark_free_images(app, pair, tilemap, tmp_path):
-    from osgeo import ogr
-    from qgis.core import QgsProcessingException
-    bad = tmp_path / "bad"
-    bad.mkdir()
-    (bad / "000.png").write_bytes(b"not a png at all")
-    with pytest.raises(QgsProcessingException, match="None of the 1 query images decodes"):
-        run_processing("street2gis:localize_images", {"INPUT": str(bad), "TILEMAP": str(tilemap),
-                                                      "METHOD": "thesis", "OUTPUT": str(tmp_path / "o.gpkg")})
-    # one broken file, a street image in which the landmark model sees no landmark, one that shows one
-    from street2gis.algorithms.camera.images import read_rgb
-    from street2gis.algorithms.street2sat.landmarks import landmarks_seen
-    from street2gis.algorithms.street2sat.models import LandmarkModel
-    model = LandmarkModel()
-    frames = sorted((pair.query.parent / "recording" / "stereo" / "left").glob("*.png"))
-    seen = [landmarks_seen(model(read_rgb(f, model.input_px)[None])[0]) for f in frames]
-    empty = next(f for f, s in zip(frames, seen) if not s)
-    some = next((f for f, s in zip(frames, seen) if s), frames[0])
-    cv2.imwrite(str(bad / "001.png"), cv2.imread(str(empty)))
-    cv2.imwrite(str(bad / "002.png"), cv2.imread(str(some)))
-    for method in ("thesis", "improved"):
-        out = tmp_path / f"{method}.gpkg"
-        run_processing("street2gis:localize_images", {"INPUT": str(bad), "TILEMAP": str(tilemap),
-                                                      "METHOD": method, "OUTPUT": str(out),
-                                                      "REPORT": str(tmp_path / f"{method}.json")})
-        ds = ogr.Open(str(out))
-        flags = [f.GetField("flag") or "" for f in ds.GetLayerByName("localized")]
-        ds = None
-        assert flags[0] == "image does not decode"
-        assert all("does not decode" not in f for f in flags[1:])
-        assert "no landmark seen" in flags[1]
-        rep = json.loads((tmp_path / f"{method}.json").read_text())
-        assert rep["reference"] == "session GNSS" and rep["evaluated"] == 0   # a folder has no GNSS
+def test_viterbi_coasts_through_a_frame_whose_candidates_all_miss():
+    """Frame 1 has only a far-away candidate: the path skips it (-1) rather than
+    jump there and back, and is still on the track after it."""
+    opt = Options(max_speed_mps=2.0, smooth_temperature=0.05, jump_log_prob=-8.0, coast_score=0.2)
+    near = lambda x: Candidates(np.array([0]), np.array([0.9]), np.array([x]), np.zeros(1))   # noqa: E731
+    cands = [near(0.0), Candidates(np.array([1]), np.array([0.95]), np.array([100.0]), np.zeros(1)), near(3.0),
+             near(4.0)]
+    t = np.array([1, 2, 3, 4]) * 1_000_000_000
+    path = viterbi(cands, t, opt)
+    assert path == [0, -1, 0, 0]
+    # the skipped frame's position is interpolated in time between the kept ones, and flagged
+    est_x, est_y = np.array([0.0, np.nan, 3.0, 4.0]), np.zeros(4)
+    tile, score, flags = np.ones(4, int), np.ones(4), [""] * 4
+    interpolate_skipped(order=np.arange(4), path=np.array(path), time_ns=t,
+                        estimates=Estimates(x=est_x, y=est_y, tile=tile, score=score, flags=flags),
+                        tile_x=np.array([0.0, 1.5, 100.0]), tile_y=np.zeros(3))
+    assert est_x[1] == pytest.approx(1.5) and tile[1] == 2 and np.isnan(score[1])   # tile numbers from 1
+    assert "interpolated" in flags[1] and not flags[0]
+    # with a candidate on the track, nothing is skipped
+    cands[1] = near(1.5)
+    assert viterbi(cands, t, opt) == [0, 0, 0, 0]
+
+
+def test_ground_projection_puts_flat_ground_ahead_of_the_camera():
+    from street2gis.algorithms.street2sat.ground import GROUND_RES, HALF_M, project, window_px
+    v = np.arange(128)[:, None] - 63.5
+    depth = np.where(v > 0.5, 1.2 * 64.0 / np.maximum(v, 1e-3), 0.0) * np.ones((1, 128))
+    img = np.full((128, 128, 3), 200, np.uint8)
+    n = window_px()
+    for heading, ahead in ((0.0, (slice(0, n // 2), slice(None))), (90.0, (slice(None), slice(n // 2, n)))):
+        feats, seen = project(img, depth.astype(np.float32), heading, 1.2, 90.0)
+        assert seen.sum() > 200
+        assert seen[ahead].sum() == seen.sum()             # north = up, east = right
+        assert np.allclose(feats[0, seen], 200 / 255, atol=1e-3)   # luminance of a grey ground
+        assert np.allclose(feats[1:, seen], 0.0, atol=1e-3)        # and no colour
+    assert GROUND_RES * n == 2 * HALF_M
