@@ -38,6 +38,20 @@ class Street2GisProvider(QgsProcessingProvider):
     def icon(self):
         return QIcon(os.path.join(os.path.dirname(os.path.dirname(__file__)), "icon.svg"))
 
+    # Output formats offered = formats written (the core writes GeoPackage or
+    # Shapefile vectors and GeoTIFF rasters), so the file dialogs offer no other.
+    def supportedOutputVectorLayerExtensions(self):  # noqa: N802 (QGIS API)
+        return ["gpkg", "shp"]
+
+    def supportedOutputRasterLayerExtensions(self):  # noqa: N802
+        return ["tif"]
+
+    def defaultVectorFileExtension(self, hasGeometry=True):  # noqa: N802, N803
+        return "gpkg"
+
+    def defaultRasterFileExtension(self):  # noqa: N802
+        return "tif"
+
     def loadAlgorithms(self):  # noqa: N802
         for module_name, class_name in ALGORITHMS:
             try:

@@ -111,3 +111,12 @@ def test_progress_text_only_when_it_changes():
     progress(1.0, None)
     assert feedback.texts == ["reading GNSS log", "writing the session"]
     assert len(feedback.values) == 52
+
+
+def test_output_formats_offered_are_those_written(qgis_app):
+    from qgis.core import QgsApplication
+    provider = QgsApplication.processingRegistry().providerById("street2gis")
+    assert provider.supportedOutputVectorLayerExtensions() == ["gpkg", "shp"]
+    assert provider.supportedOutputRasterLayerExtensions() == ["tif"]
+    alg = provider.algorithm("raster_to_polygons")
+    assert alg.parameterDefinition("OUTPUT").supportedOutputVectorLayerExtensions() == ["gpkg", "shp"]
