@@ -73,11 +73,22 @@ def layer_source(value, context, provider: str = "ogr") -> LayerSource | None:
 
 
 def parameter_as_layer_source(algorithm, parameters, name, context, provider: str = "ogr") -> LayerSource | None:
-    """Read parameter ``name`` (vector layer, file or string parameter) as a LayerSource."""
+    """Read parameter ``name`` as a LayerSource. Layer parameters (vector, raster,
+    map layer, feature source) are resolved by QGIS first (ids, URIs, objects,
+    model inputs); file and string parameters go through ``layer_source``."""
+    definition = algorithm.parameterDefinition(name)
     value = parameters.get(name)
-    if value is None:
-        definition = algorithm.parameterDefinition(name)
-        value = definition.defaultValue() if definition is not None else None
+    if value in (None, "") and definition is not None:
+        value = definition.defaultValue()
+    if value in (None, ""):
+        return None
+    kind = definition.type() if definition is not None else ""
+    if kind in ("vector", "source", "layer", "raster"):
+        layer = (algorithm.parameterAsRasterLayer(parameters, name, context) if kind == "raster" else
+                 algorithm.parameterAsVectorLayer(parameters, name, context) if kind in ("vector", "source") else
+                 algorithm.parameterAsLayer(parameters, name, context))
+        if layer is not None:
+            return decode_source(layer.source(), layer.providerType())
     return layer_source(value, context, provider)
 
 

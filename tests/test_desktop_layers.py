@@ -120,3 +120,45 @@ def test_output_formats_offered_are_those_written(qgis_app):
     assert provider.supportedOutputRasterLayerExtensions() == ["tif"]
     alg = provider.algorithm("raster_to_polygons")
     assert alg.parameterDefinition("OUTPUT").supportedOutputVectorLayerExtensions() == ["gpkg", "shp"]
+
+
+def test_layer_forms_through_processing_run(qgis_app, session_gpkg):
+    """An algorithm with a vector-layer parameter and a file parameter read
+    through parameter_as_layer_source, run by processing.run as the desktop does."""
+    import processing
+    from qgis.core import (QgsProcessingAlgorithm, QgsProcessingContext, QgsProcessingFeedback,
+                           QgsProcessingOutputString, QgsProcessingParameterFile, QgsProcessingParameterVectorLayer,
+                           QgsProject, QgsVectorLayer)
+    from street2gis.processing_provider.layer_inputs import parameter_as_layer_source
+
+    class Probe(QgsProcessingAlgorithm):
+        def name(self):
+            return "probe"
+
+        def createInstance(self):  # noqa: N802 (QGIS API)
+            return Probe()
+
+        def initAlgorithm(self, config=None):  # noqa: N802
+            self.addParameter(QgsProcessingParameterVectorLayer("FRAMES", "Frames", optional=True))
+            self.addParameter(QgsProcessingParameterFile("INPUT", "File", optional=True))
+            self.addOutput(QgsProcessingOutputString("SOURCE", "Source"))
+
+        def processAlgorithm(self, parameters, context, feedback):  # noqa: N802
+            src = (parameter_as_layer_source(self, parameters, "FRAMES", context)
+                   or parameter_as_layer_source(self, parameters, "INPUT", context))
+            return {"SOURCE": src.uri()}
+
+    uri = f"{session_gpkg}|layername=frames_stereo"
+    project = QgsProject()
+    layer = QgsVectorLayer(uri, "frames", "ogr")
+    project.addMapLayer(layer)
+    context = QgsProcessingContext()
+    context.setProject(project)
+
+    def run(params):
+        return processing.run(Probe(), params, context=context, feedback=QgsProcessingFeedback())["SOURCE"]
+
+    assert run({"FRAMES": uri}) == uri
+    assert run({"FRAMES": layer.id()}) == uri
+    assert run({"FRAMES": layer}) == uri
+    assert run({"INPUT": uri}) == uri             # a file parameter given a URI
