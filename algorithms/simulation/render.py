@@ -29,11 +29,13 @@ from __future__ import annotations
 
 import math
 import weakref
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..classes import CLASS_CODES, NODATA
+from .solids import palette, solid_cells
 from .world_model import World
 
 SKY = NODATA  # label of pixels where nothing is hit
@@ -190,11 +192,67 @@ class Renderer:
         refl_g[self.landmark_id > 0] = _LANDMARK_REFL
         self.refl_ground = refl_g * self.texture
         self.refl_over = _CLASS_REFL[self.oclass] * self.texture
+        # Solids (furniture, vehicles, people): a palette index per cell
+        # (None: the world has none and no frame has overlaid any yet).
+        self.solids = list(world.solids)
+        self.solid_pal = None
+        self.solid_top = self.solid_side = self.solid_refl = None
+        if world.solid_index is not None:
+            self.solid_pal = pad(world.solid_index, 0, np.uint16)
+            self.solid_top, self.solid_side, self.solid_refl = palette(self.solids)
+            on = self.solid_pal > 0
+            ground_part = on & ~self.has_ov
+            self.refl_ground[ground_part] = self.solid_refl[self.solid_pal[ground_part]] * self.texture[ground_part]
+            over_part = on & self.has_ov & (self.oclass == 0)
+            self.refl_over[over_part] = self.solid_refl[self.solid_pal[over_part]] * self.texture[over_part]
 
     @staticmethod
     def _make_key(world):
         return (id(world.ground_height), id(world.overhang_top), id(world.ground_class),
                 world.ground_height.shape, float(world.cell))
+
+    # ------------------------------------------------------- moving solids
+    @contextmanager
+    def overlay(self, solids):
+        """Draw ``solids`` (moving vehicles, cyclists, pedestrians at one
+        instant) into the cached arrays for the frames rendered inside the
+        ``with`` block; everything is restored on leaving it."""
+        solids = list(solids or [])
+        if not solids:
+            yield
+            return
+        if self.solid_pal is None:
+            self.solid_pal = np.zeros(self.height.size, np.uint16)
+            self.solid_top, self.solid_side, self.solid_refl = palette([])
+        saved = (self.solid_top, self.solid_side, self.solid_refl)
+        first = len(self.solids)
+        top_rgb, side_rgb, refl = palette(self.solids + solids)
+        self.solid_top, self.solid_side, self.solid_refl = top_rgb, side_rgb, refl
+        undo = []
+        try:
+            for k, s in enumerate(solids):
+                r, c, top, part = solid_cells(s, origin_x=self.ox, origin_y=self.oy, cell=self.cell,
+                                              shape=(self.rows, self.cols))
+                flat = (r + _PAD) * self.cols_p + (c + _PAD)
+                free = (self.object_id[flat] == 0) & (self.landmark_id[flat] == 0)
+                flat, top, part = flat[free], top[free], part[free]
+                if not flat.size:
+                    continue
+                z = np.float32(np.median(self.height[flat])) + top
+                up = z > self.height[flat]
+                flat, z, part = flat[up], z[up], part[up]
+                pal = (2 * (first + k) + part).astype(np.uint16)
+                undo.append((flat, self.height[flat].copy(), self.gclass[flat].copy(),
+                             self.solid_pal[flat].copy(), self.refl_ground[flat].copy()))
+                self.height[flat] = z
+                self.gclass[flat] = s.label
+                self.solid_pal[flat] = pal
+                self.refl_ground[flat] = refl[pal] * self.texture[flat]
+            yield
+        finally:
+            for flat, h, g, p, rf in reversed(undo):
+                self.height[flat], self.gclass[flat], self.solid_pal[flat], self.refl_ground[flat] = h, g, p, rf
+            self.solid_top, self.solid_side, self.solid_refl = saved
 
     # ----------------------------------------------------------- core caster
     def cast(self, x0: float, y0: float, z0: float, dirs: np.ndarray,
@@ -478,6 +536,14 @@ class Renderer:
                           | ~np.take(self.has_ov, cellidx))
         if lm.any():
             col[lm] = self.landmark_rgb[lmk[lm]] * tex[lm]
+        # Solids in their own colours: tops and sides (a car's glazed cabin).
+        if self.solid_pal is not None:
+            pal = np.take(self.solid_pal, cellidx)
+            own = hit & (pal > 0) & (~ovk | (np.take(self.oclass, cellidx) == 0))
+            if own.any():
+                p = pal[own]
+                col[own] = np.where((top | (kind == HIT_OV_TOP))[own][:, None], self.solid_top[p],
+                                    self.solid_side[p]) * tex[own]
         # Sun shading by face orientation (Lambert plus ambient sky light) of
         # the unlit albedo; no cast shadows (they need rays towards the sun).
         az, el = math.radians(sun[0]), math.radians(sun[1])
@@ -590,20 +656,26 @@ def get_renderer(world: World) -> Renderer:
 
 def render_camera(world: World, albedo, x: float, y: float, z: float, heading_deg: float,
                   intrinsics: CameraIntrinsics, max_range: float = 150.0,
-                  sun: tuple = (150.0, 40.0), supersample: int = 1) -> CameraFrame:
+                  sun: tuple = (150.0, 40.0), supersample: int = 1, solids=None) -> CameraFrame:
     """Render a level pinhole camera at world (x, y, z) looking along compass
     ``heading_deg``. ``albedo`` is ``(ground_rgb, overhang_rgb)`` (uint8
     (rows, cols, 3) or any resolution covering the world) or None for class
     colours; ``sun`` is (azimuth_deg, elevation_deg). ``supersample`` > 1
-    (odd) anti-aliases the colour; depth and labels stay point samples."""
-    return get_renderer(world).render_camera(albedo, x, y, z, heading_deg, intrinsics,
-                                             max_range=max_range, sun=sun,
-                                             supersample=supersample)
+    (odd) anti-aliases the colour; depth and labels stay point samples.
+    ``solids`` (``world_model.Solid``: moving vehicles and people at this
+    instant) are drawn for this frame only."""
+    renderer = get_renderer(world)
+    with renderer.overlay(solids):
+        return renderer.render_camera(albedo, x, y, z, heading_deg, intrinsics,
+                                      max_range=max_range, sun=sun, supersample=supersample)
 
 
 def render_lidar(world: World, x: float, y: float, z: float, heading_deg: float,
                  beam_altitudes_deg=None, columns: int = 1024,
-                 max_range: float = 120.0) -> LidarScan:
-    """Render a level spinning LiDAR (Ouster conventions, see module doc)."""
-    return get_renderer(world).render_lidar(x, y, z, heading_deg, beam_altitudes_deg,
-                                            columns=columns, max_range=max_range)
+                 max_range: float = 120.0, solids=None) -> LidarScan:
+    """Render a level spinning LiDAR (Ouster conventions, see module doc);
+    ``solids`` as in ``render_camera``."""
+    renderer = get_renderer(world)
+    with renderer.overlay(solids):
+        return renderer.render_lidar(x, y, z, heading_deg, beam_altitudes_deg,
+                                     columns=columns, max_range=max_range)

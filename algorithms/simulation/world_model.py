@@ -42,6 +42,27 @@ class Tree:
 
 
 @dataclass
+class Solid:
+    """A small object standing on the ground: street furniture, a parked or
+    moving vehicle, a cyclist, a pedestrian. Its footprint is a rectangle
+    ``length`` x ``width`` centred on (x, y), long axis along compass
+    ``yaw_deg``; ``profile`` shapes its top (``solids.py``). Solids are drawn
+    on top of the World's rasters for rendering; the class raster and the
+    reference layers keep the ground below them."""
+    kind: str                  # car, van, cyclist, pedestrian, pole, lamp, sign, bin, bench, bollard, fence, hedge
+    x: float                   # centre, world CRS
+    y: float
+    yaw_deg: float             # compass direction of the long axis
+    length: float              # metres along yaw
+    width: float               # metres across
+    height: float              # top above the ground it stands on, metres
+    color: tuple = (128, 128, 128)
+    profile: str = "box"       # box, car (body + cabin), person (ellipse), bike (frame + rider), post (round)
+    label: int = 0             # class code in the truth labels (other; hedges vegetation)
+    bottom: float = 0.0        # > 0: floats from bottom to height (a sign board, drawn as an overhang)
+
+
+@dataclass
 class World:
     """A seeded synthetic city. Row 0 of every raster is the northern edge."""
     seed: int
@@ -65,6 +86,10 @@ class World:
     # Closed sidewalk loops usable as routes: list of (N, 2) arrays of world
     # x, y vertices, counter-clockwise order, first vertex not repeated.
     loops: list = field(default_factory=list)
+    # Solids drawn into the rasters (solids.stamp_solids): their cells carry
+    # the solid's index + 1 in solid_index (0: none); None when there are none.
+    solids: list = field(default_factory=list)      # [Solid]
+    solid_index: np.ndarray | None = None           # uint16 (rows, cols) or None
 
     @property
     def shape(self):
