@@ -1,7 +1,8 @@
 """A city layout: what is where, as vector data, before anything is rasterised.
 
-A layout source (the procedural generator in ``layout_procedural.py``; real
-data later) produces a ``Layout``; ``painter.paint`` turns any layout into a
+A layout source (the procedural generator in ``layout_procedural.py``;
+OpenStreetMap in ``layout_osm.py``; municipal GeoPackages in
+``layout_gpkg.py``) produces a ``Layout``; ``painter.paint`` turns any layout into a
 ``World``. The painter reads only what is described here, so a new source
 plugs in by filling these dataclasses.
 """
@@ -60,6 +61,9 @@ class Layout:
     # Closed sidewalk loops usable as routes, if the source knows them:
     # (N, 2) arrays of x, y, counter-clockwise, first vertex not repeated.
     loops: list = field(default_factory=list)
+    # Walkable centrelines (shapely lines: sidewalks, paths, crossings), if the
+    # source has them: route.py plans a loop on the graph they make.
+    walkways: list = field(default_factory=list)
     # Where features overlap (or share an edge through cell centres), later
     # classes are burnt over earlier ones, and within a class later features.
     burn_order: tuple = DEFAULT_BURN_ORDER

@@ -23,8 +23,9 @@ from ..sensors import host_index, pointcloud
 from . import audio_sim, calibration_scene, gnss_sim, imu_sim
 from .orthophoto import surface_albedo
 from .render import CameraIntrinsics, render_camera, render_lidar
-from .trajectory import DIRECTIONS, MotionProfile, route_polyline, simulate_motion
-from .world import choose_loop, generate_world
+from .route import plan_route
+from .trajectory import DIRECTIONS, MotionProfile, simulate_motion
+from .world import generate_world, layout_world, read_layout
 from .world_files import write_world
 from .world_model import SEASONS
 
@@ -55,6 +56,9 @@ class SimulationOptions:
     camera_audio_rate: int = 44100
     camera_height_m: float = 1.2
     motion: MotionProfile = field(default_factory=MotionProfile)
+    layout: str = ""                     # a real layout file (.osm.pbf, .osm, .gpkg); "" = the procedural city
+    extent: tuple | None = None          # (xmin, ymin, xmax, ymax, crs) of the layout to build; None = default
+    route: str = ""                      # a line file to ride; "" = a planned loop of route_length_m
 
     def validate(self):
         if self.route_length_m is None or not np.isfinite(self.route_length_m) or self.route_length_m <= 0:
@@ -114,6 +118,9 @@ def simulate_recording(output, options=None, progress=SILENT) -> SimulatedRecord
     """Write ``output/world`` and ``output/recording``; return their paths."""
     options = options or SimulationOptions()
     options.validate()
+    # A bad layout or extent is refused before anything is written.
+    layout = (read_layout(options.layout, extent=options.extent, seed=options.seed, progress=progress)
+              if options.layout else None)
     output = Path(output)
     try:
         output.mkdir(parents=True, exist_ok=True)
@@ -122,7 +129,7 @@ def simulate_recording(output, options=None, progress=SILENT) -> SimulatedRecord
         raise UserError(f"Cannot write to the output folder {output}: {err.strerror}. "
                         "Choose a folder you can write to.") from err
     try:
-        _simulate_into(staging, options, progress)
+        _simulate_into(staging, options, progress, layout)
         for name in ("world", "recording"):
             target = output / name
             if target.exists():
@@ -138,19 +145,21 @@ def simulate_recording(output, options=None, progress=SILENT) -> SimulatedRecord
                               reference=str(world_dir / "reference.gpkg"))
 
 
-def _simulate_into(root, opt, progress):
+def _simulate_into(root, opt, progress, layout=None):
     world_dir, rec = root / "world", root / "recording"
     world_dir.mkdir()
     rec.mkdir()
     rng = np.random.default_rng([opt.seed, 1])
 
     progress(0.0, "generating the world")
-    world = generate_world(opt.seed)
+    world = layout_world(layout, seed=opt.seed) if layout is not None else generate_world(opt.seed)
     world_paths = write_world(world, world_dir, opt.season)
     albedo = surface_albedo(world, opt.season)
     progress(0.08, "planning the route")
-    loop = choose_loop(world, opt.route_length_m)
-    traj = simulate_motion(route_polyline(loop, opt.route_length_m, opt.direction), opt.motion)
+    route = plan_route(world=world, walkways=layout.walkways if layout is not None else [],
+                       route_path=opt.route, length_m=opt.route_length_m, direction=opt.direction,
+                       progress=progress)
+    traj = simulate_motion(route, opt.motion)
     to_wgs84 = Transformer.from_crs(world.crs_epsg, 4326, always_xy=True)
 
     # Clocks (all estimated later by sync_streams, never read from here).
@@ -166,7 +175,9 @@ def _simulate_into(root, opt, progress):
                          "time_base": "host_time_ns"},
                 "sensors": {}}
     truth = {"format": "street2gis-truth", "format_version": FORMAT_VERSION, "seed": opt.seed,
-             "options": {k: v for k, v in asdict(opt).items() if k != "motion"},
+             # The layout knobs only when used: the procedural city's truth stays as it was.
+             "options": {k: v for k, v in asdict(opt).items()
+                         if k != "motion" and (v or k not in ("layout", "extent", "route"))},
              "crs_epsg": world.crs_epsg, "host_epoch_ns": HOST_EPOCH_NS,
              "clocks": {"host_minus_utc_s": host_minus_utc_s,
                         "camera_device_minus_host_s": camera_minus_host_s},

@@ -6,14 +6,26 @@ sites as vector data) painted into a georeferenced 2.5D ``World``
 Both draw from one ``numpy`` generator, the layout first, so the world depends
 on the seed alone. ``docs/simulation.md`` (section "World") describes the
 knobs and how another layout source plugs into the painter.
+
+A real layout (``read_layout``: an OpenStreetMap extract or a municipal
+GeoPackage, ``docs/layouts.md``) is painted by ``layout_world``.
 """
 from __future__ import annotations
 
 import numpy as np
 
+from pathlib import Path
+
+from ..progress import SILENT, UserError
+from .layout import Layout
+from .layout_gpkg import read_gpkg_layout
+from .layout_osm import read_osm_layout
 from .layout_procedural import procedural_layout
 from .painter import paint
 from .world_model import World
+
+OSM_SUFFIXES = (".pbf", ".osm")
+GPKG_SUFFIXES = (".gpkg",)
 
 
 def loop_length(loop: np.ndarray) -> float:
@@ -39,3 +51,21 @@ def generate_world(seed: int, center_lat: float = 58.38, center_lon: float = 26.
     rng = np.random.default_rng(int(seed))
     layout = procedural_layout(seed=seed, center_lat=center_lat, center_lon=center_lon, cell=cell, rng=rng)
     return paint(layout=layout, seed=seed, rng=rng, cell=cell)
+
+
+def read_layout(path, *, extent=None, seed: int, cell: float = 0.25, progress=SILENT) -> Layout:
+    """The Layout of a real layout file within ``extent`` (xmin, ymin, xmax,
+    ymax, crs; None: the default window): ``.osm.pbf``/``.osm`` through the
+    OpenStreetMap source, ``.gpkg`` through the municipal one."""
+    suffix = Path(path).suffix.lower()
+    if suffix in OSM_SUFFIXES:
+        return read_osm_layout(path, extent=extent, seed=seed, cell=cell, progress=progress)
+    if suffix in GPKG_SUFFIXES:
+        return read_gpkg_layout(path, extent=extent, seed=seed, cell=cell, progress=progress)
+    raise UserError(f"LAYOUT {path} is neither an OpenStreetMap extract (.osm.pbf, .osm) nor a "
+                    "GeoPackage of municipal layers (.gpkg).")
+
+
+def layout_world(layout: Layout, *, seed: int, cell: float = 0.25) -> World:
+    """Paint a real layout; its seeded parts (heights, colours) come from ``seed``."""
+    return paint(layout=layout, seed=seed, rng=np.random.default_rng([int(seed), 13]), cell=cell)
