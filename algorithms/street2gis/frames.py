@@ -28,6 +28,7 @@ class Frame:
     camera_height_m: float = DEFAULT_CAMERA_HEIGHT
     name: str = ""
     notes: list = field(default_factory=list)
+    session: str = ""            # the session GeoPackage it comes from (frame spacing and messages per session)
 
 
 def frame_from_image(path, lat, lon, heading_deg, hfov_deg=90.0, camera_height_m=DEFAULT_CAMERA_HEIGHT):
@@ -84,7 +85,8 @@ def frames_from_session(gpkg, depth_source="mono", max_lidar_gap_s=0.25, progres
         else:
             img = read_rgb(image)
             intr = intrinsics_from_fov(img.shape[1], img.shape[0], hfov)
-        f = Frame(str(image), float(lon), float(lat), float(heading), intr, name=f"{stream} {t['frame'][i]}")
+        f = Frame(str(image), float(lon), float(lat), float(heading), intr, name=f"{stream} {t['frame'][i]}",
+                  session=str(gpkg))
         if stream == "stereo" and "file_right" in t and t["file_right"][i]:
             f.right = str(folder / str(t["file_right"][i]))
             f.baseline_m = float(meta.get("baseline_m", 0.12))
@@ -101,4 +103,12 @@ def frames_from_session(gpkg, depth_source="mono", max_lidar_gap_s=0.25, progres
         raise UserError(f"No frame of {gpkg} has a position and heading"
                         + (" and a LiDAR scan within "
                            f"{max_lidar_gap_s} s" if depth_source == "lidar" else "") + ".")
+    return frames
+
+
+def frames_from_sessions(gpkgs, depth_source="mono", max_lidar_gap_s=0.25):
+    """The frames of several sessions, one session after the other (each as frames_from_session)."""
+    frames = []
+    for gpkg in gpkgs:
+        frames += frames_from_session(gpkg, depth_source=depth_source, max_lidar_gap_s=max_lidar_gap_s)
     return frames

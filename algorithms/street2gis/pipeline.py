@@ -133,6 +133,109 @@ class Mosaic:
         return cls, conf, elev.astype(np.float32), seen
 
 
+@dataclass(frozen=True)
+class FrameGrid:
+    """What mapping one frame needs besides the frame: the output grid's corner and
+    cell, the tile side (cells) and the run's settings. Plain values, so it travels
+    to Dask workers."""
+    gx0: float
+    gy1: float
+    cell: float
+    side: int
+    radius_m: float
+    depth_source: str
+    use_street: bool
+
+    def tile_corner(self, x, y):
+        """Row and column on the output grid of the upper-left cell of the tile of a
+        frame at (x, y): the frame's position at the tile's centre, snapped to the grid."""
+        return (int(round((self.gy1 - y) / self.cell)) - self.side // 2,
+                int(round((x - self.gx0) / self.cell)) - self.side // 2)
+
+
+@dataclass
+class FrameJob:
+    index: int          # the frame's place in the run's frame list (its vote order)
+    frame: object       # frames.Frame
+    x: float            # position in the orthophoto's CRS
+    y: float
+
+
+@dataclass
+class FrameVotes:
+    """One frame's votes on its tile (side x side cells at r0, c0 of the output grid)."""
+    r0: int
+    c0: int
+    probs: np.ndarray    # (classes, side, side) float32
+    elev: np.ndarray     # (side, side)
+    weight: np.ndarray   # (side, side) vote weight per cell
+    seen: np.ndarray     # (side, side) bool: cells the street view reached
+    seconds: dict        # depth, cross_view, features
+
+
+@dataclass
+class Accumulated:
+    frames_mapped: int
+    seconds: dict                                   # summed over the frames: depth, cross_view, features
+    warnings: list = field(default_factory=list)
+
+
+def map_frame(job, *, grid, ortho, models):
+    """The votes of one frame: satellite tile, street depth and view, both models."""
+    f, x, y, side, cell = job.frame, job.x, job.y, grid.side, grid.cell
+    seconds = {"depth": 0.0, "cross_view": 0.0, "features": 0.0}
+    r0, c0 = grid.tile_corner(x, y)
+    tx0, ty0 = grid.gx0 + c0 * cell, grid.gy1 - r0 * cell
+    sat, valid = ortho.read(x0=tx0, y0=ty0, cell=cell, rows=side, cols=side)
+    yy, xx = np.mgrid[0:side, 0:side]
+    circle = (xx + 0.5 - (x - tx0) / cell) ** 2 + (yy + 0.5 - (ty0 - y) / cell) ** 2 <= (grid.radius_m / cell) ** 2
+    mask = valid & circle
+    street = np.zeros((len(STREET_CHANNELS), side, side), np.float32)
+    t1 = time.perf_counter()
+    if grid.use_street:
+        rgb = read_rgb(f.image)
+        h, w = rgb.shape[:2]
+        t1 = time.perf_counter()
+        depth, small = frame_depth(f, rgb, grid.depth_source, models)
+        t2 = time.perf_counter()
+        seconds["depth"] = t2 - t1
+        s = FRAME_SIZE / w
+        fx, fy, cx, cy = f.intrinsics
+        k = (fx * s, fy * FRAME_SIZE / h, (cx + 0.5) * s - 0.5, (cy + 0.5) * FRAME_SIZE / h - 0.5)
+        street = splat(rgb=small, depth=depth, intrinsics=k, x=x, y=y, height=f.camera_height_m,
+                       heading_deg=f.heading_deg, grid_x0=tx0, grid_y0=ty0, cell=cell, shape=(side, side))
+        t1 = time.perf_counter()
+    probs, elev = models.get("cross_view").predict(satellite=sat, street=street)
+    t3 = time.perf_counter()
+    seconds["cross_view"] = t3 - t1
+    feats = models.get("features")
+    if feats is not None:
+        probs = feats.refine(satellite=sat, class_probs=probs, elevation=elev)
+    seconds["features"] = time.perf_counter() - t3
+    # a frame that saw a cell from the street outvotes the frames that only guess it from the tile
+    weight = mask * (1.0 + OBSERVED_VOTE_WEIGHT * street[COVERAGE])
+    return FrameVotes(r0=r0, c0=c0, probs=probs, elev=elev, weight=weight, seen=street[COVERAGE] > 0,
+                      seconds=seconds)
+
+
+def add_votes(mosaic, votes, *, row_offset=0, col_offset=0):
+    """One frame's votes into ``mosaic``, whose cell (0, 0) is (row_offset, col_offset) of the output grid."""
+    mosaic.add(votes.r0 - row_offset, votes.c0 - col_offset, votes.probs, votes.elev, votes.weight, votes.seen)
+
+
+def accumulate_in_process(*, mosaic, jobs, grid, ortho, models, progress):
+    """Every frame mapped here, one after the other, its votes added in the frames' order."""
+    seconds = {"depth": 0.0, "cross_view": 0.0, "features": 0.0}
+    for count, job in enumerate(jobs):
+        progress.check()
+        votes = map_frame(job, grid=grid, ortho=ortho, models=models)
+        add_votes(mosaic, votes)
+        for key, value in votes.seconds.items():
+            seconds[key] += value
+        progress((count + 1) / len(jobs), f"frame {count + 1}/{len(jobs)}")
+    return Accumulated(frames_mapped=len(jobs), seconds=seconds)
+
+
 def _write_rasters(mosaic, transform, crs, paths, progress, block_rows=512):
     """Write the classes / confidence / elevation GeoTIFFs to ``paths`` (dict, no
     elevation key when none is asked); returns the pixel count of each class code."""
@@ -178,7 +281,7 @@ def _write_rasters(mosaic, transform, crs, paths, progress, block_rows=512):
 
 def street_to_gis(frames, orthophoto, output_classes, output_elevation=None, output_polygons=None,
                   radius_m=70.0, depth_source="mono", models=None, use_street=True, memory_mb=512,
-                  polygon_options=None, frame_spacing_m=0.0, progress=SILENT):
+                  polygon_options=None, frame_spacing_m=0.0, accumulate=None, progress=SILENT):
     """Map ``frames`` (list of frames.Frame) on ``orthophoto`` (path).
 
     Writes ``output_classes`` (uint8 codes, nodata 255, + .qml), its
@@ -187,7 +290,9 @@ def street_to_gis(frames, orthophoto, output_classes, output_elevation=None, out
     (GeoPackage, or Shapefile by extension, via algorithms.gis.raster_to_polygons).
     ``use_street=False`` maps from the satellite tile alone (the ablation).
     ``frame_spacing_m`` > 0 maps only frames at least that far from the last
-    mapped one (a walk at 2 fps gives frames 0.7 m apart).
+    mapped one of the same session (a walk at 2 fps gives frames 0.7 m apart).
+    ``accumulate`` maps the frames into the mosaic (default
+    ``accumulate_in_process``; algorithms/scaling runs them on Dask).
     Returns a StreetToGisResult: paths, counts, timings (s per frame: depth,
     cross_view, features, other) and warnings."""
     from pyproj import Transformer
@@ -200,9 +305,8 @@ def street_to_gis(frames, orthophoto, output_classes, output_elevation=None, out
     if not frames:
         raise UserError("No frames to map.")
     models = models or Models()
-    cross = models.get("cross_view")
-    feats = models.get("features")
-    cell = cross.cell_m
+    cell = models.get("cross_view").cell_m
+    models.get("features")   # loaded now: a model that does not fit is refused before any work
     t_start = time.perf_counter()
     ortho = Orthophoto(orthophoto)
     warnings = []
@@ -213,7 +317,10 @@ def street_to_gis(frames, orthophoto, output_classes, output_elevation=None, out
         to_work = Transformer.from_crs("EPSG:4326", ortho.crs, always_xy=True)
         pos = [to_work.transform(f.lon, f.lat) for f in frames]
         inside = [i for i, (x, y) in enumerate(pos) if ortho.contains(x, y)]
-        if len(inside) < len(frames):
+        sessions = list(dict.fromkeys(f.session for f in frames))
+        if len(sessions) > 1:
+            warnings.extend(_sessions_off_the_orthophoto(frames, inside, ortho))
+        elif len(inside) < len(frames):
             warnings.append(f"{len(frames) - len(inside)} of {len(frames)} frames lie outside the "
                             "orthophoto and were skipped.")
         if not inside:
@@ -222,7 +329,7 @@ def street_to_gis(frames, orthophoto, output_classes, output_elevation=None, out
                             f"{left:.1f}, {bottom:.1f} - {right:.1f}, {top:.1f}; the first frame is at "
                             f"{pos[0][0]:.1f}, {pos[0][1]:.1f}). Choose the orthophoto that covers the route.")
         if frame_spacing_m and frame_spacing_m > 0:
-            inside = _spaced(inside, pos, frame_spacing_m)
+            inside = _spaced(inside, pos, frame_spacing_m, [f.session for f in frames])
         # output grid: union of the frames' tiles, clipped to the orthophoto, snapped to the cell
         half = int(math.ceil(radius_m / cell))
         side = int(math.ceil(2 * half / 16.0) * 16)
@@ -238,49 +345,14 @@ def street_to_gis(frames, orthophoto, output_classes, output_elevation=None, out
         out_dir = os.path.dirname(os.path.abspath(output_classes))
         os.makedirs(out_dir, exist_ok=True)
         mosaic = Mosaic(rows, cols, memory_mb, out_dir)
-        timing = {"depth": 0.0, "cross_view": 0.0, "features": 0.0, "other": 0.0}
-        yy, xx = np.mgrid[0:side, 0:side]
-        n = len(inside)
-        inf_progress = progress.sub(0.0, 0.85)
-        for count, i in enumerate(inside):
-            inf_progress.check()
-            f = frames[i]
-            x, y = pos[i]
-            t0 = time.perf_counter()
-            # tile grid: the frame's position at the tile's centre, snapped to the output grid
-            c0 = int(round((x - gx0) / cell)) - side // 2
-            r0 = int(round((gy1 - y) / cell)) - side // 2
-            tx0, ty0 = gx0 + c0 * cell, gy1 - r0 * cell
-            sat, valid = ortho.read(x0=tx0, y0=ty0, cell=cell, rows=side, cols=side)
-            circle = (xx + 0.5 - (x - tx0) / cell) ** 2 + (yy + 0.5 - (ty0 - y) / cell) ** 2 <= (radius_m / cell) ** 2
-            mask = valid & circle
-            street = np.zeros((len(STREET_CHANNELS), side, side), np.float32)
-            t1 = time.perf_counter()
-            if use_street:
-                rgb = read_rgb(f.image)
-                h, w = rgb.shape[:2]
-                t1 = time.perf_counter()
-                depth, small = frame_depth(f, rgb, depth_source, models)
-                t2 = time.perf_counter()
-                timing["depth"] += t2 - t1
-                s = FRAME_SIZE / w
-                fx, fy, cx, cy = f.intrinsics
-                k = (fx * s, fy * FRAME_SIZE / h, (cx + 0.5) * s - 0.5, (cy + 0.5) * FRAME_SIZE / h - 0.5)
-                street = splat(rgb=small, depth=depth, intrinsics=k, x=x, y=y, height=f.camera_height_m,
-                               heading_deg=f.heading_deg, grid_x0=tx0, grid_y0=ty0, cell=cell, shape=(side, side))
-                t1 = time.perf_counter()
-            probs, elev = cross.predict(satellite=sat, street=street)
-            t3 = time.perf_counter()
-            timing["cross_view"] += t3 - t1
-            if feats is not None:
-                probs = feats.refine(satellite=sat, class_probs=probs, elevation=elev)
-            t4 = time.perf_counter()
-            timing["features"] += t4 - t3
-            # a frame that saw a cell from the street outvotes the frames that only guess it from the tile
-            weight = mask * (1.0 + OBSERVED_VOTE_WEIGHT * street[COVERAGE])
-            mosaic.add(r0, c0, probs, elev, weight, street[COVERAGE] > 0)
-            timing["other"] += (time.perf_counter() - t4) + (t1 - t0 if not use_street else 0.0)
-            inf_progress((count + 1) / n, f"frame {count + 1}/{n}")
+        grid = FrameGrid(gx0=gx0, gy1=gy1, cell=cell, side=side, radius_m=radius_m, depth_source=depth_source,
+                         use_street=use_street)
+        jobs = [FrameJob(index=i, frame=frames[i], x=pos[i][0], y=pos[i][1]) for i in inside]
+        accumulated = (accumulate or accumulate_in_process)(mosaic=mosaic, jobs=jobs, grid=grid, ortho=ortho,
+                                                            models=models, progress=progress.sub(0.0, 0.85))
+        warnings.extend(accumulated.warnings)
+        timing = dict(accumulated.seconds)
+        n = accumulated.frames_mapped
         total = time.perf_counter() - t_start
         timing["other"] = max(total - timing["depth"] - timing["cross_view"] - timing["features"], 0.0)
         per_frame = {k: v / n for k, v in timing.items()}
@@ -315,11 +387,34 @@ def street_to_gis(frames, orthophoto, output_classes, output_elevation=None, out
         mapped_memory=mosaic.mapped, warnings=warnings)
 
 
-def _spaced(indices, positions, spacing_m):
-    """The frames of ``indices`` at least ``spacing_m`` from the last one kept."""
-    kept, last = [], None
+def _spaced(indices, positions, spacing_m, sessions):
+    """The frames of ``indices`` at least ``spacing_m`` from the last one kept of the same session."""
+    kept, last, session = [], None, None
     for i in indices:
+        if sessions[i] != session:
+            last, session = None, sessions[i]
         if last is None or math.hypot(positions[i][0] - last[0], positions[i][1] - last[1]) >= spacing_m:
             kept.append(i)
             last = positions[i]
     return kept
+
+
+def _sessions_off_the_orthophoto(frames, inside, ortho):
+    """A warning for each session with frames outside the orthophoto (several sessions mapped at once)."""
+    on = {}
+    for i in inside:
+        on[frames[i].session] = on.get(frames[i].session, 0) + 1
+    total = {}
+    for f in frames:
+        total[f.session] = total.get(f.session, 0) + 1
+    left, bottom, right, top = ortho.bounds
+    extent = f"EPSG:{ortho.crs.to_epsg()} {left:.1f}, {bottom:.1f} - {right:.1f}, {top:.1f}"
+    messages = []
+    for session, n in total.items():
+        if not on.get(session):
+            messages.append(f"The session {session} lies outside the orthophoto (its extent is {extent}): "
+                            f"its {n} frames were skipped. Map it with the orthophoto that covers its route.")
+        elif on[session] < n:
+            messages.append(f"{n - on[session]} of the {n} frames of the session {session} lie outside the "
+                            "orthophoto and were skipped.")
+    return messages
