@@ -27,6 +27,7 @@ class SessionPanel(QDockWidget):
         self.setObjectName("Street2GisSessionPanel")
         self.iface = iface
         self.gpkg = None
+        self.layers = []
         self.frames = None       # the reference frames layer
         self.frame = None
         self.dialogs = []
@@ -76,6 +77,7 @@ class SessionPanel(QDockWidget):
     def open_session(self, gpkg):
         self.gpkg = str(gpkg)
         layers = session_layers.add_session_to_project(self.gpkg, QgsProject.instance())
+        self.layers = layers
         self.frames = next((lyr for lyr in layers if lyr.name() == frames_layer(REFERENCE)), None)
         if self.frames is not None:
             self.frames.selectionChanged.connect(self._selection_changed)
@@ -85,6 +87,8 @@ class SessionPanel(QDockWidget):
         extent.scale(1.1)
         canvas.setExtent(extent)
         canvas.refresh()
+        if self.frames is not None:
+            self.iface.setActiveLayer(self.frames)
         self.session_label.setText(f"<b>{Path(self.gpkg).name}</b>: {', '.join(lyr.name() for lyr in layers)}")
         self.sync_button.setEnabled("camera" in [lyr.name()[len("frames_"):] for lyr in layers])
         self.calibration_button.setEnabled(True)
@@ -148,14 +152,23 @@ class SessionPanel(QDockWidget):
         except (ValueError, OSError) as err:
             QMessageBox.warning(self, "Street2GIS", str(err))
             return None
-        dialog.finished.connect(lambda _result: self.frame is not None and self.show_frame(self.frame))
         return self._show(dialog)
 
     def _show(self, dialog):
         dialog.setAttribute(Qt.WA_DeleteOnClose, False)
+        dialog.finished.connect(self._session_changed)
         dialog.show()
         self.dialogs = [d for d in self.dialogs if d.isVisible()] + [dialog]
         return dialog
+
+    def _session_changed(self, _result=None):
+        """A review saved into the session (a new file renamed onto it): re-read it."""
+        for layer in self.layers:
+            if layer.providerType() == "ogr":
+                layer.dataProvider().reloadData()
+                layer.triggerRepaint()
+        if self.frame is not None:
+            self.show_frame(self.frame)
 
     def closeEvent(self, event):  # noqa: N802 (Qt API)
         self.pick_button.setChecked(False)

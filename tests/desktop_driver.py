@@ -126,10 +126,8 @@ def frame_viewer():
     dock = RESULTS["panel"]
     features = {f["frame"]: f.id() for f in dock.frames.getFeatures()}
     dock.frames.selectByIds([features[CONFIG["frame"]]])   # as a click on the map does
-    settle(0.5)
-    iface.mapCanvas().refreshAllLayers()
     settle(1.0)
-    return {"frame": dock.frame, "lidar_shown": dock.lidar_view.pixmap() is not None
+    return {"frame": dock.frame, "selected": dock.frames.selectedFeatureCount(), "lidar_shown": dock.lidar_view.pixmap() is not None
             and not dock.lidar_view.pixmap().isNull(), "label": dock.frame_label.text(),
             "screenshot": shot(None, "desktop_panel.png")}
 

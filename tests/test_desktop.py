@@ -106,7 +106,7 @@ def test_panel_opens_a_session_styled_and_shows_a_frame(desktop):
     assert {"trajectory", "trajectory (line)", "frames_stereo", "frames_camera"} <= set(panel["layers"])
     assert {"trajectory", "frames_stereo"} <= set(panel["temporal"])
     viewer = _step(desktop, "frame_viewer")
-    assert viewer["frame"] == 13 and viewer["lidar_shown"], viewer["label"]   # after the calibration was saved
+    assert viewer["frame"] == 13 and viewer["selected"] == 1 and viewer["lidar_shown"], viewer["label"]   # after the calibration was saved
     assert os.path.getsize(viewer["screenshot"]) > 20_000
 
 
