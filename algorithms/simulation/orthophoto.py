@@ -20,6 +20,7 @@ from rasterio.transform import Affine
 
 from ..classes import CLASS_CODES
 from .noise import value_noise
+from .solids import palette
 from .world_model import SEASONS, World
 
 ROAD, SIDEWALK, BUILDING, VEGETATION, CROSSWALK, OTHER = (
@@ -215,7 +216,20 @@ def _layers(world: World, season: str):
 
     trunk = (cls == VEGETATION) & (gh > 1.0)
     g[trunk] = TRUNK
+    if world.solid_index is not None:
+        _paint_solids(world, g, ov, n_fine)
     return g, ov
+
+
+def _paint_solids(world, g, ov, n_fine):
+    """Furniture, vehicles and people seen from above in their own colours."""
+    top, _, _ = palette(world.solids)
+    idx = world.solid_index
+    on = idx > 0
+    over = on & (world.overhang_top > 0) & (world.overhang_class == OTHER)
+    ground = on & ~over
+    g[ground] = top[idx[ground]] * (1 + 0.03 * n_fine[ground])[:, None]
+    ov[over] = top[idx[over]]
 
 
 def _snow(world, g, n_fine, n_mid, n_low, metal):

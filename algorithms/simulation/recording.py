@@ -22,11 +22,13 @@ from ..progress import SILENT, UserError
 from ..sensors import host_index, pointcloud
 from . import audio_sim, calibration_scene, gnss_sim, imu_sim
 from .orthophoto import surface_albedo
-from .render import CameraIntrinsics, render_camera, render_lidar
+from .realism import build_scene
+from .render import CameraIntrinsics
 from .route import plan_route
 from .trajectory import DIRECTIONS, MotionProfile, simulate_motion
 from .world import generate_world, layout_world, read_layout
 from .world_files import write_world
+from .traffic import TRAFFIC_LEVELS
 from .world_model import SEASONS
 
 FORMAT_VERSION = 1
@@ -55,6 +57,11 @@ class SimulationOptions:
     audio_rate: int = 48000
     camera_audio_rate: int = 44100
     camera_height_m: float = 1.2
+    # Realism (algorithms/simulation/realism.py); the defaults give the plain world.
+    traffic: str = "none"                # none, light, busy
+    furniture: bool = False              # lamps, poles, signs, bins, benches, bollards, fences, hedges
+    orthophoto_changes: float = 0.0      # % of objects that differ in the orthophoto's epoch (0-50)
+    camera_effects: bool = False         # exposure/white balance drift, blur, noise, JPEG, wide lens distortion
     motion: MotionProfile = field(default_factory=MotionProfile)
     layout: str = ""                     # a real layout file (.osm.pbf, .osm, .gpkg); "" = the procedural city
     extent: tuple | None = None          # (xmin, ymin, xmax, ymax, crs) of the layout to build; None = default
@@ -69,6 +76,10 @@ class SimulationOptions:
             raise UserError(f"DIRECTION must be one of {', '.join(DIRECTIONS)}, not {self.direction!r}.")
         if self.seed < 0:
             raise UserError(f"SEED must be 0 or more, not {self.seed}.")
+        if self.traffic not in TRAFFIC_LEVELS:
+            raise UserError(f"TRAFFIC must be one of {', '.join(TRAFFIC_LEVELS)}, not {self.traffic!r}.")
+        if not 0.0 <= float(self.orthophoto_changes) <= 50.0:
+            raise UserError(f"ORTHOPHOTO_CHANGES must be 0-50 %, not {self.orthophoto_changes}.")
 
 
 def lidar_to_camera(seed):
@@ -153,13 +164,19 @@ def _simulate_into(root, opt, progress, layout=None):
 
     progress(0.0, "generating the world")
     world = layout_world(layout, seed=opt.seed) if layout is not None else generate_world(opt.seed)
-    world_paths = write_world(world, world_dir, opt.season)
-    albedo = surface_albedo(world, opt.season)
     progress(0.08, "planning the route")
     route = plan_route(world=world, walkways=layout.walkways if layout is not None else [],
                        route_path=opt.route, length_m=opt.route_length_m, direction=opt.direction,
                        progress=progress)
     traj = simulate_motion(route, opt.motion)
+    progress(0.09, "traffic, furniture and the orthophoto's epoch")
+    scene = build_scene(world, seed=opt.seed, traffic=opt.traffic, furniture=opt.furniture,
+                        orthophoto_changes=opt.orthophoto_changes, camera_effects=opt.camera_effects,
+                        route_xy=route)
+    scene.traj = traj
+    world_paths = write_world(world, world_dir, opt.season, orthophoto_world=scene.orthophoto_world,
+                              changes=scene.changes)
+    albedo = surface_albedo(scene.ride, opt.season)
     to_wgs84 = Transformer.from_crs(world.crs_epsg, 4326, always_xy=True)
 
     # Clocks (all estimated later by sync_streams, never read from here).
@@ -191,17 +208,22 @@ def _simulate_into(root, opt, progress, layout=None):
     # --- cameras and LiDAR ----------------------------------------------------------
     rotation, translation, lidar_yaw = lidar_to_camera(opt.seed)
     stereo_k = CameraIntrinsics.from_hfov(*opt.stereo_size, opt.stereo_hfov_deg)
-    camera_k = CameraIntrinsics.from_hfov(*opt.camera_size, opt.camera_hfov_deg)
+    camera_k = scene.wide_intrinsics(CameraIntrinsics.from_hfov(*opt.camera_size, opt.camera_hfov_deg),
+                                     opt.camera_hfov_deg)
     truth["extrinsics"] = {"lidar_to_camera": {"R": rotation.tolist(), "t": translation.tolist(),
                                                "yaw_deg": lidar_yaw, "convention": "X_cam = R X_lidar + t"},
                            "stereo_baseline_m": 0.12,
                            "camera_height_m": opt.camera_height_m}
     truth["intrinsics"] = {"stereo": asdict(stereo_k), "camera": asdict(camera_k)}
-    _write_stereo(rec, world_dir, manifest, truth, world, albedo, traj, stereo_k, opt, host_ns,
+    if scene.lens is not None:
+        truth["intrinsics"]["camera_distortion"] = scene.lens_metadata()
+    if scene.ride is not world or opt.camera_effects:
+        truth["realism"] = scene.truth()
+    _write_stereo(rec, world_dir, manifest, truth, scene, albedo, traj, stereo_k, opt, host_ns,
                   progress.sub(0.15, 0.55))
-    _write_camera(rec, world_dir, manifest, truth, world, albedo, traj, camera_k, opt,
+    _write_camera(rec, world_dir, manifest, truth, scene, albedo, traj, camera_k, opt,
                   camera_start_s, camera_minus_host_s, progress.sub(0.55, 0.75))
-    _write_lidar(rec, manifest, truth, world, traj, rotation, translation, lidar_yaw, opt, host_ns,
+    _write_lidar(rec, manifest, truth, scene, traj, rotation, translation, lidar_yaw, opt, host_ns,
                  progress.sub(0.75, 0.93))
 
     # --- audio, calibration, truth --------------------------------------------------
@@ -272,7 +294,7 @@ def _save_truth_images(folder, name, frame):
     cv2.imwrite(str(folder / f"{name}_landmarks.png"), frame.landmarks)
 
 
-def _write_stereo(rec, world_dir, manifest, truth, world, albedo, traj, k, opt, host_ns, progress):
+def _write_stereo(rec, world_dir, manifest, truth, scene, albedo, traj, k, opt, host_ns, progress):
     left_dir, right_dir = rec / "stereo" / "left", rec / "stereo" / "right"
     left_dir.mkdir(parents=True)
     right_dir.mkdir(parents=True)
@@ -285,8 +307,8 @@ def _write_stereo(rec, world_dir, manifest, truth, world, albedo, traj, k, opt, 
         position = np.array([state["x"][i], state["y"][i], opt.camera_height_m])
         heading = state["heading_deg"][i]
         right_pos = _camera_to_world(position, heading, np.array([0.12, 0.0, 0.0]))
-        left = render_camera(world, albedo, *position, heading, k)
-        right = render_camera(world, albedo, *right_pos, heading, k)
+        left = scene.shoot("stereo_left", albedo, position, heading, k, t, i)
+        right = scene.shoot("stereo_right", albedo, right_pos, heading, k, t, i)
         name = f"{i:06d}"
         cv2.imwrite(str(left_dir / f"{name}.png"), left.rgb[:, :, ::-1])
         cv2.imwrite(str(right_dir / f"{name}.png"), right.rgb[:, :, ::-1])
@@ -303,7 +325,7 @@ def _write_stereo(rec, world_dir, manifest, truth, world, albedo, traj, k, opt, 
     truth["frames_stereo"] = frames
 
 
-def _write_camera(rec, world_dir, manifest, truth, world, albedo, traj, k, opt,
+def _write_camera(rec, world_dir, manifest, truth, scene, albedo, traj, k, opt,
                   camera_start_s, camera_minus_host_s, progress):
     folder = rec / "camera"
     folder.mkdir()
@@ -318,9 +340,10 @@ def _write_camera(rec, world_dir, manifest, truth, world, albedo, traj, k, opt,
         heading = state["heading_deg"][i]
         position = _camera_to_world(np.array([state["x"][i], state["y"][i], opt.camera_height_m]),
                                     heading, np.array([0.06, 0.15, 0.05]))
-        frame = render_camera(world, albedo, *position, heading, k)
+        frame = scene.shoot("camera", albedo, position, heading, k, t, i)
         name = f"{i:06d}"
-        cv2.imwrite(str(folder / f"{name}.jpg"), frame.rgb[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, 92])
+        cv2.imwrite(str(folder / f"{name}.jpg"), frame.rgb[:, :, ::-1],
+                    [cv2.IMWRITE_JPEG_QUALITY, scene.jpeg_quality(i)])
         _save_truth_images(truth_dir, name, frame)
         device_ns = HOST_EPOCH_NS + int(round((t + camera_minus_host_s) * 1e9))
         rows.append((i, device_ns, f"{name}.jpg"))
@@ -332,10 +355,12 @@ def _write_camera(rec, world_dir, manifest, truth, world, albedo, traj, k, opt,
         "model": "wide-angle action camera (simulated)", "serial": f"SIM-CAM-{opt.seed:04d}",
         "clock": "own", "fps": opt.camera_fps, "width": k.width, "height": k.height,
         "intrinsics": asdict(k), "files": ["camera/index.csv", "camera/audio.wav"]}
+    if scene.lens is not None:
+        manifest["sensors"]["camera"]["distortion"] = scene.lens_metadata()
     truth["frames_camera"] = frames
 
 
-def _write_lidar(rec, manifest, truth, world, traj, rotation, translation, lidar_yaw, opt, host_ns, progress):
+def _write_lidar(rec, manifest, truth, scene, traj, rotation, translation, lidar_yaw, opt, host_ns, progress):
     folder = rec / "lidar"
     (folder / "scans").mkdir(parents=True)
     altitudes = beam_altitudes(opt.lidar_beams)
@@ -353,7 +378,7 @@ def _write_lidar(rec, manifest, truth, world, traj, rotation, translation, lidar
         heading = state["heading_deg"][i]
         camera = np.array([state["x"][i], state["y"][i], opt.camera_height_m])
         position = _camera_to_world(camera, heading, translation)
-        scan = render_lidar(world, *position, heading + lidar_yaw, altitudes, columns=opt.lidar_columns)
+        scan = scene.scan(position, heading + lidar_yaw, altitudes, opt.lidar_columns, t)
         name = f"{i:06d}.pcd"
         pointcloud.write_scan(folder / "scans" / name, scan.xyz,
                               np.round(scan.range_m * 1000).astype(np.uint32), scan.reflectivity)

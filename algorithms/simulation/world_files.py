@@ -105,7 +105,16 @@ def _point_layers(world: World):
             ("trees", tr_rows, tr_geoms, ("id", "crown_radius", "height")))
 
 
-def _write_gpkg(path, world: World, styles: dict):
+def _change_layer(changes):
+    """Rows and MultiPolygon WKBs of the orthophoto changes (changes.Change)."""
+    rows = [{"id": i + 1, "kind": c.kind, "before": c.before, "after": c.after,
+             "area_m2": round(float(c.geometry.area), 2)} for i, c in enumerate(changes)]
+    geoms = [(c.geometry if c.geometry.geom_type == "MultiPolygon" else MultiPolygon([c.geometry])).wkb
+             for c in changes]
+    return rows, geoms
+
+
+def _write_gpkg(path, world: World, styles: dict, changes=None):
     from osgeo import ogr, osr
     with gdal_exceptions(), atomic_gpkg(path) as tmp:
         ds = ogr.GetDriverByName("GPKG").CreateDataSource(str(tmp))
@@ -118,6 +127,12 @@ def _write_gpkg(path, world: World, styles: dict):
                 write_features(ds, name, ogr.wkbMultiPolygon, srs, rows, geoms, order=("id", "class", "code"))
             for name, rows, geoms, order in _point_layers(world):
                 write_features(ds, name, ogr.wkbPoint, srs, rows, geoms, order=order)
+            if changes is not None:
+                rows, geoms = _change_layer(changes)
+                write_features(ds, "changes", ogr.wkbMultiPolygon, srs, rows, geoms,
+                               order=("id", "kind", "before", "after", "area_m2"),
+                               force_types={"id": ogr.OFTInteger, "kind": ogr.OFTString, "before": ogr.OFTString,
+                                            "after": ogr.OFTString, "area_m2": ogr.OFTReal})
             store_default_styles(ds, styles, description="Street2GIS simulated world")
             ds.FlushCache()
         except BaseException as err:
@@ -131,14 +146,18 @@ def _write_gpkg(path, world: World, styles: dict):
 
 
 # -------------------------------------------------------------------- entry
-def write_world(world: World, folder: str, season: str = "summer") -> dict:
+def write_world(world: World, folder: str, season: str = "summer", orthophoto_world: World | None = None,
+                changes=None) -> dict:
     """Write the world's GIS files into ``folder``; returns {name: path}.
 
     orthophoto.tif (RGB), classes.tif (+ classes.qml), heights.tif
-    (+ heights.qml), reference.gpkg (+ reference_<layer>.qml)."""
+    (+ heights.qml), reference.gpkg (+ reference_<layer>.qml). The
+    orthophoto shows ``orthophoto_world`` when given (its own epoch, with its
+    traffic: realism.py); everything else shows ``world``. ``changes`` (a
+    list, possibly empty) adds the reference layer ``changes``."""
     os.makedirs(folder, exist_ok=True)
     paths = {}
-    ortho = orthophoto(world, season)
+    ortho = orthophoto(orthophoto_world if orthophoto_world is not None else world, season)
     paths["orthophoto"] = _write_raster(os.path.join(folder, "orthophoto.tif"),
                                         np.moveaxis(ortho, -1, 0), world,
                                         photometric="RGB", description=["red", "green", "blue"])
@@ -153,7 +172,7 @@ def write_world(world: World, folder: str, season: str = "summer") -> dict:
     paths["classes_style"] = str(atomic_write_text(os.path.join(folder, "classes.qml"), classes_qml()))
     paths["heights_style"] = str(atomic_write_text(os.path.join(folder, "heights.qml"), heights_qml()))
     styles = layer_styles()
-    paths["reference"] = _write_gpkg(os.path.join(folder, "reference.gpkg"), world, styles)
+    paths["reference"] = _write_gpkg(os.path.join(folder, "reference.gpkg"), world, styles, changes)
     for name, qml in styles.items():
         paths[f"{name}_style"] = str(atomic_write_text(os.path.join(folder, f"reference_{name}.qml"), qml))
     return paths
