@@ -1,0 +1,111 @@
+"""WORKERS and SCHEDULER as a Dask client.
+
+``WORKERS`` 1 and no ``SCHEDULER``: no client, the work runs in-process as it
+always did. ``WORKERS`` > 1: a LocalCluster of that many single-threaded
+worker processes on this machine. ``SCHEDULER`` (``tcp://host:8786``): an
+existing cluster. Before any task, every worker is asked to import what the
+tasks need, so a worker without the packages is named up front."""
+from __future__ import annotations
+
+import contextlib
+import multiprocessing
+import os
+import shutil
+import sys
+from dataclasses import dataclass
+
+from ..progress import UserError
+
+# What a worker imports to run the tasks: the project's core (tasks.py) and the libraries it calls.
+WORKER_MODULES = (__name__.rsplit(".", 1)[0] + ".tasks", "numpy", "onnxruntime", "cv2", "rasterio", "pyproj")
+
+
+@dataclass(frozen=True)
+class DaskSettings:
+    workers: int = 1                 # 1 = in-process (no Dask); more = a LocalCluster of that many processes
+    scheduler: str | None = None     # address of an existing scheduler, e.g. tcp://host:8786
+    tile_cells: int = 512            # map tile side (cells) of street_to_gis's per-tile merge
+    connect_timeout_s: float = 10.0
+
+    @property
+    def distributed(self):
+        return bool(self.scheduler) or self.workers > 1
+
+
+def onnx_threads(settings):
+    """ONNX threads per task: this machine's cores shared by the local workers; one on a cluster,
+    whose workers run one single-threaded process per core (docs/scaling.md)."""
+    if settings.scheduler:
+        return 1
+    return max(1, (os.cpu_count() or 1) // max(settings.workers, 1))
+
+
+@contextlib.contextmanager
+def dask_client(settings):
+    """A distributed.Client for ``settings`` (None when it runs in-process), closed on exit."""
+    if not settings.distributed:
+        yield None
+        return
+    try:
+        import dask
+        from distributed import Client, LocalCluster
+    except ImportError as err:
+        raise UserError("WORKERS > 1 and SCHEDULER need Dask distributed: install the packages 'dask' and "
+                        f"'distributed' (requirements.txt) into the Python that runs QGIS ({err}).") from err
+    with contextlib.ExitStack() as stack:
+        if settings.scheduler:
+            try:
+                client = Client(settings.scheduler, timeout=settings.connect_timeout_s)
+            except (OSError, TimeoutError, ValueError) as err:
+                raise UserError(f"Cannot reach the Dask scheduler at {settings.scheduler} within "
+                                f"{settings.connect_timeout_s:.0f} s ({err}). Start it with `dask scheduler` on "
+                                "that machine and check the address and port, or leave SCHEDULER empty to run "
+                                "on this machine.") from err
+        else:
+            _python_for_workers()
+            # a frame whose worker died twice is given up (and named), not retried forever
+            stack.enter_context(dask.config.set({"distributed.scheduler.allowed-failures": 1}))
+            cluster = stack.enter_context(LocalCluster(n_workers=settings.workers, threads_per_worker=1,
+                                                       processes=True, dashboard_address=None))
+            client = Client(cluster)
+        stack.enter_context(client)
+        check_workers(client)
+        yield client
+
+
+def check_workers(client, modules=WORKER_MODULES):
+    """Refuse a cluster with no worker, or with a worker that cannot import ``modules``."""
+    def import_all():
+        import importlib
+        failed = []
+        for name in modules:
+            try:
+                importlib.import_module(name)
+            except Exception as err:  # noqa: BLE001 - any failure to import is reported by name
+                failed.append(f"{name} ({type(err).__name__}: {err})")
+        return failed
+    workers = client.scheduler_info(n_workers=-1).get("workers", {})
+    if not workers:
+        raise UserError("The Dask cluster has no worker: start at least one with "
+                        "`dask worker <scheduler address> --nthreads 1`.")
+    try:
+        answers = client.run(import_all)
+    except Exception as err:  # noqa: BLE001 - a worker that cannot even run the check
+        raise UserError(f"The Dask workers could not run the package check ({type(err).__name__}: {err}). "
+                        "Every worker needs the same Python packages as this machine's core "
+                        "(docs/scaling.md).") from err
+    bad = {address: failed for address, failed in answers.items() if failed}
+    if bad:
+        lines = "; ".join(f"{address}: {', '.join(failed)}" for address, failed in sorted(bad.items()))
+        raise UserError(f"{len(bad)} of {len(answers)} Dask workers lack packages the tasks need: {lines}. "
+                        "Install the plugin's core and requirements.txt there and put the plugin's parent "
+                        "folder on the workers' PYTHONPATH (docs/scaling.md).")
+
+
+def _python_for_workers():
+    """Local workers are new Python processes; inside QGIS, sys.executable is QGIS itself."""
+    if "python" in os.path.basename(sys.executable).lower():
+        return
+    python = shutil.which(f"python{sys.version_info.major}.{sys.version_info.minor}") or shutil.which("python3")
+    if python:
+        multiprocessing.set_executable(python)
