@@ -2,10 +2,11 @@
 DELTA-style recording of a ride through it, with ground truth."""
 from dataclasses import asdict
 
-from qgis.core import (QgsProcessingOutputFile, QgsProcessingOutputFolder,
+from qgis.core import (QgsProcessingOutputFile, QgsProcessingOutputFolder, QgsProcessingParameterBoolean,
                        QgsProcessingParameterEnum, QgsProcessingParameterFolderDestination,
                        QgsProcessingParameterNumber)
 
+from ..algorithms.simulation.traffic import TRAFFIC_LEVELS
 from ..algorithms.simulation.trajectory import DIRECTIONS
 from ..algorithms.simulation.world_model import SEASONS
 from .base import Street2GisAlgorithm
@@ -32,7 +33,13 @@ class SimulateRecordingAlgorithm(Street2GisAlgorithm):
         "one sweep in metres. <b>DIRECTION</b> both = a clockwise then a counter-clockwise "
         "sweep of the same loop; clockwise and counterclockwise runs of one seed give a "
         "mapping run and a query run of the same world. <b>SEASON</b> changes vegetation, "
-        "snow and sun.")
+        "snow and sun. <b>TRAFFIC</b> parks cars along the curbs and sends cars, cyclists and "
+        "pedestrians along the streets (class other in the truth labels). "
+        "<b>ORTHOPHOTO_CHANGES</b> makes the orthophoto that many percent of objects out of "
+        "date (the <i>changes</i> layer of reference.gpkg says what differs). <b>FURNITURE</b> "
+        "adds lamps, poles, signs, bins, benches, bollards, fences and hedges; "
+        "<b>CAMERA_EFFECTS</b> exposure and white-balance drift, motion blur, noise, JPEG and "
+        "the wide camera's lens distortion (its coefficients in recording.json).")
 
     def initAlgorithm(self, config=None):  # noqa: N802
         self.addParameter(QgsProcessingParameterFolderDestination("OUTPUT", "Output folder"))
@@ -48,6 +55,14 @@ class SimulateRecordingAlgorithm(Street2GisAlgorithm):
         self.addParameter(QgsProcessingParameterEnum(
             "DIRECTION", "Direction", options=list(DIRECTIONS), defaultValue=DIRECTIONS[0],
             usesStaticStrings=True))
+        self.addParameter(QgsProcessingParameterEnum(
+            "TRAFFIC", "Traffic and people", options=list(TRAFFIC_LEVELS), defaultValue="light",
+            usesStaticStrings=True))
+        self.addParameter(QgsProcessingParameterNumber(
+            "ORTHOPHOTO_CHANGES", "Objects changed since the orthophoto (%)",
+            QgsProcessingParameterNumber.Double, defaultValue=0.0, minValue=0.0, maxValue=50.0))
+        self.addParameter(QgsProcessingParameterBoolean("FURNITURE", "Street furniture", defaultValue=False))
+        self.addParameter(QgsProcessingParameterBoolean("CAMERA_EFFECTS", "Camera effects", defaultValue=False))
         self.addOutput(QgsProcessingOutputFolder("RECORDING", "Recording folder"))
         self.addOutput(QgsProcessingOutputFolder("WORLD", "World (truth) folder"))
         self.addOutput(QgsProcessingOutputFile("TRUTH", "Ground truth JSON"))
@@ -60,7 +75,11 @@ class SimulateRecordingAlgorithm(Street2GisAlgorithm):
             seed=self.parameterAsInt(parameters, "SEED", context),
             route_length_m=self.parameterAsDouble(parameters, "ROUTE_LENGTH", context),
             season=self.parameterAsEnumString(parameters, "SEASON", context),
-            direction=self.parameterAsEnumString(parameters, "DIRECTION", context))
+            direction=self.parameterAsEnumString(parameters, "DIRECTION", context),
+            traffic=self.parameterAsEnumString(parameters, "TRAFFIC", context),
+            orthophoto_changes=self.parameterAsDouble(parameters, "ORTHOPHOTO_CHANGES", context),
+            furniture=self.parameterAsBoolean(parameters, "FURNITURE", context),
+            camera_effects=self.parameterAsBoolean(parameters, "CAMERA_EFFECTS", context))
         output = self.parameterAsString(parameters, "OUTPUT", context)
         result = simulate_recording(output, options=options, progress=progress)
         for name, path in asdict(result).items():
