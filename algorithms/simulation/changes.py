@@ -32,8 +32,8 @@ from ..classes import CLASS_CODES
 from .shapes import clean
 from .world_model import World
 
-ROAD, SIDEWALK, BUILDING, VEGETATION, CROSSWALK, OTHER = (
-    CLASS_CODES[c] for c in ("road", "sidewalk", "building", "vegetation", "crosswalk", "other"))
+ROAD, SIDEWALK, BUILDING = CLASS_CODES["road"], CLASS_CODES["sidewalk"], CLASS_CODES["building"]
+VEGETATION, CROSSWALK, OTHER = CLASS_CODES["vegetation"], CLASS_CODES["crosswalk"], CLASS_CODES["other"]
 CHANGE_KINDS = ("built", "demolished", "tree_felled", "tree_planted", "sidewalk_added",
                 "sidewalk_rebuilt", "repainted")
 # Kinds whose ground class differs between the epochs (the others change the look only,

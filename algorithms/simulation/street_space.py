@@ -13,7 +13,7 @@ from ..classes import CLASS_CODES
 from .solids import solid_cells
 from .world_model import World
 
-ROAD, SIDEWALK, CROSSWALK, VEGETATION = (CLASS_CODES[c] for c in ("road", "sidewalk", "crosswalk", "vegetation"))
+ROAD, SIDEWALK, CROSSWALK = CLASS_CODES["road"], CLASS_CODES["sidewalk"], CLASS_CODES["crosswalk"]
 
 
 @dataclass
