@@ -27,7 +27,7 @@ def missing_packages(provider):
 
 
 class DependencyDialog(QDialog):
-    """``python``: the interpreter pip runs under (default: found like QGIS's own)."""
+    """``python``: the interpreter pip runs under (None: look for one matching QGIS's Python; "": none)."""
 
     def __init__(self, packages, parent=None, python=None, plugin_root=dependencies.PLUGIN_ROOT):
         super().__init__(parent)
@@ -56,7 +56,7 @@ class DependencyDialog(QDialog):
         layout.addWidget(self.log)
         buttons = QDialogButtonBox(QDialogButtonBox.Close)
         self.install_button = QPushButton("Install")
-        self.install_button.setEnabled(bool(self.plan.pip_requirements) and self.python is not None)
+        self.install_button.setEnabled(bool(self.plan.pip_requirements and self.python))
         buttons.addButton(self.install_button, QDialogButtonBox.ActionRole)
         buttons.rejected.connect(self.reject)
         self.install_button.clicked.connect(self.install)
@@ -73,7 +73,7 @@ class DependencyDialog(QDialog):
                          f"plugin's own folder <code>{self.plan.target}</code> (numpy is held below 2 "
                          "by constraints.txt, as QGIS needs)? The command:"
                          f"<br><code>{' '.join(self.command())}</code>")
-        if self.plan.pip_requirements and self.python is None:
+        if self.plan.pip_requirements and not self.python:
             parts.append("<b>No Python with pip matching QGIS's Python was found</b>, so this cannot be done "
                          "from here: run the command above with the Python that runs QGIS, or run "
                          "<code>make setup</code> in a checkout of the plugin.")

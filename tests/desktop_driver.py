@@ -147,7 +147,8 @@ def dependency_dialog():
     settle(0.3)
     path = shot(dialog, "desktop_dependency_dialog.png")
     dialog.close()
-    return {"target_existed_before_click": before, "succeeded": dialog.succeeded,
+    no_pip = DependencyDialog(["pyubx2"], iface.mainWindow(), python="", plugin_root=Path(fake_root))
+    return {"no_pip_install_enabled": no_pip.install_button.isEnabled(), "no_pip_text": no_pip.summary.text(),"target_existed_before_click": before, "succeeded": dialog.succeeded,
             "installed": sorted(os.listdir(dialog.plan.target)), "log": dialog.log.toPlainText(),
             "system": dialog.plan.system_packages, "screenshot": path}
 

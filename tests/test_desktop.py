@@ -132,3 +132,4 @@ def test_install_dialog_installs_only_on_consent(desktop):
     assert step["succeeded"] and step["installed"] == ["pyubx2"]
     assert "--target" in step["log"] and "constraints.txt" in step["log"] and "pyubx2==1.4.0" in step["log"]
     assert step["system"] == ["rasterio"]
+    assert not step["no_pip_install_enabled"] and "cannot be done from here" in step["no_pip_text"]
