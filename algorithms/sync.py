@@ -15,6 +15,7 @@ import numpy as np
 
 from . import session as S
 from .io.audio import read_wav
+from .io.base import monotonic_mask  # noqa: F401 (the readers' rule, used here too)
 from .progress import SILENT, UserError
 
 NS = 1_000_000_000
@@ -68,16 +69,6 @@ def backwards_jumps(times_ns) -> np.ndarray:
     """Indices i where time[i] < time[i-1] (a clock step or a bad index)."""
     t = np.asarray(times_ns, dtype=np.int64)
     return np.flatnonzero(t[1:] < t[:-1]) + 1
-
-
-def monotonic_mask(times_ns) -> np.ndarray:
-    """Keep mask of the records whose time is not before the last kept one."""
-    t = np.asarray(times_ns, dtype=np.int64)
-    if t.size == 0:
-        return np.ones(0, bool)
-    running = np.maximum.accumulate(t)
-    keep = t >= running  # equal to the running maximum: not behind it
-    return keep
 
 
 # ------------------------------------------------------------------ geotagging

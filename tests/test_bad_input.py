@@ -37,7 +37,7 @@ def test_1_ubx_position_off_the_earth_is_dropped():
     pts = fuzz.walk(20)
     msgs = [fuzz.nav_pvt(t, la, lo) for t, la, lo in pts]
     msgs[7] = fuzz.nav_pvt(pts[7][0], 95.0, pts[7][2])
-    msgs[12] = fuzz.nav_pvt(pts[12][0], pts[12][1], 226.7)
+    msgs[12] = fuzz.nav_pvt(pts[12][0], pts[12][1], -200.5)     # int32 1e-7 deg reaches 214.7
     r = G.read_gnss(b"".join(msgs))
     v = r.track.valid
     assert np.all(np.abs(r.track.lat[v]) <= 90) and np.all(np.abs(r.track.lon[v]) <= 180)
@@ -236,7 +236,7 @@ def test_5_wav_with_a_bad_data_chunk(tmp_path):
             read_wav(tmp_path / "a.wav")
 
 
-@pytest.mark.parametrize("name", ["../outside.png", "/etc/passwd"])
+@pytest.mark.parametrize("name", ["../../outside.png", "/etc/passwd"])
 def test_5_frame_file_outside_the_recording_is_refused(recording, name):
     (recording.parent / "outside.png").write_bytes(fuzz.png_bytes())
     idx = recording / "stereo" / "index.csv"

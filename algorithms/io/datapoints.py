@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from ..progress import SILENT, UserError
-from .base import NS, ReadReport, datetime_to_ns
+from .base import NS, ReadReport, datetime_to_ns, on_earth, plausible_time_ns
 from .gnss import GnssRead, GnssTrack
 
 COLUMNS = ("System Timestamp", "GPS Timestamp", "Latitude", "Longitude", "Heading Angle", "filename")
@@ -51,7 +51,10 @@ class DatapointsRead:
 
 def _mmss(text):
     mm, ss = text.strip().split(":")
-    return int(mm) * 60 + float(ss)
+    mm, ss = int(mm), float(ss)
+    if not (0 <= mm < 60 and 0 <= ss < 60):
+        raise ValueError(f"{text!r} is not mm:ss.s")
+    return mm * 60 + ss
 
 
 def read_datapoints(path, fps: float = 24.0, progress=SILENT) -> DatapointsRead:
@@ -71,20 +74,30 @@ def read_datapoints(path, fps: float = 24.0, progress=SILENT) -> DatapointsRead:
                         f"(expected {', '.join(COLUMNS)}).")
     col = {c: header.index(c) for c in COLUMNS}
     sys_raw, gps_min, lat, lon, heading, frame = [], [], [], [], [], []
+    seen = set()
     for n, r in enumerate(rows[1:], start=2):
         if not any(x.strip() for x in r):
             continue
+        key = tuple(x.strip() for x in r)
+        if key in seen:              # a row pasted twice is one fix, not two
+            report.drop("duplicate row")
+            continue
+        seen.add(key)
         try:
             s = _mmss(r[col["System Timestamp"]])
             g = datetime.strptime(r[col["GPS Timestamp"]].strip(), "%d/%m/%Y %H:%M")
             la, lo = float(r[col["Latitude"]]), float(r[col["Longitude"]])
             hd = float(r[col["Heading Angle"]]) if r[col["Heading Angle"]].strip() else np.nan
             fr = int(r[col["filename"]].strip())
-        except (ValueError, IndexError):
+        except (ValueError, IndexError, OverflowError):
             report.drop("malformed row")
             continue
-        if not (-90 <= la <= 90 and -180 <= lo <= 180) or (la == 0 and lo == 0):
+        if not on_earth(la, lo) or (la == 0 and lo == 0):
             report.drop("no position")
+            continue
+        if fr < 0 or not np.isfinite(s) or not (np.isfinite(hd) or np.isnan(hd)) or \
+                not plausible_time_ns(datetime_to_ns(g)):
+            report.drop("value out of range")
             continue
         sys_raw.append(s)
         gps_min.append(datetime_to_ns(g.replace(tzinfo=timezone.utc)) / NS)
@@ -111,7 +124,12 @@ def read_datapoints(path, fps: float = 24.0, progress=SILENT) -> DatapointsRead:
                 keep[i] = False
             else:
                 last = t
-        report.drop("System Timestamp jumps backwards", int((~keep).sum()))
+        n_back = int((~keep).sum())
+        if n_back > len(keep) // 2:
+            raise UserError(f"{path}: the System Timestamp goes backwards in {n_back} of {len(keep)} "
+                            "rows: the rows are out of order (sorted by another column, or "
+                            "reversed?). Sort them by time as the capture wrote them and import again.")
+        report.drop("System Timestamp jumps backwards", n_back)
     report.note(f"System Timestamp is mm:ss.s (0.1 s resolution, hours lost): "
                 f"{int(rollover.sum())} hour roll-over(s) rebuilt; a gap of an hour or more "
                 f"would go unseen")
@@ -143,12 +161,14 @@ def read_datapoints(path, fps: float = 24.0, progress=SILENT) -> DatapointsRead:
 
     trows = [{"utc_ns": int(u), "lat": a, "lon": b, "heading": h, "fix_type": 3, "rtk": 0,
               "valid": True, "offset": i} for i, (u, a, b, h) in enumerate(zip(utc_ns, lat, lon, heading))]
-    track = GnssTrack.from_rows(trows, "datapoints")
+    track = GnssTrack.from_rows(trows, "datapoints", report)
+    kept = track.offset          # the row of each fix validation kept
+    frame, system_s = frame[kept], system_s[kept]
     track.host_time_ns = track.utc_ns.copy()
-    report.records = len(trows)
+    report.records = len(track)
     report.set_span(track.host_time_ns)
-    gnss_report = ReadReport(source=str(path), kind="datapoints", records=len(trows))
+    gnss_report = ReadReport(source=str(path), kind="datapoints", records=len(track))
     gnss_report.set_span(track.host_time_ns)
-    return DatapointsRead(gnss=GnssRead(track, gnss_report, {"rows": len(trows)}),
+    return DatapointsRead(gnss=GnssRead(track, gnss_report, {"rows": len(track)}),
                           frame=frame, system_s=system_s, video_start_system_s=video_start,
                           fps=fps, anchor_uncertainty_s=float(half), report=report)

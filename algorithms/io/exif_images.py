@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ..progress import SILENT, UserError
-from .base import NS, ReadReport, datetime_to_ns
+from .base import NS, ReadReport, datetime_to_ns, on_earth, plausible_time_ns
 from .gnss import GnssRead, GnssTrack
 
 IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp")
@@ -123,6 +123,20 @@ def list_images(folder) -> list:
     return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS)
 
 
+def _validate_exif(info: ImageInfo, report: ReadReport) -> None:
+    """An EXIF position off the Earth or a GPS time no recording can have is
+    no fix: cleared (the image stays, without a position) and counted."""
+    if np.isfinite(info.lat) or np.isfinite(info.lon):
+        if not on_earth(info.lat, info.lon):
+            report.drop("EXIF position off the Earth")
+            info.lat = info.lon = float("nan")
+    if info.utc_ns is not None and not plausible_time_ns(info.utc_ns):
+        report.drop("EXIF time out of range")
+        info.utc_ns = None
+    if info.local_ns is not None and not plausible_time_ns(info.local_ns):
+        info.local_ns = None
+
+
 @dataclass
 class ImageFolderRead:
     files: list                    # kept image paths, in time (else name) order
@@ -150,6 +164,7 @@ def read_image_folder(folder, check_decode: bool = True, progress=SILENT) -> Ima
         except Exception:  # exifread on a damaged header: keep the image, no tags
             info = ImageInfo(str(p))
             report.note(f"{p.name}: EXIF unreadable")
+        _validate_exif(info, report)
         kept.append(p)
         infos.append(info)
     if not kept:
@@ -163,11 +178,14 @@ def read_image_folder(folder, check_decode: bool = True, progress=SILENT) -> Ima
                  "speed": inf.speed, "heading": inf.track, "dop": inf.dop, "fix_type": 3,
                  "rtk": 0, "valid": True, "offset": k} for k, inf in geo]
         rows.sort(key=lambda r: r["utc_ns"])
-        track = GnssTrack.from_rows(rows, "EXIF")
+        grep = ReadReport(source=str(folder), kind="exif")
+        track = GnssTrack.from_rows(rows, "EXIF", grep)
         track.host_time_ns = track.utc_ns.copy()
-        grep = ReadReport(source=str(folder), kind="exif", records=len(rows))
+        grep.records = len(track)
         grep.set_span(track.host_time_ns)
         gnss = GnssRead(track, grep, {"exif_gps": len(rows)})
+        for reason, n in grep.dropped.items():
+            report.drop(f"EXIF GPS: {reason}", n)
         diffs = [inf.local_ns - inf.utc_ns for _, inf in geo if inf.local_ns is not None]
         if diffs:
             offset = float(np.median(diffs)) / NS

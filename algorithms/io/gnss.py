@@ -6,15 +6,16 @@ without both the NMEA sentences GGA / RMC / VTG (+ GST for accuracy, ZDA for
 the date) of each epoch are combined. GPS time converts to UTC with the leap
 seconds the receiver reports (NAV-TIMEGPS ``leapS``) or pyubx2's table.
 
-Framing is pyubx2's (``UBXReader`` with ``parsing=PARSE_NONE``): every message
-is delimited and its checksum checked, but only the messages the importer uses
-are decoded (``UBXReader.parse`` / ``NMEAReader.parse``). Bad checksums,
-truncated messages and undecodable sentences are counted as dropped; the rest
-of the stream is still read.
+Framing is done here (``_frames``): every message is delimited and its UBX
+checksum checked, resynchronising on the next valid header after a bad one,
+and only the messages the importer uses are decoded (``UBXReader.parse`` /
+``NMEAReader.parse``). Bad checksums, truncated messages and undecodable
+sentences are counted as dropped; the rest of the stream is still read. The
+epochs are then validated (``validate_track``): on the Earth, in time, going
+forward, at a plausible speed.
 """
 from __future__ import annotations
 
-import io
 import struct
 from dataclasses import dataclass, field
 from datetime import date, datetime, time as dtime, timedelta, timezone
@@ -24,7 +25,8 @@ import numpy as np
 
 from ..progress import SILENT, UserError
 from ..sensors.host_index import host_time_of_messages
-from .base import ReadReport, datetime_to_ns
+from .base import (ReadReport, datetime_to_ns, monotonic_mask, on_earth, plausible_speed_mask,
+                   plausible_time_ns)
 
 try:  # the field's libraries; listed in requirements.txt
     import pyubx2
@@ -73,7 +75,9 @@ class GnssTrack:
         return GnssTrack(**kw, message=self.message, valid=self.valid[mask])
 
     @classmethod
-    def from_rows(cls, rows: list, message: str) -> "GnssTrack":
+    def from_rows(cls, rows: list, message: str, report: ReadReport | None = None) -> "GnssTrack":
+        """Columns of ``rows`` (dicts of FIELDS). With ``report`` the track is
+        validated (``validate_track``), what it drops counted there."""
         cols = {}
         for name in FIELDS:
             values = [r.get(name) for r in rows]
@@ -85,7 +89,47 @@ class GnssTrack:
                 cols[name] = np.array([np.nan if v in (None, "") else float(v) for v in values],
                                       dtype=np.float64)
         valid = np.array([bool(r.get("valid")) for r in rows], dtype=bool)
-        return cls(**cols, message=message, valid=valid)
+        track = cls(**cols, message=message, valid=valid)
+        return validate_track(track, report) if report is not None else track
+
+
+def validate_track(track: GnssTrack, report: ReadReport, time_field: str = "utc_ns") -> GnssTrack:
+    """What every GNSS reader emits, checked the same way: fixes off the Earth,
+    at impossible times, going back in time (or repeating an epoch) or jumping
+    faster than anything on a street are removed and counted in ``report``;
+    epochs without a fix stay (they are never positions)."""
+    off = track.valid & ~on_earth(track.lat, track.lon)
+    if off.any():
+        report.drop("position off the Earth", int(off.sum()))
+        track = track.subset(~off)
+    fixes = np.flatnonzero(track.valid)
+    forward = monotonic_mask(getattr(track, time_field)[fixes], strict=True)
+    if not forward.all():
+        first = int(fixes[np.flatnonzero(~forward)[0]])
+        report.drop("time goes backwards", int((~forward).sum()))
+        report.note(f"{int((~forward).sum())} fixes dropped: the time goes back or repeats an epoch "
+                    f"(first at epoch {first}): out-of-order or replayed data")
+        bad = np.zeros(len(track), bool)
+        bad[fixes[~forward]] = True
+        track = track.subset(~bad)
+    fixes = np.flatnonzero(track.valid)
+    jump = ~plausible_speed_mask(getattr(track, time_field)[fixes], track.lat[fixes], track.lon[fixes])
+    if jump.any():
+        report.drop("implausible speed", int(jump.sum()))
+        report.note(f"{int(jump.sum())} fixes dropped: each is further from both neighbours than "
+                    "a street recording can move")
+        bad = np.zeros(len(track), bool)
+        bad[fixes[jump]] = True
+        track = track.subset(~bad)
+    return track
+
+
+def rows_in_time(rows: list, report: ReadReport, key: str = "utc_ns") -> list:
+    """The rows whose time a recording can have (1970..2100); the others dropped."""
+    ok = plausible_time_ns([r.get(key) for r in rows]) if rows else np.zeros(0, bool)
+    if not ok.all():
+        report.drop("time out of range", int((~ok).sum()))
+    return [r for r, good in zip(rows, ok) if good]
 
 
 def _require():
@@ -255,8 +299,10 @@ class _NmeaEpochs:
             ep.update(pos=(msg.lat, msg.lon), fix_type=3 if ok else 0, rtk=0, valid=ok)
 
     def rows(self):
-        """Rows with UTC ns; dates carried forward/backward across the log
-        (a time of day that goes backwards is a midnight roll-over)."""
+        """Rows with UTC ns; dates carried forward/backward across the log. A
+        time of day that goes back by more than half a day is a midnight
+        roll-over; a smaller step back is an out-of-order sentence, left on
+        its day for the time-order check to drop."""
         eps = [e for e in self.epochs if "pos" in e]
         self.report.skip("NMEA time without position", len(self.epochs) - len(eps))
         if not eps:
@@ -270,14 +316,14 @@ class _NmeaEpochs:
         idx0 = next((i for i, e in enumerate(eps) if e["date"] is not None), 0)
         d = first_date
         for i in range(idx0 - 1, -1, -1):
-            if eps[i]["tod"] > eps[i + 1]["tod"]:
+            if _rolls_over(eps[i]["tod"], eps[i + 1]["tod"]):
                 d = d - timedelta(days=1)
             eps[i]["date"] = d
         d = first_date
         for i in range(idx0, len(eps)):
             if eps[i]["date"] is not None:
                 d = eps[i]["date"]
-            elif i > 0 and eps[i]["tod"] < eps[i - 1]["tod"]:
+            elif i > 0 and _rolls_over(eps[i - 1]["tod"], eps[i]["tod"]):
                 d = d + timedelta(days=1)
             eps[i]["date"] = d
         rows = []
@@ -295,6 +341,11 @@ class _NmeaEpochs:
                          "offset": e["offset"], "length": e["length"],
                          "valid": e.get("valid", False)})
         return rows
+
+
+def _rolls_over(tod_before, tod_after) -> bool:
+    """A midnight between two epochs: the time of day falls by over half a day."""
+    return tod_before - tod_after > 43_200
 
 
 def _tod(t):
@@ -339,11 +390,12 @@ def read_gnss(source, host_index=None, progress=SILENT) -> GnssRead:
     scan = _scan_messages(data, report, progress)
     rows, kind = _choose_epochs(scan, report)
     report.kind = "ubx" if kind != "NMEA" else "nmea"
+    rows = rows_in_time(rows, report)
     if not rows:
         raise UserError(f"GNSS log {name} holds no navigation epoch (no NAV-PVT, HNR-PVT or "
                         f"NMEA GGA/RMC): {report.n_dropped} records dropped "
                         f"({', '.join(report.dropped) or 'none'}). Is it a GNSS log?")
-    track = _stamp_host_time(GnssTrack.from_rows(rows, kind), host_index, len(data), report)
+    track = _stamp_host_time(GnssTrack.from_rows(rows, kind, report), host_index, len(data), report)
     n_fix = int(track.valid.sum())
     report.records = n_fix
     if len(track) - n_fix:
@@ -384,37 +436,20 @@ NMEA_USED = ("GGA", "RMC", "VTG", "GST", "ZDA", "GSA", "GNS", "GLL")
 
 
 def _scan_messages(data: bytes, report: ReadReport, progress) -> _Scan:
-    """Frame the whole log with pyubx2 and hand each message to its decoder."""
-    errors = []
-    stream = io.BytesIO(data)
-    reader = pyubx2.UBXReader(stream, protfilter=pyubx2.NMEA_PROTOCOL | pyubx2.UBX_PROTOCOL,
-                              quitonerror=pyubx2.ERR_LOG, parsing=pyubx2.PARSE_NONE,
-                              errorhandler=errors.append)
+    """Frame the whole log (``_frames``) and hand each message to its decoder."""
     scan = _Scan(report=report, nmea=_NmeaEpochs(report))
     n_total = len(data)
     step = max(n_total // 50, 1)
     next_report = step
-    while True:
-        n_err = len(errors)
-        try:
-            raw, _ = reader.read()
-        except Exception as err:  # a stream the library cannot frame further
-            report.drop(f"unreadable from byte {stream.tell()}: {type(err).__name__}")
-            break
-        for err in errors[n_err:]:
-            report.drop(_reason(err))
-        if raw is None:
-            break
-        end = stream.tell()
+    for offset, raw in _frames(data, report):
+        end = offset + len(raw)
         if end >= next_report:
             progress(end / n_total, "reading GNSS log")
             next_report = end + step
-        if raw[:2] == b"\xb5\x62":
-            _ubx_message(scan, raw, end - len(raw))
-        elif raw[:1] == b"$":
-            _nmea_message(scan, raw, end - len(raw))
+        if raw[:2] == UBX_SYNC:
+            _ubx_message(scan, raw, offset)
         else:
-            scan.count("RTCM3")
+            _nmea_message(scan, raw, offset)
     for msg, offset, length in scan.pending_pvt:
         row = _nav_pvt_row(msg, offset, length, scan.week_leap, report)
         if row:
@@ -423,11 +458,82 @@ def _scan_messages(data: bytes, report: ReadReport, progress) -> _Scan:
     return scan
 
 
+UBX_SYNC = b"\xb5\x62"
+NMEA_MAX_LEN = 256     # NMEA 0183 says 82 characters; proprietary sentences run longer
+
+
+def _ubx_checksum_ok(raw: bytes) -> bool:
+    a = b = 0
+    for byte in raw[2:-2]:
+        a = (a + byte) & 0xFF
+        b = (b + a) & 0xFF
+    return raw[-2] == a and raw[-1] == b
+
+
+def _frames(data: bytes, report: ReadReport):
+    """Yield ``(offset, raw)`` of every framed message: UBX (sync, class, id,
+    length, payload, checksum) and NMEA (``$`` + printable text to the line
+    end). A message whose checksum fails, or whose length runs past the log
+    (a lying length field), costs only its own header: the scan resumes two
+    bytes on and resynchronises on the next valid header, so one bad length
+    never swallows the messages after it. A failure inside the span that a
+    failed header claimed is a spurious header, not one more message: it is
+    not counted. Framed here because pyubx2's framer trusts the length field
+    (one bad header there lost up to 64 KiB of log)."""
+    n = len(data)
+    pos = 0
+    claimed_until = -1          # end of the span a failed header claimed
+    skipped = 0
+
+    def fail(reason, start, end):
+        nonlocal claimed_until
+        if start >= claimed_until:
+            report.drop(reason)
+        claimed_until = max(claimed_until, end)
+
+    while pos < n:
+        u, d = data.find(UBX_SYNC, pos), data.find(b"$", pos)
+        nxt = min(x for x in (u, d, n) if x >= 0)
+        skipped += nxt - pos
+        pos = nxt
+        if pos >= n:
+            break
+        if data[pos] == 0xB5:
+            if pos + 6 > n:
+                fail("truncated message", pos, n)
+                skipped += n - pos
+                break
+            end = pos + 8 + (data[pos + 4] | data[pos + 5] << 8)
+            if end > n:
+                fail("truncated message", pos, end)
+                pos += 2
+                continue
+            raw = data[pos:end]
+            if _ubx_checksum_ok(raw):
+                yield pos, raw
+                pos, claimed_until = end, -1
+                continue
+            fail("UBX bad checksum", pos, end)
+            # the length was right when the next message starts where it says
+            pos = end if end == n or data.startswith((UBX_SYNC, b"$"), end) else pos + 2
+            continue
+        line_end = data.find(b"\n", pos, pos + NMEA_MAX_LEN)
+        text = data[pos + 1: line_end].rstrip(b"\r") if line_end > 0 else b""
+        if not text[:1].isupper() or not all(0x20 <= c < 0x7F for c in text):
+            if line_end > 0 or n - pos >= NMEA_MAX_LEN:      # not a sentence, or one cut by other data
+                skipped += 1
+            else:
+                fail("truncated message", pos, n)
+            pos += 1
+            continue
+        yield pos, data[pos: line_end + 1]
+        pos, claimed_until = line_end + 1, -1
+    if skipped:
+        report.note(f"{skipped} bytes outside any UBX or NMEA message skipped")
+
+
 def _ubx_message(scan: _Scan, raw: bytes, offset: int) -> None:
     report = scan.report
-    if not pyubx2.isvalid_checksum(raw):
-        report.drop("UBX bad checksum")
-        return
     cls_id = raw[2:4]
     if cls_id == b"\x01\x07":        # NAV-PVT
         scan.count("NAV-PVT")

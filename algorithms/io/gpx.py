@@ -8,7 +8,7 @@ import numpy as np
 
 from ..progress import SILENT, UserError
 from .base import NS, ReadReport, datetime_to_ns
-from .gnss import GnssRead, GnssTrack
+from .gnss import GnssRead, GnssTrack, rows_in_time
 
 
 def _ogr():
@@ -57,7 +57,12 @@ def read_gpx(path, progress=SILENT) -> GnssRead:
             if "time" not in idx or not feat.IsFieldSetAndNotNull(idx["time"]):
                 report.drop("point without time")
                 continue
-            row = {"utc_ns": _field_datetime_ns(feat, idx["time"]), "lon": geom.GetX(),
+            try:
+                utc_ns = _field_datetime_ns(feat, idx["time"])
+            except (ValueError, OverflowError):      # month 13, day 32: this point only
+                report.drop("unreadable time")
+                continue
+            row = {"utc_ns": utc_ns, "lon": geom.GetX(),
                    "lat": geom.GetY(), "fix_type": 3, "rtk": 0, "valid": True,
                    "offset": feat.GetFID()}
             for name, key in (("ele", "height"), ("speed", "speed"), ("course", "heading"),
@@ -73,11 +78,13 @@ def read_gpx(path, progress=SILENT) -> GnssRead:
             rows.append(row)
         report.note(f"GPX layer {layer_name}")
         break
+    rows = rows_in_time(rows, report)
     if not rows:
         raise UserError(f"GPX file {path} has no timed track, route or waypoint "
-                        f"({report.n_dropped} points without time or position).")
+                        f"({report.n_dropped} points without a usable time or position: "
+                        f"{', '.join(report.dropped) or 'none'}).")
     rows.sort(key=lambda r: r["utc_ns"])
-    track = GnssTrack.from_rows(rows, "GPX")
+    track = GnssTrack.from_rows(rows, "GPX", report)
     track.host_time_ns = track.utc_ns.copy()
     report.note("GPX has no accuracy, a hand-drawn or exported track: h_acc left empty"
                 if np.all(np.isnan(track.h_acc)) else "")

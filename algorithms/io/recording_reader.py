@@ -9,7 +9,10 @@ position), and writes the session atomically.
 """
 from __future__ import annotations
 
+import csv
+import errno
 import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -20,9 +23,9 @@ from ..progress import SILENT, UserError
 from ..sensors import host_index, witmotion
 from ..sensors.byte_stream import read_byte_stream
 from ..sensors.pointcloud import read_scan
-from ..sync import GEOTAG_NONE, geotag, monotonic_mask
+from ..sync import GEOTAG_NONE, geotag
 from .audio import read_wav
-from .base import ReadReport
+from .base import ReadReport, monotonic_mask
 from .datapoints import read_datapoints
 from .exif_images import decodes, read_image_folder, read_video
 from .gnss import FIX_NAMES, read_gnss
@@ -142,15 +145,103 @@ def _monotonic(cols: dict, stream: str, report: ReadReport, key="host_time_ns") 
 def _read_csv(path) -> dict:
     try:
         return host_index.read_csv(path)
-    except ValueError as err:
-        raise UserError(str(err)) from err
+    except (ValueError, csv.Error, OSError) as err:
+        raise UserError(f"{path} is not a readable index CSV: {err}. Re-export it from the "
+                        "capture, or remove the stream's folder to import the rest.") from err
+
+
+# The columns each frame stream's index.csv must have, and which are integers.
+FRAME_COLUMNS = {"stereo": ("frame", "host_time_ns", "left", "right"),
+                 "camera": ("frame", "device_time_ns", "file"),
+                 "lidar": ("scan", "host_time_ns", "sensor_time_ns", "file")}
+INTEGER_COLUMNS = ("frame", "scan", "host_time_ns", "device_time_ns", "sensor_time_ns")
+
+
+def _integer_columns(cols: dict, report: ReadReport) -> dict:
+    """The index's integer columns as int64; a row with a value that is not an
+    integer (text, a number beyond int64) is dropped and counted."""
+    n = len(next(iter(cols.values()))) if cols else 0
+    ok = np.ones(n, bool)
+    for name in INTEGER_COLUMNS:
+        if name not in cols or cols[name].dtype == np.int64:
+            continue
+        values = np.zeros(n, np.int64)
+        for i, v in enumerate(cols[name]):
+            try:
+                values[i] = int(str(v).strip())
+            except (ValueError, OverflowError):
+                ok[i] = False
+        cols[name] = values
+    if not ok.all():
+        report.drop("value not an integer", int((~ok).sum()))
+    return {k: np.asarray(v)[ok] for k, v in cols.items()}
+
+
+def inside_folder(folder: Path, name) -> bool:
+    """True when ``name`` (from a manifest or an index) is a relative path that
+    stays inside ``folder``: no absolute path, no ``..`` out of it."""
+    rel = Path(str(name))
+    if rel.is_absolute() or not str(name).strip():
+        return False
+    try:
+        return (folder / rel).resolve().is_relative_to(folder.resolve())
+    except (OSError, RuntimeError):      # a symlink loop on the way
+        return False
+
+
+def _check_manifest(folder: Path, manifest) -> dict:
+    """The manifest's sensors, refused when they are not what the format says
+    or name files outside the recording."""
+    where = f"{folder}/recording.json"
+    if not isinstance(manifest, dict):
+        raise UserError(f"{where} is not a Street2GIS recording manifest (a JSON object).")
+    sensors = manifest.get("sensors", {})
+    if not isinstance(sensors, dict) or not all(isinstance(v, dict) for v in sensors.values()):
+        raise UserError(f"{where}: 'sensors' must map each sensor name to its entry "
+                        f"(docs/recording-format.md), not {type(sensors).__name__}: fix or re-capture it.")
+    for name, entry in sensors.items():
+        files = entry.get("files", [])
+        if not isinstance(files, list):
+            raise UserError(f"{where}: sensors.{name}.files must be a list of paths.")
+        outside = [f for f in files if not inside_folder(folder, f)]
+        if outside:
+            raise UserError(f"{where}: sensors.{name}.files names files outside the recording folder "
+                            f"({', '.join(map(str, outside[:3]))}); a recording only refers to its "
+                            "own files. Refused.")
+    return sensors
+
+
+def _link_problems(folder: Path, depth: int = 2) -> list:
+    """Symbolic links in the recording that loop or lead nowhere."""
+    problems = []
+
+    def walk(d, level):
+        try:
+            entries = list(os.scandir(d))
+        except OSError:
+            return
+        for e in entries:
+            if e.is_symlink():
+                try:
+                    os.stat(e.path)
+                except OSError as err:
+                    kind = "a symlink loop" if err.errno == errno.ELOOP else "a link to nothing"
+                    problems.append(f"{Path(e.path).relative_to(folder)} is {kind}: ignored")
+                    continue
+            if level < depth and e.is_dir(follow_symlinks=False):
+                walk(e.path, level + 1)
+    walk(folder, 0)
+    return problems
 
 
 def _check_frames(folder: Path, files, report: ReadReport, decode: bool):
     ok = np.ones(len(files), bool)
     for i, f in enumerate(files):
         p = folder / str(f)
-        if not p.is_file():
+        if not inside_folder(folder.parent, Path(folder.name) / str(f)):
+            ok[i] = False
+            report.drop("file outside the recording")
+        elif not p.is_file():
             ok[i] = False
             report.drop("file missing")
         elif decode and not decodes(p):
@@ -165,16 +256,25 @@ def read_recording(folder, check_images: bool = True, max_gap_s: float = 5.0,
     """Every stream of a recording folder."""
     folder = Path(folder)
     try:
-        manifest = json.loads((folder / "recording.json").read_text())
+        manifest = json.loads((folder / "recording.json").read_text(encoding="utf-8"))
     except (OSError, ValueError) as err:
         raise UserError(f"{folder}/recording.json is not readable JSON: {err}") from err
-    if manifest.get("format") != "street2gis-recording":
+    if not isinstance(manifest, dict) or manifest.get("format") != "street2gis-recording":
         raise UserError(f"{folder}/recording.json is not a Street2GIS recording manifest.")
-    if int(manifest.get("format_version", 0)) > 1:
+    version = manifest.get("format_version", 0)
+    if not isinstance(version, int):
+        raise UserError(f"{folder}/recording.json: format_version {version!r} is not a number.")
+    if version > 1:
         raise UserError(f"Recording format version {manifest.get('format_version')} is newer than this "
                         "plugin reads (1): update Street2GIS.")
-    sensors = manifest.get("sensors", {})
+    sensors = _check_manifest(folder, manifest)
     reports, frames, imu = [], {}, None
+    links = _link_problems(folder)
+    if links:
+        rep = ReadReport(source=str(folder), kind="recording")
+        for problem in links:
+            rep.note(problem)
+        reports.append(rep)
     info = {"source": str(folder), "source_kind": "recording", "recording": str(folder.resolve()),
             "manifest": manifest}
 
@@ -231,6 +331,13 @@ def read_recording(folder, check_images: bool = True, max_gap_s: float = 5.0,
             reports.append(rep)
             continue
         cols = _read_csv(idx)
+        missing = [c for c in FRAME_COLUMNS[stream] if c not in cols]
+        if missing:
+            rep.note(f"{stream}: {idx.name} has no column {', '.join(missing)} "
+                     f"(expected {', '.join(FRAME_COLUMNS[stream])}): stream not imported")
+            reports.append(rep)
+            continue
+        cols = _integer_columns(cols, rep)
         if stream == "stereo":
             c = {"frame": cols["frame"], "host_time_ns": cols["host_time_ns"],
                  "file": cols["left"].astype(object), "file_right": cols["right"].astype(object),
@@ -248,6 +355,8 @@ def read_recording(folder, check_images: bool = True, max_gap_s: float = 5.0,
         key = "device_time_ns" if stream == "camera" else "host_time_ns"
         c = _monotonic(c, stream, rep, key=key)
         ok = _check_frames(folder / stream, c["file"], rep, decode=check_images and stream != "lidar")
+        if stream == "stereo":
+            ok &= _check_frames(folder / stream, c["file_right"], rep, decode=False)
         c = {k: np.asarray(v)[ok] for k, v in c.items()}
         frames[stream] = _geotag_frames(c, traj, max_gap_s)
         rep.records = len(c["frame"])
@@ -259,12 +368,22 @@ def read_recording(folder, check_images: bool = True, max_gap_s: float = 5.0,
     # audio and calibration: recorded as info for sync and calibration
     aud = folder / "audio" / "index.csv"
     if aud.is_file():
-        a = _read_csv(aud)
-        info["audio"] = {"recorder": "audio/recorder.wav", "host_time_ns": int(a["host_time_ns"][0]),
-                         "sample": int(a["sample"][0]), "sample_rate": sensors.get("audio", {}).get("sample_rate")}
+        rep = ReadReport(source=str(aud), kind="audio")
+        a = _integer_columns(_read_csv(aud), rep)
+        if {"host_time_ns", "sample"} <= set(a) and len(a["sample"]) and a["host_time_ns"].dtype == np.int64:
+            info["audio"] = {"recorder": "audio/recorder.wav", "host_time_ns": int(a["host_time_ns"][0]),
+                             "sample": int(a["sample"][0]),
+                             "sample_rate": sensors.get("audio", {}).get("sample_rate")}
+        else:
+            rep.note("audio/index.csv has no sample,host_time_ns row: the audio has no host time")
+        reports.append(rep)
     cal = folder / "calibration" / "target.json"
     if cal.is_file():
-        info["calibration_target"] = json.loads(cal.read_text())
+        try:
+            info["calibration_target"] = json.loads(cal.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as err:
+            raise UserError(f"{cal} is not readable JSON ({err}): fix it, or remove it to import "
+                            "the recording without its calibration target.") from err
     return StreamsRead(trajectory=traj, frames=frames, imu=imu, info=info, reports=reports)
 
 
@@ -419,6 +538,16 @@ def _single_source(kind, path, metadata, check_images, max_gap_s, progress) -> S
 # --------------------------------------------------------------- entry point
 def import_recording(input_path, output_gpkg, metadata=None, check_images: bool = True,
                      max_gap_s: float = 5.0, progress=SILENT) -> ImportResult:
+    try:
+        return _import(input_path, output_gpkg, metadata, check_images, max_gap_s, progress)
+    except OSError as err:      # the file system refused a read: name the file and the cause
+        name = err.filename or input_path
+        cause = "a symbolic link loop" if err.errno == errno.ELOOP else (err.strerror or str(err))
+        raise UserError(f"Cannot read {name}: {cause}. Check the file and its permissions, "
+                        "then import again.") from err
+
+
+def _import(input_path, output_gpkg, metadata, check_images, max_gap_s, progress) -> ImportResult:
     kind = detect_source(input_path)
     progress(0.0, f"importing {kind}")
     read_progress = progress.sub(0.0, 0.7)

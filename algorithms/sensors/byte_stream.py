@@ -21,12 +21,29 @@ from . import host_index
 SEGMENT_RE = re.compile(r"^(?P<stem>.+)\.(?P<seq>\d{4})(?P<ext>\.[a-z0-9]+)$")
 
 
+INT64_MAX = 2**63 - 1
+
+
+def _index_row(line: str):
+    """``host_time_ns,offset,length`` as three int64 values, or None."""
+    parts = line.split(",")
+    if len(parts) != 3 or not all(p.strip().lstrip("-").isdigit() for p in parts):
+        return None
+    values = [int(p) for p in parts]
+    if not all(-INT64_MAX <= v <= INT64_MAX for v in values) or values[1] < 0 or values[2] < 0:
+        return None
+    return values
+
+
 def read_index_rows(path: Path) -> tuple[np.ndarray, list[str]]:
     """Index rows, tolerating a cut last line (power loss)."""
     problems = []
     if not path.is_file():
         return np.zeros((0, 3), np.int64), [f"{path.name}: missing"]
-    text = path.read_text(encoding="ascii", errors="replace")
+    try:
+        text = path.read_text(encoding="ascii", errors="replace")
+    except OSError as err:
+        return np.zeros((0, 3), np.int64), [f"{path.name}: unreadable ({err.strerror})"]
     lines = text.split("\n")
     if lines and lines[0].strip() != ",".join(host_index.BYTE_INDEX_FIELDS):
         return np.zeros((0, 3), np.int64), [f"{path.name}: not a byte index"]
@@ -35,13 +52,11 @@ def read_index_rows(path: Path) -> tuple[np.ndarray, list[str]]:
     if body and body[-1] != "":
         problems.append(f"{path.name}: cut last line (no newline) dropped")
     for i, line in enumerate(body[:-1]):
-        parts = line.split(",")
-        ok = len(parts) == 3 and all(p.strip().lstrip("-").isdigit() and len(p) <= 19
-                                     for p in parts)
-        if not ok:
+        row = _index_row(line)
+        if row is None:
             problems.append(f"{path.name}: unreadable row {i + 2}")
             continue
-        rows.append([int(p) for p in parts])
+        rows.append(row)
     return np.array(rows, dtype=np.int64).reshape(-1, 3), problems
 
 
@@ -80,7 +95,11 @@ def read_byte_stream(root, sensor: str, ext: str | None = None) -> ByteStream:
     unindexed = 0
     last_t = None
     for seg in stream_segments(root, sensor, ext):
-        blob = seg.read_bytes()
+        try:
+            blob = seg.read_bytes()
+        except OSError as err:
+            problems.append(f"{seg.name}: unreadable ({err.strerror}): skipped")
+            continue
         idx, probs = read_index_rows(seg.with_name(seg.name + ".index.csv"))
         problems += probs
         covered = int(idx[-1, 1] + idx[-1, 2]) if len(idx) else 0
