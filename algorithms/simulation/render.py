@@ -226,7 +226,9 @@ class Renderer:
             self.solid_top, self.solid_side, self.solid_refl = palette([])
         saved = (self.solid_top, self.solid_side, self.solid_refl)
         first = len(self.solids)
-        top_rgb, side_rgb, refl = palette(self.solids + solids)
+        # the movers' palette entries follow the static solids' ones
+        top_rgb, side_rgb, refl = (np.concatenate([old, new[1:]])
+                                   for old, new in zip(saved, palette(solids)))
         self.solid_top, self.solid_side, self.solid_refl = top_rgb, side_rgb, refl
         undo = []
         try:
