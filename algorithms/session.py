@@ -14,6 +14,7 @@ calibration) copy, change and rename the same way.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import traceback
 from datetime import datetime, timezone
@@ -127,6 +128,17 @@ def _write_calibration(ds, rows: list):
 
 
 # --------------------------------------------------------------------- reading
+@contextlib.contextmanager
+def _damaged_session(path):
+    """A page SQLite cannot read ("database disk image is malformed"), or a
+    value that is not the JSON the session stores: one clear error."""
+    try:
+        yield
+    except (RuntimeError, ValueError, KeyError, TypeError) as err:
+        raise UserError(f"The session {path} is damaged ({type(err).__name__}: {err}). Run "
+                        "Import recording again to rebuild it from the recording.") from err
+
+
 def open_session(path):
     return open_geopackage(path, "Session GeoPackage", "Import recording", (INFO,))
 
@@ -142,6 +154,11 @@ def frame_streams(path) -> list:
 
 def read_layer(path, name) -> dict:
     """A layer as {field: numpy array} (+ ``lon``/``lat`` from point geometry)."""
+    with _damaged_session(path):
+        return _read_layer(path, name)
+
+
+def _read_layer(path, name) -> dict:
     ogr, _ = ogr_modules()
     ds = open_session(path)
     layer = ds.GetLayerByName(name)
@@ -186,10 +203,19 @@ def read_layer(path, name) -> dict:
 
 def read_info(path) -> dict:
     t = read_layer(path, INFO)
-    return {k: json.loads(v) for k, v in zip(t["key"], t["value"])}
+    with _damaged_session(path):
+        info = {k: json.loads(v) for k, v in zip(t["key"], t["value"])}
+        if not isinstance(info.get("manifest", {}), dict):
+            raise ValueError("its manifest is not a JSON object")
+        return info
 
 
 def read_calibration(path) -> list:
+    with _damaged_session(path):
+        return _read_calibration(path)
+
+
+def _read_calibration(path) -> list:
     t = read_layer(path, CALIBRATION)
     rows = []
     for i in range(len(t["name"])):
@@ -209,6 +235,11 @@ def update_session(path, replace_layers: dict | None = None, calibration: list |
     ``info``: keys set in the ``session`` table.
     ``frame_columns``: {stream: {column: values}} set on ``frames_<stream>`` (in fid order).
     """
+    with _damaged_session(path):
+        return _update_session(path, replace_layers, calibration, info, frame_columns, progress)
+
+
+def _update_session(path, replace_layers, calibration, info, frame_columns, progress):
     ogr, _ = ogr_modules()
     path = Path(path)
     open_session(path)  # validates

@@ -346,13 +346,14 @@ def test_8_temp_names_carry_the_pid_and_dead_ones_are_swept(tmp_path):
     from street2gis.algorithms import atomic
     with atomic.atomic_path(tmp_path / "classes.tif") as tmp:
         assert f"-{os.getpid()}-" in tmp.name
+        tmp.write_text("x")
     dead = 2**22 + 12345       # above pid_max's default: no such process
-    stale = tmp_path / f".classes.tmp-{dead}-abc123.tif"
+    stale = tmp_path / f".classes.tmp-{dead}-abc12345.tif"
     stale.write_text("x")
     (tmp_path / (stale.name + "-journal")).write_text("x")
-    stale_dir = tmp_path / f".street2gis-sim-{dead}-xyz"
+    stale_dir = tmp_path / f".street2gis-sim-{dead}-0a1b2c3d"
     (stale_dir / "recording").mkdir(parents=True)
-    live = tmp_path / f".other.tmp-{os.getpid()}-def456.tif"
+    live = tmp_path / f".other.tmp-{os.getpid()}-def45678.tif"
     live.write_text("x")
     removed = atomic.sweep_stale(tmp_path)
     assert removed == 3
