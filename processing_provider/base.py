@@ -11,11 +11,18 @@ not at module level: the algorithm then always registers, and a missing
 package listed in ``REQUIRES`` gives a message naming what to install.
 """
 import importlib
+import os
 import traceback
 
 from qgis.core import QgsProcessingAlgorithm, QgsProcessingException
 
+from ..algorithms.atomic import cancel_on_signals
+from ..algorithms.outputs import check_input_raster, check_output_path
 from ..algorithms.progress import Cancelled, Progress, UserError
+
+# destination parameter types -> whether the value is a folder
+DESTINATIONS = {"rasterDestination": False, "vectorDestination": False, "fileDestination": False,
+                "folderDestination": True}
 
 
 class Street2GisAlgorithm(QgsProcessingAlgorithm):
@@ -79,7 +86,10 @@ class Street2GisAlgorithm(QgsProcessingAlgorithm):
                 f"In desktop QGIS: menu Plugins > Street2GIS > Install Python packages…; in a checkout "
                 f"of the plugin: `make setup`; or install them into the Python that runs QGIS.")
         try:
-            return self.execute(parameters, context, self.progress_for(feedback), feedback)
+            self.check_destinations(parameters, context)
+            # SIGTERM/SIGINT (qgis_process in a terminal, a batch killed) stop it like cancel
+            with cancel_on_signals(self.progress_for(feedback)) as progress:
+                return self.execute(parameters, context, progress, feedback)
         except UserError as err:
             raise QgsProcessingException(str(err)) from err
         except Cancelled as err:
@@ -89,6 +99,31 @@ class Street2GisAlgorithm(QgsProcessingAlgorithm):
         except Exception as err:  # unexpected: keep the trace in the log for a bug report
             feedback.reportError(traceback.format_exc())
             raise QgsProcessingException(f"{self.displayName()} failed: {err}") from err
+
+    def checkParameterValues(self, parameters, context):  # noqa: N802
+        """A raster file that exists but does not open (truncated, damaged) is
+        named as such; QGIS alone reports it "not found"."""
+        for definition in self.parameterDefinitions():
+            value = parameters.get(definition.name())
+            if definition.type() == "raster" and isinstance(value, str) and os.path.isfile(value):
+                try:
+                    check_input_raster(value, parameter=definition.name())
+                except UserError as err:
+                    return False, str(err)
+        return super().checkParameterValues(parameters, context)
+
+    def check_destinations(self, parameters, context):
+        """Every output location checked before any work (algorithms/outputs.py)."""
+        for definition in self.destinationParameterDefinitions():
+            is_folder = DESTINATIONS.get(definition.type())
+            if is_folder is None or parameters.get(definition.name()) in (None, ""):
+                continue
+            value = (self.parameterAsString(parameters, definition.name(), context) if is_folder else
+                     self.parameterAsFileOutput(parameters, definition.name(), context)
+                     if definition.type() == "fileDestination" else
+                     self.parameterAsOutputLayer(parameters, definition.name(), context).split("|")[0])
+            if value and not value.startswith(("memory:", "ogr:", "postgres:")):
+                check_output_path(value, parameter=definition.name(), folder=is_folder)
 
     def execute(self, parameters, context, progress, feedback):
         raise NotImplementedError

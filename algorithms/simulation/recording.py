@@ -9,7 +9,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -17,7 +16,7 @@ import cv2
 import numpy as np
 from pyproj import Transformer
 
-from ..atomic import atomic_write_text
+from ..atomic import atomic_write_text, new_scratch_dir
 from ..progress import SILENT, UserError
 from ..sensors import host_index, pointcloud
 from . import audio_sim, calibration_scene, gnss_sim, imu_sim
@@ -135,7 +134,7 @@ def simulate_recording(output, options=None, progress=SILENT) -> SimulatedRecord
     output = Path(output)
     try:
         output.mkdir(parents=True, exist_ok=True)
-        staging = Path(tempfile.mkdtemp(prefix=".street2gis-sim-", dir=output))
+        staging = new_scratch_dir(output, "street2gis-sim")   # PID-named: swept after a kill
     except OSError as err:
         raise UserError(f"Cannot write to the output folder {output}: {err.strerror}. "
                         "Choose a folder you can write to.") from err

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..atomic import atomic_path, atomic_write_text
+from ..atomic import atomic_path, atomic_write_text, scratch_prefix
 from ..camera.depth import DEPTH_SOURCES, downsample_sparse, lidar_depth, stereo_depth
 from ..camera.images import read_rgb
 from ..camera.projection import STREET_CHANNELS, splat
@@ -95,7 +95,9 @@ class Mosaic:
         need = rows * cols * (N_CLASSES + 3) * 4
         self.mapped = need > memory_mb * 1024 * 1024
         if self.mapped:
-            self._file = tempfile.NamedTemporaryFile(prefix=".street2gis-votes-", dir=workdir)
+            # named with the process id: a run after a kill sweeps it (algorithms/atomic.py)
+            self._file = tempfile.NamedTemporaryFile(prefix=scratch_prefix(workdir, "street2gis-votes"),
+                                                     dir=workdir)
             mm = np.memmap(self._file, np.float32, "w+", shape=(N_CLASSES + 3, rows, cols))
             self.votes, self.elev, self.weight, self.seen = (mm[:N_CLASSES], mm[N_CLASSES], mm[N_CLASSES + 1],
                                                              mm[N_CLASSES + 2])

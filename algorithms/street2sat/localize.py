@@ -17,7 +17,7 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -76,6 +76,27 @@ class Localization:
     tiles: int
     method: str
     crs_epsg: int
+    warnings: list = field(default_factory=list)   # run-level: what the user must know about the result
+
+
+NO_CANDIDATE_IN_PRIOR = "no candidate inside the GNSS prior radius"
+
+
+def refuse_positions_outside_prior(est, *, n_with_prior: int) -> list:
+    """When most queries with a GNSS prior found no candidate inside it, the
+    tile map does not cover where they were taken (another world, another
+    street): their positions would be confident and wrong, so they are marked
+    not localized, and a warning says so. Returns the warnings."""
+    outside = [i for i, f in enumerate(est.flags) if NO_CANDIDATE_IN_PRIOR in f]
+    if not n_with_prior or len(outside) * 2 <= n_with_prior:
+        return []
+    for i in outside:
+        est.x[i] = est.y[i] = est.score[i] = np.nan
+        est.tile[i] = 0
+        est.flag(i, "not localized")
+    return [f"{len(outside)} of {n_with_prior} query images have no tile-map candidate inside the GNSS "
+            "prior radius: the tile map does not cover where they were taken (another area or world?). "
+            "They are marked not localized; build the tile map from a recording of this route."]
 
 
 def localize(source, tilemap_path, *, options=None, generator_path=None, landmarks_path=None, stream="stereo",
@@ -101,6 +122,7 @@ def localize(source, tilemap_path, *, options=None, generator_path=None, landmar
             est.flags[i] = "image does not decode"
         elif not generated.seen[i]:
             est.flags[i] = "no landmark seen"
+    warnings = []
     if opt.method == "thesis":
         timings, cands = _thesis(tm, generated, est, progress.sub(0.6, 0.95)), [None] * n
     else:
@@ -108,6 +130,11 @@ def localize(source, tilemap_path, *, options=None, generator_path=None, landmar
         if opt.smooth:
             progress(0.9, "sequence smoothing")
             _smooth(tm, query, generated, cands, opt, est)
+        with_prior = generated.ok & np.isfinite(query.lat) & np.isfinite(query.lon)
+        warnings = refuse_positions_outside_prior(est, n_with_prior=int(with_prior.sum())
+                                                  if opt.prior_radius_m > 0 else 0)
+        for text in warnings:
+            progress.log(f"Warning: {text}")
     lat, lon = tm.to_wgs84(np.nan_to_num(est.x), np.nan_to_num(est.y))
     failed = ~np.isfinite(est.x)
     lat[failed], lon[failed] = np.nan, np.nan
@@ -117,7 +144,7 @@ def localize(source, tilemap_path, *, options=None, generator_path=None, landmar
                         time_ns=query.time_ns, file=[str(p) for p in query.paths], gnss_lat=query.lat,
                         gnss_lon=query.lon, candidates=cands,
                         seconds_per_query=float(np.mean(timings)) if timings else float("nan"), tiles=tm.count,
-                        method=opt.method, crs_epsg=tm.crs_epsg)
+                        method=opt.method, crs_epsg=tm.crs_epsg, warnings=warnings)
 
 
 def _thesis(tm, generated, est, progress):
@@ -163,7 +190,7 @@ def _improved(tm, query, generated, opt, est, progress):
             if inside.any():
                 c = c.where(inside)
             else:
-                est.flag(i, "no candidate inside the GNSS prior radius")
+                est.flag(i, NO_CANDIDATE_IN_PRIOR)
         cands[i] = c.best_first()
         if len(cands[i]):
             est.set(i, refine(cands[i], 0, radius_m=opt.refine_radius_m, temperature=opt.temperature))
