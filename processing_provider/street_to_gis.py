@@ -6,7 +6,8 @@ from qgis.core import (QgsProcessingLayerPostProcessorInterface, QgsProcessingOu
                        QgsProcessingOutputRasterLayer, QgsProcessingParameterBoolean,
                        QgsProcessingParameterEnum, QgsProcessingParameterFile,
                        QgsProcessingParameterNumber, QgsProcessingParameterRasterDestination,
-                       QgsProcessingParameterRasterLayer, QgsProcessingParameterVectorDestination)
+                       QgsProcessingParameterRasterLayer, QgsProcessingParameterString,
+                       QgsProcessingParameterVectorDestination)
 
 from .base import Street2GisAlgorithm
 
@@ -37,17 +38,21 @@ class StreetToGisAlgorithm(Street2GisAlgorithm):
         "lidar = the matched scan through the session's LiDAR-camera calibration), the street view "
         "projected top-down, the cross-view model and the feature models; the frames are fused by "
         "per-pixel voting. <b>INPUT</b>: a session GeoPackage (frames_stereo, frames_camera or "
-        "frames_images with positions and heading) or one image with <b>LATITUDE</b>, "
+        "frames_images with positions and heading), several (separated by ';'; a folder of them as "
+        "'folder/*.gpkg'), mapped into one map, or one image with <b>LATITUDE</b>, "
         "<b>LONGITUDE</b> and <b>HEADING</b>. <b>ORTHOPHOTO</b>: any RGB raster with a CRS (one in "
         "degrees is reprojected to its UTM zone). Outputs: class GeoTIFF (uint8 codes 0 other, "
         "1 road, 2 sidewalk, 3 building, 4 vegetation, 5 crosswalk, nodata 255) with a "
         "<i>_confidence.tif</i> band beside it (vote share, %), elevation GeoTIFF (m above street "
         "level) and polygons (GeoPackage, or Shapefile by the .shp extension), each with a QML style. "
         "Models default to those shipped in models/; your own ONNX models are accepted when they carry "
-        "the contract (docs/models.md).")
+        "the contract (docs/models.md). <b>WORKERS</b> > 1 maps the frames on that many local Dask worker "
+        "processes, <b>SCHEDULER</b> (tcp://host:8786) on an existing Dask cluster; the outputs are the "
+        "same as with one (docs/scaling.md).")
 
     def initAlgorithm(self, config=None):  # noqa: N802
-        self.addParameter(QgsProcessingParameterFile("INPUT", "Session GeoPackage or one street image"))
+        self.addParameter(QgsProcessingParameterFile("INPUT", "Session GeoPackage(s) ('a.gpkg;b.gpkg', "
+                                                     "'folder/*.gpkg') or one street image"))
         self.addParameter(QgsProcessingParameterRasterLayer("ORTHOPHOTO", "Orthophoto"))
         for name, label in (("LATITUDE", "Latitude of the image (one image)"),
                             ("LONGITUDE", "Longitude of the image (one image)"),
@@ -75,21 +80,28 @@ class StreetToGisAlgorithm(Street2GisAlgorithm):
         self.addParameter(QgsProcessingParameterRasterDestination("OUTPUT_CLASSES", "Classes"))
         self.addParameter(QgsProcessingParameterRasterDestination("OUTPUT_ELEVATION", "Elevation"))
         self.addParameter(QgsProcessingParameterVectorDestination("OUTPUT_POLYGONS", "Polygons"))
+        self.addParameter(QgsProcessingParameterNumber("WORKERS", "Worker processes (1 = in this process)",
+                                                       QgsProcessingParameterNumber.Integer, 1, minValue=1))
+        self.addParameter(QgsProcessingParameterString("SCHEDULER", "Dask scheduler address (optional)",
+                                                       optional=True))
         self.addOutput(QgsProcessingOutputRasterLayer("OUTPUT_CONFIDENCE", "Confidence"))
         self.addOutput(QgsProcessingOutputNumber("FRAMES", "Frames mapped"))
         self.addOutput(QgsProcessingOutputNumber("SECONDS_PER_FRAME", "Seconds per frame"))
 
     def execute(self, parameters, context, progress, feedback):
         from ..algorithms.progress import UserError
+        from ..algorithms.scaling.cluster import DaskSettings
+        from ..algorithms.scaling.inputs import session_paths
+        from ..algorithms.scaling.votes import run_street_to_gis
         from ..algorithms.street2gis import frames as fr
-        from ..algorithms.street2gis.pipeline import Models, street_to_gis
+        from ..algorithms.street2gis.pipeline import Models
         source = self.parameterAsFile(parameters, "INPUT", context)
         layer = self.parameterAsRasterLayer(parameters, "ORTHOPHOTO", context)
         if layer is None:
             raise UserError("ORTHOPHOTO is not a raster layer.")
         depth_source = self.parameterAsEnumString(parameters, "DEPTH_SOURCE", context)
-        if source.lower().endswith(".gpkg"):
-            frames = fr.frames_from_session(gpkg=source, depth_source=depth_source)
+        if source.lower().endswith(".gpkg") or ";" in source or "*" in source or os.path.isdir(source):
+            frames = fr.frames_from_sessions(gpkgs=session_paths(source), depth_source=depth_source)
         else:
             value = {n: (self.parameterAsDouble(parameters, n, context)
                          if parameters.get(n) not in (None, "") else None)
@@ -102,14 +114,17 @@ class StreetToGisAlgorithm(Street2GisAlgorithm):
                         features=self.parameterAsFile(parameters, "FEATURES_MODEL", context) or None)
         outputs = {k: self.parameterAsOutputLayer(parameters, k, context)
                    for k in ("OUTPUT_CLASSES", "OUTPUT_ELEVATION", "OUTPUT_POLYGONS")}
-        result = street_to_gis(frames=frames, orthophoto=layer.source(), output_classes=outputs["OUTPUT_CLASSES"],
-                               output_elevation=outputs["OUTPUT_ELEVATION"],
-                               output_polygons=outputs["OUTPUT_POLYGONS"],
-                               radius_m=self.parameterAsDouble(parameters, "RADIUS", context),
-                               depth_source=depth_source, models=models,
-                               use_street=self.parameterAsBool(parameters, "STREET_VIEW", context),
-                               frame_spacing_m=self.parameterAsDouble(parameters, "FRAME_SPACING", context),
-                               progress=progress)
+        settings = DaskSettings(workers=self.parameterAsInt(parameters, "WORKERS", context),
+                                scheduler=self.parameterAsString(parameters, "SCHEDULER", context).strip() or None)
+        result = run_street_to_gis(frames=frames, settings=settings, orthophoto=layer.source(),
+                                   output_classes=outputs["OUTPUT_CLASSES"],
+                                   output_elevation=outputs["OUTPUT_ELEVATION"],
+                                   output_polygons=outputs["OUTPUT_POLYGONS"],
+                                   radius_m=self.parameterAsDouble(parameters, "RADIUS", context),
+                                   depth_source=depth_source, models=models,
+                                   use_street=self.parameterAsBool(parameters, "STREET_VIEW", context),
+                                   frame_spacing_m=self.parameterAsDouble(parameters, "FRAME_SPACING", context),
+                                   progress=progress)
         for w in result.warnings:
             feedback.pushWarning(w)
         times = result.seconds_per_frame

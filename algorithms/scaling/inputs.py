@@ -1,24 +1,33 @@
-"""Several sessions as one INPUT: paths separated by semicolons, or a folder
-whose session GeoPackages are taken in name order."""
+"""Several sessions as one INPUT: paths separated by semicolons, each a session
+GeoPackage, a folder whose session GeoPackages are taken in name order, or a
+pattern such as 'folder/*.gpkg' (QGIS's file parameter refuses a bare folder,
+so Processing users write the pattern)."""
 from __future__ import annotations
 
+import glob
 from pathlib import Path
 
 from ..progress import UserError
 
 
 def session_paths(value, *, suffix=".gpkg"):
-    """The session files that ``value`` names (one path, 'a.gpkg;b.gpkg', or a folder)."""
-    text = str(value or "").strip()
-    if not text:
+    """The session files that ``value`` names: 'a.gpkg', 'a.gpkg;b.gpkg', 'folder' or 'folder/*.gpkg;c.gpkg'."""
+    items = [p.strip() for p in str(value or "").split(";") if p.strip()]
+    if not items:
         raise UserError("INPUT is empty: give a session GeoPackage, several separated by ';', or a folder of them.")
-    if ";" not in text and Path(text).is_dir():
-        paths = sorted(p for p in Path(text).iterdir() if p.suffix.lower() == suffix)
-        if not paths:
-            raise UserError(f"The folder {text} holds no session GeoPackage ({suffix}).")
-        return [str(p) for p in paths]
-    paths = [p.strip() for p in text.split(";") if p.strip()]
-    missing = [p for p in paths if not Path(p).is_file()]
+    paths, missing = [], []
+    for item in items:
+        pattern = glob.has_magic(item)
+        if pattern or Path(item).is_dir():
+            found = sorted(glob.glob(item)) if pattern else sorted(str(p) for p in Path(item).iterdir())
+            found = [p for p in found if p.lower().endswith(suffix) and Path(p).is_file()]
+            if not found:
+                raise UserError(f"{item} holds no session GeoPackage ({suffix}).")
+            paths += found
+        elif Path(item).is_file():
+            paths.append(item)
+        else:
+            missing.append(item)
     if missing:
         raise UserError(f"INPUT names {len(missing)} file(s) that do not exist: {', '.join(missing)}.")
     return paths

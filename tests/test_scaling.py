@@ -1,0 +1,161 @@
+"""Many sessions at once (issue 19): four short rides mapped in-process and on
+Dask (two local workers, map tiles small enough that every frame reaches
+several) give the same class raster, confidence, elevation and polygons; a
+worker killed mid-run changes nothing; a session outside the orthophoto, an
+unreachable scheduler and workers without the packages each get a clear
+message."""
+import os
+import shutil
+import signal
+
+import numpy as np
+import pytest
+
+from tests.conftest import read_band, run_processing
+from tests.sim_cache import simulated
+
+RIDES = 4
+OPTIONS = dict(radius_m=40.0, frame_spacing_m=4.0)
+SMALL_TILES = 48     # cells: a 40 m frame tile (160 cells) reaches up to 16 map tiles
+
+
+@pytest.fixture(scope="module")
+def rides(tmp_path_factory):
+    """The simulated ride of seed 1 cut into four sessions, one quarter of its frames each."""
+    from osgeo import ogr
+    from street2gis.algorithms.io.recording_reader import import_recording
+    root = simulated(1)
+    whole = tmp_path_factory.mktemp("whole") / "session.gpkg"
+    import_recording(str(root / "recording"), str(whole))
+    folder = tmp_path_factory.mktemp("rides")
+    ds = ogr.Open(str(whole))
+    n = ds.GetLayerByName("frames_stereo").GetFeatureCount()
+    ds = None
+    paths = []
+    for k in range(RIDES):
+        path = folder / f"ride{k}.gpkg"
+        shutil.copy(whole, path)
+        ds = ogr.Open(str(path), 1)
+        first, last = k * n // RIDES, (k + 1) * n // RIDES
+        ds.ExecuteSQL(f"DELETE FROM frames_stereo WHERE fid <= {first} OR fid > {last}")
+        ds = None
+        paths.append(str(path))
+    return root, folder, paths
+
+
+def _frames(paths):
+    from street2gis.algorithms.street2gis.frames import frames_from_sessions
+    return frames_from_sessions(gpkgs=paths)
+
+
+def _map(root, frames, out, settings=None, progress=None):
+    from street2gis.algorithms.progress import SILENT
+    from street2gis.algorithms.scaling.cluster import DaskSettings
+    from street2gis.algorithms.scaling.votes import run_street_to_gis
+    out.mkdir(parents=True, exist_ok=True)
+    return run_street_to_gis(frames=frames, settings=settings or DaskSettings(), progress=progress or SILENT,
+                             orthophoto=str(root / "world" / "orthophoto.tif"), output_classes=str(out / "classes.tif"),
+                             output_elevation=str(out / "elevation.tif"), output_polygons=str(out / "polygons.gpkg"),
+                             **OPTIONS)
+
+
+def _polygons(path):
+    from osgeo import ogr
+    ds = ogr.Open(str(path))   # held while its layer is read
+    return sorted((f.GetField("code"), f.GetField("class"), f.GetGeometryRef().ExportToWkt())
+                  for f in ds.GetLayer(0))
+
+
+def _assert_same_outputs(a, b):
+    for key in ("classes", "confidence", "elevation"):
+        data_a, profile_a = read_band(getattr(a, key))
+        data_b, profile_b = read_band(getattr(b, key))
+        assert profile_a["transform"] == profile_b["transform"] and profile_a["crs"] == profile_b["crs"]
+        assert np.array_equal(data_a, data_b), f"{key} differs in {(data_a != data_b).sum()} cells"
+    assert a.class_pixels == b.class_pixels and a.frames_mapped == b.frames_mapped
+    assert _polygons(a.polygons) == _polygons(b.polygons)
+
+
+@pytest.fixture(scope="module")
+def in_process(rides, tmp_path_factory):
+    root, _, paths = rides
+    return _map(root, _frames(paths), tmp_path_factory.mktemp("one"))
+
+
+def test_two_workers_give_the_in_process_map(rides, in_process, tmp_path):
+    from street2gis.algorithms.scaling.cluster import DaskSettings
+    root, _, paths = rides
+    assert len({f.session for f in _frames(paths)}) == RIDES and in_process.frames_mapped >= 8
+    two = _map(root, _frames(paths), tmp_path, DaskSettings(workers=2, tile_cells=SMALL_TILES))
+    _assert_same_outputs(in_process, two)
+    assert not two.warnings
+
+
+def test_a_worker_killed_mid_run_changes_nothing(rides, in_process, tmp_path):
+    from distributed import default_client
+    from street2gis.algorithms.progress import Progress
+    from street2gis.algorithms.scaling.cluster import DaskSettings
+    root, _, paths = rides
+    killed = []
+
+    def kill_one_worker(fraction, message):
+        if not killed and message and message.startswith("frame ") and fraction > 0.1:
+            pid = sorted(default_client().run(os.getpid).values())[0]
+            os.kill(pid, signal.SIGKILL)
+            killed.append(pid)
+    result = _map(root, _frames(paths), tmp_path, DaskSettings(workers=2, tile_cells=SMALL_TILES),
+                  Progress(kill_one_worker))
+    assert killed, "no worker was killed"
+    _assert_same_outputs(in_process, result)
+
+
+def test_sessions_folder_through_processing_with_two_workers(qgis_app, rides, in_process, tmp_path):
+    root, folder, _ = rides
+    res = run_processing("street2gis:street_to_gis", {
+        "INPUT": str(folder / "*.gpkg"), "ORTHOPHOTO": str(root / "world" / "orthophoto.tif"), "WORKERS": 2,
+        "RADIUS": OPTIONS["radius_m"], "FRAME_SPACING": OPTIONS["frame_spacing_m"],
+        "OUTPUT_CLASSES": str(tmp_path / "classes.tif"), "OUTPUT_ELEVATION": str(tmp_path / "elevation.tif"),
+        "OUTPUT_POLYGONS": str(tmp_path / "polygons.gpkg")})
+    assert res["FRAMES"] == in_process.frames_mapped
+    assert np.array_equal(read_band(res["OUTPUT_CLASSES"])[0], read_band(in_process.classes)[0])
+    assert _polygons(res["OUTPUT_POLYGONS"]) == _polygons(in_process.polygons)
+
+
+def test_a_session_outside_the_orthophoto_is_named(rides, tmp_path):
+    root, _, paths = rides
+    frames = _frames(paths[:2])
+    for f in frames:
+        if f.session == paths[1]:
+            f.lat += 0.05    # 5.5 km north, off the simulated district
+    result = _map(root, frames, tmp_path)
+    assert any(paths[1] in w and "outside the orthophoto" in w for w in result.warnings), result.warnings
+
+
+def test_unreachable_scheduler_is_a_clear_message():
+    from street2gis.algorithms.progress import UserError
+    from street2gis.algorithms.scaling.cluster import DaskSettings, dask_client
+    with pytest.raises(UserError, match="Cannot reach the Dask scheduler at tcp://127.0.0.1:9"):
+        with dask_client(DaskSettings(scheduler="tcp://127.0.0.1:9", connect_timeout_s=2)):
+            pass
+
+
+def test_workers_without_the_packages_are_named():
+    from distributed import Client, LocalCluster
+    from street2gis.algorithms.progress import UserError
+    from street2gis.algorithms.scaling.cluster import check_workers
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster, \
+            Client(cluster) as client:
+        check_workers(client)
+        with pytest.raises(UserError, match="lack packages the tasks need: .*street2gis_core_not_here"):
+            check_workers(client, modules=("numpy", "street2gis_core_not_here"))
+
+
+def test_session_inputs(rides, tmp_path):
+    from street2gis.algorithms.progress import UserError
+    from street2gis.algorithms.scaling.inputs import session_paths
+    _, folder, paths = rides
+    assert session_paths(str(folder)) == paths
+    assert session_paths(";".join(paths[:2])) == paths[:2]
+    assert session_paths(str(folder / "ride*.gpkg")) == paths
+    with pytest.raises(UserError, match="do not exist"):
+        session_paths(f"{paths[0]};{tmp_path / 'nowhere.gpkg'}")
