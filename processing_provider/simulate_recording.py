@@ -3,8 +3,8 @@ DELTA-style recording of a ride through it, with ground truth."""
 from dataclasses import asdict
 
 from qgis.core import (QgsProcessingOutputFile, QgsProcessingOutputFolder, QgsProcessingParameterBoolean,
-                       QgsProcessingParameterEnum, QgsProcessingParameterFolderDestination,
-                       QgsProcessingParameterNumber)
+                       QgsProcessingParameterEnum, QgsProcessingParameterExtent, QgsProcessingParameterFile,
+                       QgsProcessingParameterFolderDestination, QgsProcessingParameterNumber)
 
 from ..algorithms.simulation.traffic import TRAFFIC_LEVELS
 from ..algorithms.simulation.trajectory import DIRECTIONS
@@ -39,7 +39,11 @@ class SimulateRecordingAlgorithm(Street2GisAlgorithm):
         "date (the <i>changes</i> layer of reference.gpkg says what differs). <b>FURNITURE</b> "
         "adds lamps, poles, signs, bins, benches, bollards, fences and hedges; "
         "<b>CAMERA_EFFECTS</b> exposure and white-balance drift, motion blur, noise, JPEG and "
-        "the wide camera's lens distortion (its coefficients in recording.json).")
+        "the wide camera's lens distortion (its coefficients in recording.json).<br>"
+        "<b>LAYOUT</b> builds the world from real data instead: an OpenStreetMap extract or a "
+        "GeoPackage with layers roads (required), sidewalks, crosswalks, buildings, trees, green, "
+        "in any CRS (docs/layouts.md); <b>EXTENT</b> the part of it to build; <b>ROUTE</b> a "
+        "line to ride instead of a planned loop.")
 
     def initAlgorithm(self, config=None):  # noqa: N802
         self.addParameter(QgsProcessingParameterFolderDestination("OUTPUT", "Output folder"))
@@ -56,13 +60,22 @@ class SimulateRecordingAlgorithm(Street2GisAlgorithm):
             "DIRECTION", "Direction", options=list(DIRECTIONS), defaultValue=DIRECTIONS[0],
             usesStaticStrings=True))
         self.addParameter(QgsProcessingParameterEnum(
-            "TRAFFIC", "Traffic and people", options=list(TRAFFIC_LEVELS), defaultValue="light",
+            "TRAFFIC", "Traffic and people", options=list(TRAFFIC_LEVELS), defaultValue=TRAFFIC_LEVELS[0],
             usesStaticStrings=True))
         self.addParameter(QgsProcessingParameterNumber(
             "ORTHOPHOTO_CHANGES", "Objects changed since the orthophoto (%)",
             QgsProcessingParameterNumber.Double, defaultValue=0.0, minValue=0.0, maxValue=50.0))
         self.addParameter(QgsProcessingParameterBoolean("FURNITURE", "Street furniture", defaultValue=False))
         self.addParameter(QgsProcessingParameterBoolean("CAMERA_EFFECTS", "Camera effects", defaultValue=False))
+        self.addParameter(QgsProcessingParameterFile(
+            "LAYOUT", "Real layout: OpenStreetMap .osm.pbf/.osm or municipal GeoPackage (empty: procedural city)",
+            optional=True, fileFilter="Layouts (*.osm.pbf *.pbf *.osm *.gpkg)"))
+        self.addParameter(QgsProcessingParameterExtent(
+            "EXTENT", "Part of the layout to build (empty: all of it, or 600 x 600 m around its centre)",
+            optional=True))
+        self.addParameter(QgsProcessingParameterFile(
+            "ROUTE", "Route line to ride (empty: a loop of ROUTE_LENGTH on the walkable network)",
+            optional=True, fileFilter="Vector files (*.gpkg *.geojson *.shp *.kml *.gpx)"))
         self.addOutput(QgsProcessingOutputFolder("RECORDING", "Recording folder"))
         self.addOutput(QgsProcessingOutputFolder("WORLD", "World (truth) folder"))
         self.addOutput(QgsProcessingOutputFile("TRUTH", "Ground truth JSON"))
@@ -79,10 +92,24 @@ class SimulateRecordingAlgorithm(Street2GisAlgorithm):
             traffic=self.parameterAsEnumString(parameters, "TRAFFIC", context),
             orthophoto_changes=self.parameterAsDouble(parameters, "ORTHOPHOTO_CHANGES", context),
             furniture=self.parameterAsBoolean(parameters, "FURNITURE", context),
-            camera_effects=self.parameterAsBoolean(parameters, "CAMERA_EFFECTS", context))
+            camera_effects=self.parameterAsBoolean(parameters, "CAMERA_EFFECTS", context),
+            layout=self.parameterAsFile(parameters, "LAYOUT", context) or "",
+            extent=self._extent(parameters, context),
+            route=self.parameterAsFile(parameters, "ROUTE", context) or "")
         output = self.parameterAsString(parameters, "OUTPUT", context)
         result = simulate_recording(output, options=options, progress=progress)
         for name, path in asdict(result).items():
             feedback.pushInfo(f"{name}: {path}")
         return {"OUTPUT": output, "RECORDING": result.recording,
                 "WORLD": result.world, "TRUTH": result.truth}
+
+    def _extent(self, parameters, context):
+        """EXTENT as (xmin, ymin, xmax, ymax, crs WKT), or None when not set."""
+        if not parameters.get("EXTENT"):
+            return None
+        rect = self.parameterAsExtent(parameters, "EXTENT", context)
+        crs = self.parameterAsExtentCrs(parameters, "EXTENT", context)
+        if rect.isNull() or rect.isEmpty():
+            return None
+        return (rect.xMinimum(), rect.yMinimum(), rect.xMaximum(), rect.yMaximum(),
+                (crs.authid() or crs.toWkt()) if crs.isValid() else "EPSG:4326")
