@@ -34,6 +34,9 @@ MEMORY_BUDGET_BYTES = 6 * 1024 ** 3
 SIDEWALK_WIDTH = 2.5              # a derived or mapped sidewalk without a width, metres
 PATH_WIDTH = 2.0                  # footways and paths without a width
 CROSSWALK_WIDTH = 3.0             # along the road
+# A crossing line reaches past the sidewalk centrelines (at SIDEWALK_WIDTH / 2
+# beyond the curb), so the route graph is noded where they meet.
+CROSSING_REACH = 0.8 * SIDEWALK_WIDTH
 DEFAULT_ROAD_WIDTH = 6.0
 BUILDING_HEIGHT = (9.0, 24.0)     # seeded where the data has no height
 LEVEL_HEIGHT = 3.0                # metres per building:levels
@@ -206,11 +209,11 @@ def assemble(source: SourceFeatures, *, window: Window, seed: int, progress=SILE
         crossings += made
         progress.log(f"Derived {len(made)} crosswalks across the legs of the road junctions.")
     for poly, _ in source.crosswalk_areas:
-        add("crosswalk", poly, kind="crosswalk")
+        add("crosswalk", poly, kind="crosswalk", **_zebra(poly))
         walk_lines.extend(_area_centrelines(poly))
     for ln in crossings:
         band = ln.buffer(CROSSWALK_WIDTH / 2, cap_style=FLAT)
-        add("crosswalk", band.intersection(carriageway), kind="crosswalk")
+        add("crosswalk", band.intersection(carriageway), kind="crosswalk", **_zebra(band))
         add("sidewalk", band.difference(carriageway).intersection(ln.buffer(PATH_WIDTH / 2, cap_style=FLAT)),
             kind="path", name=None, derived=1)
         walk_lines.append(ln)
@@ -247,6 +250,16 @@ def assemble(source: SourceFeatures, *, window: Window, seed: int, progress=SILE
 
 
 REFERENCE_CLASSES_AND_OTHER = (OTHER_SURFACE,) + tuple(REFERENCE_CLASSES)
+
+
+def _zebra(poly):
+    """The orthophoto's zebra bars run along the axis (ns/ew) nearest the
+    traffic's, between edge0 and edge1: the crossing's longer side is across
+    the road."""
+    x0, y0, x1, y1 = poly.bounds
+    if x1 - x0 >= y1 - y0:
+        return {"axis": "ns", "edge0": float(x0), "edge1": float(x1)}
+    return {"axis": "ew", "edge0": float(y0), "edge1": float(y1)}
 
 
 def _sidewalk_strip(line, width, sides):
@@ -308,42 +321,45 @@ def _point_crossings(points, roads, near):
         if hit is None:
             continue
         _, ln, w = hit
-        out.append(_across(ln, ln.project(Point(x, y)), w, w / 2 + SIDEWALK_WIDTH / 2))
+        out.append(_across(ln, ln.project(Point(x, y)), w, w / 2 + CROSSING_REACH))
     return out
 
 
 def _junction_crossings(roads):
     """A crosswalk across each leg of every junction of three or more legs,
-    just outside the crossing road's sidewalks."""
-    ends = {}
-    for k, (ln, w, _) in enumerate(roads):
-        for at_start in (True, False):
-            xy = tuple(np.round(ln.coords[0 if at_start else -1], 2))
-            ends.setdefault(xy, []).append((k, at_start))
-    # A node inside another road (a T-junction on its middle) counts that road twice.
+    just outside the crossing roads' sidewalks. The centrelines are noded
+    first: a junction need not be at the end of a line."""
+    lines = [ln for ln, _, _ in roads]
+    legs = [seg for seg in _parts(unary_union(lines)) if seg.length > 0]
+    degree = {}
+    for seg in legs:
+        for end in (seg.coords[0], seg.coords[-1]):
+            key = tuple(np.round(end, 2))
+            degree[key] = degree.get(key, 0) + 1
+    width = [max((w for ln, w, _ in roads if ln.distance(seg.interpolate(0.5, normalized=True)) < 0.01),
+                 default=DEFAULT_ROAD_WIDTH) for seg in legs]
+    widest = {}
+    for seg, w in zip(legs, width):
+        for end in (seg.coords[0], seg.coords[-1]):
+            key = tuple(np.round(end, 2))
+            widest[key] = max(widest.get(key, 0.0), w)
     out = []
-    for xy, legs in ends.items():
-        p = Point(xy)
-        through = [k for k, (ln, w, _) in enumerate(roads)
-                   if ln.distance(p) < 0.01 and all(k != j for j, _ in legs)]
-        n_legs = len(legs) + 2 * len(through)
-        if n_legs < 3:
-            continue
-        widest = max(roads[k][1] for k in [j for j, _ in legs] + through)
-        for k, at_start in legs:
-            ln, w, _ = roads[k]
-            s = widest / 2 + SIDEWALK_WIDTH + CROSSWALK_WIDTH / 2
-            if ln.length < 2 * s + 2.0:
+    for seg, w in zip(legs, width):
+        for at_start, end in ((True, seg.coords[0]), (False, seg.coords[-1])):
+            key = tuple(np.round(end, 2))
+            if degree[key] < 3:
                 continue
-            out.append(_across(ln, s if at_start else ln.length - s, w, w / 2 + SIDEWALK_WIDTH / 2))
-        for k in through:
-            ln, w, _ = roads[k]
-            s0 = ln.project(p)
-            s = widest / 2 + SIDEWALK_WIDTH + CROSSWALK_WIDTH / 2
-            for sk in (s0 - s, s0 + s):
-                if 1.0 < sk < ln.length - 1.0:
-                    out.append(_across(ln, sk, w, w / 2 + SIDEWALK_WIDTH / 2))
+            s = widest[key] / 2 + SIDEWALK_WIDTH + CROSSWALK_WIDTH / 2
+            if seg.length < 2 * s + 2.0:
+                continue
+            out.append(_across(seg, s if at_start else seg.length - s, w, w / 2 + CROSSING_REACH))
     return out
+
+
+def _parts(geom):
+    if geom.geom_type == "LineString":
+        return [geom]
+    return [g for g in getattr(geom, "geoms", []) if g.geom_type == "LineString"]
 
 
 def _trees(source, frame, built, rng, progress):

@@ -27,6 +27,7 @@ from pathlib import Path
 
 from pyproj import Transformer
 from shapely import wkb
+from shapely.errors import WKBReadingError
 from shapely.ops import unary_union
 from shapely.validation import make_valid
 
@@ -133,7 +134,10 @@ def _features(ogr, path, name, lonlat):
             tags = {k: feature.GetField(k) for k in fields if k != "other_tags" and feature.GetField(k)}
             tags.update(_TAG.findall(feature.GetField("other_tags") or ""))
             geom.FlattenTo2D()
-            g = wkb.loads(bytes(geom.ExportToWkb()))
+            try:
+                g = wkb.loads(bytes(geom.ExportToWkb()))
+            except WKBReadingError:     # a ring of fewer than 4 points: a way cut by the extract
+                continue
             if not g.is_valid:
                 g = make_valid(g)
             yield tags, g
