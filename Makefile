@@ -2,7 +2,7 @@
 PY := .venv/bin/python
 export QT_QPA_PLATFORM := offscreen
 
-.PHONY: setup test demo bench train clean package
+.PHONY: setup test demo bench train clean package fuzz
 
 setup:
 	@bash scripts/setup.sh
@@ -15,6 +15,10 @@ demo: setup
 
 bench: setup
 	$(PY) scripts/bench.py
+
+# Seeded mutation fuzzing of every reader (500 cases each; CASES=N to change).
+fuzz: setup
+	$(PY) scripts/fuzz.py --cases $(or $(CASES),500)
 
 train: setup
 	$(PY) scripts/train.py

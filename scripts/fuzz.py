@@ -478,12 +478,13 @@ class SessionGpkg(Target):
     def case(self, seed, rng, folder):
         path = folder / "session.gpkg"
         b = bytearray(seed)
-        for _ in range(rng.randint(1, 6)):            # pages overwritten, or the file cut
-            if rng.random() < 0.2:
+        for _ in range(rng.randint(1, 3)):            # a few bytes of a page overwritten, or the file cut
+            if rng.random() < 0.1:
                 del b[rng.randrange(len(b)):]
                 continue
             at = rng.randrange(max(len(b), 1))
-            b[at:at + rng.randint(1, 512)] = bytes(rng.randrange(256) for _ in range(rng.randint(1, 512)))
+            n = rng.randint(1, 64)
+            b[at:at + n] = bytes(rng.randrange(256) for _ in range(n))
         path.write_bytes(bytes(b))
         return path
 

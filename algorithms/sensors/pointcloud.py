@@ -21,11 +21,13 @@ Points are stored row-major as PCL does for organised clouds: row = beam
 """
 from __future__ import annotations
 
+import struct
 from pathlib import Path
 
 import numpy as np
 
 from ..atomic import atomic_open
+from ..progress import UserError
 
 PCD_FIELDS = ("x", "y", "z", "range", "reflectivity", "ring", "column")
 PCD_TYPES = (np.float32, np.float32, np.float32, np.uint32, np.uint16, np.uint16, np.uint16)
@@ -95,16 +97,20 @@ def read_scan(path) -> dict[str, np.ndarray]:
     from the result. An unorganised file (HEIGHT 1) comes back as
     (1, points)."""
     PointCloud, _ = _pypcd4()
-    pc = PointCloud.from_path(str(path))
+    try:
+        pc = PointCloud.from_path(str(path))
+    except (ValueError, KeyError, IndexError, TypeError, struct.error, OSError) as err:
+        # pypcd4 on a cut or damaged file: header or buffer errors of its own
+        raise UserError(f"{path} is not a readable PCD point cloud ({type(err).__name__}: {err}).") from err
     md = pc.metadata
     h, w = int(md.height), int(md.width)
     if h * w != int(md.points):
-        raise ValueError(f"{path}: WIDTH*HEIGHT = {w}*{h} != POINTS {md.points}")
+        raise UserError(f"{path}: WIDTH*HEIGHT = {w}*{h} != POINTS {md.points}: a damaged PCD header.")
     data = pc.pc_data
     names = data.dtype.names or ()
     for f in ("x", "y", "z"):
         if f not in names:
-            raise ValueError(f"{path}: PCD file has no '{f}' field")
+            raise UserError(f"{path}: PCD file has no '{f}' field")
     out = {"xyz": np.stack([np.asarray(data[f], dtype=np.float32).reshape(h, w)
                             for f in ("x", "y", "z")], axis=-1)}
     for f in ("range", "reflectivity", "ring", "column"):
