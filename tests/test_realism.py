@@ -54,13 +54,18 @@ def _seen(world, albedo, solid, movers, distance=7.0):
     return f.labels[v, 32], float(f.depth[v, 32]), scan.labels[:, 0], scan.range_m[:, 0]
 
 
-@pytest.mark.parametrize("kind", ["car", "pedestrian"])
-def test_busy_traffic_is_seen_as_other_where_none_has_nothing(world, kind):
+@pytest.fixture(scope="module")
+def busy(world):
     before = _digest(world)
-    busy = build_scene(world, seed=SEED, traffic="busy")
+    scene = build_scene(world, seed=SEED, traffic="busy")
+    assert _digest(world) == before, "the class raster's world must stay as it is"
+    return scene
+
+
+@pytest.mark.parametrize("kind", ["car", "pedestrian"])
+def test_busy_traffic_is_seen_as_other_where_none_has_nothing(world, busy, kind):
     none = build_scene(world, seed=SEED, traffic="none")
     assert none.ride is world and not none.traffic.movers and not none.traffic.parked
-    assert _digest(world) == before, "the class raster's world must stay as it is"
     kinds = {m.solid.kind for m in busy.traffic.movers}
     assert {"car", "cyclist", "pedestrian"} <= kinds and len(busy.traffic.parked) > 20
     t = 3.0
