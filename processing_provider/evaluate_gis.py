@@ -7,6 +7,8 @@ from qgis.core import (QgsProcessingOutputFile, QgsProcessingOutputHtml, QgsProc
                        QgsProcessingParameterNumber)
 
 from .base import Street2GisAlgorithm
+from .layer_inputs import parameter_as_layer_source
+from .styled_outputs import load_on_completion
 
 
 class EvaluateGisAlgorithm(Street2GisAlgorithm):
@@ -52,8 +54,8 @@ class EvaluateGisAlgorithm(Street2GisAlgorithm):
         from ..algorithms.gis.evaluate import evaluate_gis
         folder = self.parameterAsString(parameters, "OUTPUT_FOLDER", context)
         report = evaluate_gis(
-            generated=self.parameterAsFile(parameters, "GENERATED", context),
-            reference=self.parameterAsFile(parameters, "REFERENCE", context), output_folder=folder,
+            generated=parameter_as_layer_source(self, parameters, "GENERATED", context).path,
+            reference=parameter_as_layer_source(self, parameters, "REFERENCE", context).path, output_folder=folder,
             tolerance_m=self.parameterAsDouble(parameters, "TOLERANCE", context),
             align=self.parameterAsBool(parameters, "ALIGN", context), progress=progress)
         s = report.scores
@@ -61,6 +63,7 @@ class EvaluateGisAlgorithm(Street2GisAlgorithm):
             if c["f1"] is not None:
                 feedback.pushInfo(f"{name}: IoU {100 * c['iou']:.1f} %, F1 {100 * c['f1']:.1f} %")
         feedback.pushInfo(f"macro F1 {100 * (s['macro_f1'] or 0):.1f} %, SSIM {report.ssim:.3f}")
+        load_on_completion(context, report.files.ssim_map, "SSIM map", "OUTPUT_SSIM", vector=False)
         return {"OUTPUT_FOLDER": folder, "OUTPUT_HTML": report.files.html,
                 "OUTPUT_JSON": report.files.json, "OUTPUT_SSIM": report.files.ssim_map,
                 "MACRO_F1": s["macro_f1"], "MACRO_IOU": s["macro_iou"], "SSIM": report.ssim}

@@ -5,6 +5,7 @@ from qgis.core import (QgsProcessingOutputNumber, QgsProcessingOutputString,
                        QgsProcessingParameterFileDestination, QgsProcessingParameterNumber)
 
 from .base import Street2GisAlgorithm
+from .styled_outputs import load_session_on_completion
 
 
 class ImportRecordingAlgorithm(Street2GisAlgorithm):
@@ -64,5 +65,6 @@ class ImportRecordingAlgorithm(Street2GisAlgorithm):
                 feedback.pushInfo("  " + note)
         for layer, n in result.counts.items():
             feedback.pushInfo(f"{layer}: {n} features")
+        load_session_on_completion(context, output)
         return {"OUTPUT": output, "KIND": result.kind, "FIXES": result.counts.get("trajectory", 0),
                 "DROPPED": sum(r.n_dropped for r in result.reports)}

@@ -7,6 +7,7 @@ from qgis.core import (QgsProcessing, QgsProcessingException, QgsProcessingOutpu
 
 from ..algorithms.classes import CLASS_NAMES
 from .base import Street2GisAlgorithm
+from .styled_outputs import style_on_completion
 
 CLASS_OPTIONS = tuple(CLASS_NAMES[code] for code in range(len(CLASS_NAMES)))  # index = code
 
@@ -74,4 +75,5 @@ class RasterToPolygonsAlgorithm(Street2GisAlgorithm):
             feedback.pushWarning(w)
         for name, c in result.classes.items():
             feedback.pushInfo(f"{name}: {c.polygons} polygons, {c.area_m2:.1f} m²")
+        style_on_completion(context, self.parameterAsOutputLayer(parameters, "OUTPUT", context))
         return {"OUTPUT": out, "POLYGONS": result.n_polygons}
