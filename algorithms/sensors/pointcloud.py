@@ -107,6 +107,9 @@ def read_scan(path) -> dict[str, np.ndarray]:
     if h * w != int(md.points):
         raise UserError(f"{path}: WIDTH*HEIGHT = {w}*{h} != POINTS {md.points}: a damaged PCD header.")
     data = pc.pc_data
+    if len(data) != h * w:
+        raise UserError(f"{path}: the header says {h * w} points, the file holds {len(data)}: "
+                        "a cut or damaged PCD file.")
     names = data.dtype.names or ()
     for f in ("x", "y", "z"):
         if f not in names:
