@@ -185,7 +185,7 @@ def inside_folder(folder: Path, name) -> bool:
         return False
     try:
         return (folder / rel).resolve().is_relative_to(folder.resolve())
-    except (OSError, RuntimeError):      # a symlink loop on the way
+    except (OSError, RuntimeError, ValueError):      # a symlink loop on the way, a NUL in the name
         return False
 
 
