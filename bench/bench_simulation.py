@@ -2,15 +2,19 @@
 rate against a naive fixed-step ray march of the same world in the same run."""
 import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
 from street2gis.algorithms.simulation.orthophoto import surface_albedo
 from street2gis.algorithms.simulation.recording import SimulationOptions, simulate_recording
 from street2gis.algorithms.simulation.render import CameraIntrinsics, render_camera
-from street2gis.algorithms.simulation.world import choose_loop, generate_world
+from street2gis.algorithms.simulation.route import plan_route
+from street2gis.algorithms.simulation.world import choose_loop, generate_world, layout_world, read_layout
 
 from .common import Figure
+
+HELSINKI = Path(__file__).resolve().parents[1] / "data" / "layouts" / "helsinki-centre.osm.pbf"
 
 
 def naive_depth(world, x, y, z, heading_deg, k, step=0.1, max_range=150.0):
@@ -38,8 +42,35 @@ def naive_depth(world, x, y, z, heading_deg, k, step=0.1, max_range=150.0):
     return depth.reshape(k.height, k.width)
 
 
+def render_rate(world, loop, k):
+    """Street views per second at 40 poses along a loop (caches built first)."""
+    albedo = surface_albedo(world, "summer")
+    poses = []
+    for i in range(0, len(loop), max(1, len(loop) // 40)):
+        a, b = loop[i], loop[(i + 1) % len(loop)]
+        poses.append((a[0], a[1], np.degrees(np.arctan2(b[0] - a[0], b[1] - a[1]))))
+    render_camera(world, albedo, poses[0][0], poses[0][1], 1.2, poses[0][2], k)
+    start = time.perf_counter()
+    for x, y, heading in poses:
+        render_camera(world, albedo, x, y, 1.2, heading, k)
+    return len(poses) / (time.perf_counter() - start)
+
+
+def helsinki(k):
+    """The Helsinki OpenStreetMap extract (default extent): world build time and render rate."""
+    start = time.perf_counter()
+    layout = read_layout(HELSINKI, seed=1)
+    world = layout_world(layout, seed=1)
+    build = time.perf_counter() - start
+    loop = plan_route(world=world, walkways=layout.walkways, route_path="", length_m=600.0,
+                      direction="clockwise")
+    return build, render_rate(world, loop, k)
+
+
 def run():
+    start = time.perf_counter()
     world = generate_world(1)
+    procedural_build = time.perf_counter() - start
     albedo = surface_albedo(world, "summer")
     k = CameraIntrinsics.from_fov(256, 256, 90.0)
     loop = choose_loop(world, 600)
@@ -61,8 +92,13 @@ def run():
         start = time.perf_counter()
         simulate_recording(tmp, SimulationOptions(seed=1, route_length_m=600, direction="clockwise"))
         seconds = time.perf_counter() - start
+    helsinki_build, helsinki_fps = helsinki(k)
     return [
         Figure("street-view render rate, 256x256", fps, "frames/s", "naive 0.1 m ray march (depth only)",
                naive_fps, "> 20 frames/s on two cores", lower_is_better=False),
+        Figure("world build, Helsinki OSM extract (601 x 601 m)", helsinki_build, "s",
+               "procedural city (360 x 300 m)", procedural_build, "< 60 s"),
+        Figure("street-view render rate, 256x256, Helsinki", helsinki_fps, "frames/s",
+               "procedural city", fps, "> 20 frames/s on two cores", lower_is_better=False),
         Figure("simulate a 600 m recording (clockwise)", seconds, "s", target="< 60 s on two cores"),
     ]

@@ -9,6 +9,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 QGIS_PROCESS = ROOT / "scripts" / "qgis_process"
+HELSINKI = ROOT / "data" / "layouts" / "helsinki-centre.osm.pbf"   # © OpenStreetMap contributors, ODbL 1.0
 
 
 def qgis_process(*args):
@@ -66,6 +67,10 @@ def steps(out):
          {"INPUT": out / "query_session.gpkg", "TILEMAP": out / "tilemap.gpkg", "METHOD": "improved",
           "TRUTH": out / "query_run" / "world" / "truth.json", "OUTPUT": out / "localized.gpkg",
           "REPORT": out / "localization_report.json"}),
+        # A real layout: central Helsinki from OpenStreetMap (default extent, docs/layouts.md)
+        ("street2gis:simulate_recording",
+         {"OUTPUT": out / "helsinki", "SEED": 1, "ROUTE_LENGTH": 600, "DIRECTION": "clockwise",
+          "LAYOUT": HELSINKI}),
     ]
 
 
@@ -97,6 +102,10 @@ def main():
     print("== previews (judge the realism of the simulated world)")
     for path in write_previews(out / "sim", out / "previews"):
         print(f"   {path}")
+    if (out / "helsinki" / "world").is_dir():
+        print("== previews of the Helsinki ride (map data © OpenStreetMap contributors, ODbL 1.0)")
+        for path in write_previews(out / "helsinki", out / "previews_helsinki"):
+            print(f"   {path}")
 
 
 if __name__ == "__main__":
