@@ -60,7 +60,7 @@ class SimulateRecordingAlgorithm(Street2GisAlgorithm):
             "DIRECTION", "Direction", options=list(DIRECTIONS), defaultValue=DIRECTIONS[0],
             usesStaticStrings=True))
         self.addParameter(QgsProcessingParameterEnum(
-            "TRAFFIC", "Traffic and people", options=list(TRAFFIC_LEVELS), defaultValue=TRAFFIC_LEVELS[0],
+            "TRAFFIC", "Traffic and people", options=list(TRAFFIC_LEVELS), defaultValue="light",
             usesStaticStrings=True))
         self.addParameter(QgsProcessingParameterNumber(
             "ORTHOPHOTO_CHANGES", "Objects changed since the orthophoto (%)",

@@ -27,7 +27,7 @@ def sim(tmp_path_factory):
     out = tmp_path_factory.mktemp("sim_qgis_process")
     rc, data, log = qgis_process_json(
         "run", "street2gis:simulate_recording", "--", f"OUTPUT={out}", f"SEED={SEED}",
-        f"ROUTE_LENGTH={LENGTH}", "SEASON=summer", f"DIRECTION={DIRECTION}")
+        f"ROUTE_LENGTH={LENGTH}", "SEASON=summer", f"DIRECTION={DIRECTION}", "TRAFFIC=none")
     assert rc == 0, log
     results = data["results"]
     assert Path(results["RECORDING"]).is_dir() and Path(results["TRUTH"]).is_file()
