@@ -55,18 +55,34 @@ def classes_qml() -> str:
                        "    <resamplingStage>resamplingFilter</resamplingStage>\n")
 
 
-def heights_qml(vmax: float = 30.0) -> str:
-    """A pseudocolour QGIS style for the height raster (metres)."""
-    stops = [(0.0, "#1a1a1a"), (0.3, "#3b4cc0"), (5.0, "#5fa8d3"), (12.0, "#9bd17a"),
-             (20.0, "#f2c14e"), (vmax, "#d7301f")]
-    items = "\n".join(f'            <item alpha="255" value="{v:g}" label="{v:g} m" color="{c}"/>'
+def ramp_qml(stops, unit="", band=1) -> str:
+    """A pseudocolour QGIS style interpolating ``stops`` [(value, "#rrggbb")] on ``band``."""
+    items = "\n".join(f'            <item alpha="255" value="{v:g}" label="{v:g}{unit}" color="{c}"/>'
                       for v, c in stops)
+    lo, hi = stops[0][0], stops[-1][0]
     body = f"""      <rastershader>
-        <colorrampshader colorRampType="INTERPOLATED" classificationMode="1" clip="0" minimumValue="0" maximumValue="{vmax:g}">
+        <colorrampshader colorRampType="INTERPOLATED" classificationMode="1" clip="0" minimumValue="{lo:g}" maximumValue="{hi:g}">
 {items}
         </colorrampshader>
       </rastershader>"""
-    return _raster_qml(f'type="singlebandpseudocolor" classificationMin="0" classificationMax="{vmax:g}"', body)
+    return _raster_qml(f'type="singlebandpseudocolor" classificationMin="{lo:g}" classificationMax="{hi:g}"',
+                       body).replace('band="1"', f'band="{band}"', 1)
+
+
+def heights_qml(vmax: float = 30.0) -> str:
+    """The height raster (metres)."""
+    return ramp_qml([(0.0, "#1a1a1a"), (0.3, "#3b4cc0"), (5.0, "#5fa8d3"), (12.0, "#9bd17a"),
+                     (20.0, "#f2c14e"), (vmax, "#d7301f")], unit=" m")
+
+
+def ssim_qml() -> str:
+    """The SSIM map, 0..1 (viridis stops)."""
+    return ramp_qml([(0.0, "#440154"), (0.25, "#3b528b"), (0.5, "#21918c"), (0.75, "#5ec962"), (1.0, "#fde725")])
+
+
+def confidence_qml() -> str:
+    """street_to_gis's confidence raster: band 1, the winning class's vote share (%)."""
+    return ramp_qml([(0.0, "#b2182b"), (50.0, "#f4a582"), (75.0, "#d1e5f0"), (100.0, "#2166ac")], unit=" %")
 
 
 def _options(props):

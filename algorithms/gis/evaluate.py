@@ -32,6 +32,7 @@ import numpy as np
 from ..atomic import atomic_path, atomic_write_bytes
 from ..classes import CLASS_COLORS, CLASS_NAMES, NODATA
 from ..progress import SILENT, Progress, UserError
+from ..styles import ssim_qml
 from . import alignment as al
 from .metrics import DEFAULT_CODES, boundary_f1, class_scores, read_reference_features, rasterize_reference
 
@@ -227,19 +228,6 @@ def _write_ssim_tif(path, smap, valid, crs, transform):
                            nodata=SSIM_NODATA, tiled=True, compress="deflate", predictor=3) as dst:
             dst.write(data, 1)
             dst.set_band_description(1, "SSIM")
-
-
-def ssim_qml() -> str:
-    """Pseudocolour style 0..1 for the SSIM map: the project's height-raster
-    style (styles.heights_qml) with SSIM colour stops."""
-    import re
-    from ..styles import heights_qml
-    stops = [(0.0, "#440154"), (0.25, "#3b528b"), (0.5, "#21918c"), (0.75, "#5ec962"), (1.0, "#fde725")]
-    items = "\n".join(f'            <item alpha="255" value="{v:g}" label="{v:g}" color="{c}"/>'
-                      for v, c in stops)
-    qml = heights_qml(vmax=1.0)
-    return re.sub(r"(<colorrampshader[^>]*>\n).*?(\n\s*</colorrampshader>)",
-                  lambda m: m.group(1) + items + m.group(2), qml, flags=re.S)
 
 
 def _rgb(classes):

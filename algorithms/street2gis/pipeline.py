@@ -299,7 +299,7 @@ def street_to_gis(frames, orthophoto, output_classes, output_elevation=None, out
     cross_view, features, other) and warnings."""
     from pyproj import Transformer
     from rasterio.transform import from_origin
-    from ..styles import classes_qml, heights_qml
+    from ..styles import classes_qml, confidence_qml, heights_qml
     if depth_source not in DEPTH_SOURCES:
         raise UserError(f"DEPTH_SOURCE must be one of {', '.join(DEPTH_SOURCES)}, not {depth_source!r}.")
     if not radius_m or radius_m <= 0 or not math.isfinite(radius_m):
@@ -378,6 +378,7 @@ def street_to_gis(frames, orthophoto, output_classes, output_elevation=None, out
     finally:
         ortho.close()
     atomic_write_text(stem + ".qml", classes_qml())
+    atomic_write_text(stem + "_confidence.qml", confidence_qml())
     if output_elevation:
         atomic_write_text(os.path.splitext(paths["elevation"])[0] + ".qml", heights_qml())
     return StreetToGisResult(
