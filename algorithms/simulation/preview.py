@@ -1,6 +1,7 @@
 """PNG previews of a simulated world and recording, for a person to judge
 realism: a street view with its true depth and labels, the wide camera, an
-orthophoto crop, the class raster and a LiDAR range image."""
+orthophoto crop, the class raster, a LiDAR range image and the whole route
+drawn on the orthophoto."""
 from __future__ import annotations
 
 import json
@@ -77,4 +78,20 @@ def write_previews(sim_folder, out_folder, frame=None):
         refl = (255 * refl / max(refl.max(), 1)).astype(np.uint8)
         refl = cv2.resize(np.dstack([refl] * 3), (img.shape[1], img.shape[0]), interpolation=cv2.INTER_NEAREST)
         paths.append(_save(out / "lidar_range.png", np.vstack([img, refl])))
+    paths.append(route_on_orthophoto(sim / "world" / "orthophoto.tif", truth["trajectory"], out / "route.png"))
     return paths
+
+
+def route_on_orthophoto(orthophoto, trajectory, path, max_side=1200):
+    """The true trajectory (truth.json ``trajectory``: world x, y) drawn on the
+    orthophoto, reduced to ``max_side`` pixels, start marked green, end red."""
+    with rasterio.open(orthophoto) as ortho:
+        scale = max(ortho.width, ortho.height) / max_side
+        shape = (max(int(ortho.height / scale), 1), max(int(ortho.width / scale), 1))
+        image = np.moveaxis(ortho.read(out_shape=(ortho.count,) + shape), 0, -1)[:, :, :3].copy()
+        rows, cols = rasterio.transform.rowcol(ortho.transform, trajectory["x"], trajectory["y"])
+    points = np.stack([np.asarray(cols) / scale, np.asarray(rows) / scale], axis=1).astype(np.int32)
+    cv2.polylines(image, [points.reshape(-1, 1, 2)], False, (255, 40, 200), 2, cv2.LINE_AA)
+    for point, colour in ((points[0], (40, 220, 40)), (points[-1], (230, 30, 30))):
+        cv2.circle(image, tuple(int(v) for v in point), 6, colour, -1, cv2.LINE_AA)
+    return _save(path, image)
