@@ -1,7 +1,8 @@
 """street2gis:build_tilemap — the tile map of generated satellite views of a
 mapping run (DESIGN.md contract 3)."""
 from qgis.core import (QgsProcessingOutputFile, QgsProcessingOutputNumber, QgsProcessingParameterFile,
-                       QgsProcessingParameterFileDestination)
+                       QgsProcessingParameterFileDestination, QgsProcessingParameterNumber,
+                       QgsProcessingParameterString)
 
 from .base import Street2GisAlgorithm
 
@@ -20,14 +21,17 @@ class BuildTilemapAlgorithm(Street2GisAlgorithm):
         "also projected onto the ground with the shipped monocular depth model into the ground map "
         "(<i>ground_map.tif</i>) that the improved localization matches against.<br><br>"
         "<b>INPUT</b>: session GeoPackage of the mapping run (from Import recording; its "
-        "<i>frames_stereo</i> images with interpolated positions and headings).<br>"
+        "<i>frames_stereo</i> images with interpolated positions and headings); several runs as "
+        "'a.gpkg;b.gpkg' or 'folder/*.gpkg' make one tile map.<br>"
+        "<b>WORKERS</b> > 1 makes the views on that many local Dask worker processes, <b>SCHEDULER</b> "
+        "(tcp://host:8786) on an existing Dask cluster (docs/scaling.md).<br>"
         "<b>GENERATOR</b>, <b>LANDMARKS</b>: ONNX models with the Street2GIS contract (default: the "
         "shipped models, trained on simulated worlds).<br>"
         "<b>OUTPUT</b>: the tile map GeoPackage; the mosaics go to the folder "
         "<i>&lt;name&gt;_tiles</i> beside it.")
 
     def initAlgorithm(self, config=None):  # noqa: N802
-        self.addParameter(QgsProcessingParameterFile("INPUT", "Session GeoPackage of the mapping run",
+        self.addParameter(QgsProcessingParameterFile("INPUT", "Session GeoPackage(s) of the mapping run(s)",
                                                      extension="gpkg"))
         self.addParameter(QgsProcessingParameterFile("GENERATOR", "Generator model (ONNX; default: shipped)",
                                                      extension="onnx", optional=True))
@@ -35,17 +39,27 @@ class BuildTilemapAlgorithm(Street2GisAlgorithm):
                                                      extension="onnx", optional=True))
         self.addParameter(QgsProcessingParameterFileDestination("OUTPUT", "Tile map",
                                                                 fileFilter="GeoPackage (*.gpkg)"))
+        self.addParameter(QgsProcessingParameterNumber("WORKERS", "Worker processes (1 = in this process)",
+                                                       QgsProcessingParameterNumber.Integer, 1, minValue=1))
+        self.addParameter(QgsProcessingParameterString("SCHEDULER", "Dask scheduler address (optional)",
+                                                       optional=True))
         self.addOutput(QgsProcessingOutputNumber("TILES", "Tiles"))
         self.addOutput(QgsProcessingOutputFile("MOSAIC", "Mosaic"))
 
     def execute(self, parameters, context, progress, feedback):
         # imported here, after the base class has checked REQUIRES (onnxruntime, OpenCV)
-        from ..algorithms.street2sat.build import build_tilemap
+        from ..algorithms.scaling.cluster import DaskSettings
+        from ..algorithms.scaling.inputs import session_paths
+        from ..algorithms.scaling.views import run_build_tilemap
         output = self.parameterAsFileOutput(parameters, "OUTPUT", context)
-        summary = build_tilemap(self.parameterAsFile(parameters, "INPUT", context), output,
-                                generator_path=self.parameterAsFile(parameters, "GENERATOR", context) or None,
-                                landmarks_path=self.parameterAsFile(parameters, "LANDMARKS", context) or None,
-                                progress=progress)
+        settings = DaskSettings(workers=self.parameterAsInt(parameters, "WORKERS", context),
+                                scheduler=self.parameterAsString(parameters, "SCHEDULER", context).strip() or None)
+        sessions = session_paths(self.parameterAsFile(parameters, "INPUT", context))
+        summary = run_build_tilemap(sessions=sessions if len(sessions) > 1 else sessions[0], output_gpkg=output,
+                                    settings=settings,
+                                    generator_path=self.parameterAsFile(parameters, "GENERATOR", context) or None,
+                                    landmarks_path=self.parameterAsFile(parameters, "LANDMARKS", context) or None,
+                                    progress=progress)
         feedback.pushInfo(f"{summary.tiles} tiles; skipped {summary.skipped_no_position} frames without "
                           f"a position and {summary.skipped_undecodable} images that do not decode")
         return {"OUTPUT": output, "TILES": summary.tiles, "MOSAIC": summary.mosaic}

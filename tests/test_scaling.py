@@ -3,7 +3,7 @@ Dask (two local workers, map tiles small enough that every frame reaches
 several) give the same class raster, confidence, elevation and polygons; a
 worker killed mid-run changes nothing; a session outside the orthophoto, an
 unreachable scheduler and workers without the packages each get a clear
-message."""
+message. A tile map of two rides made on two workers is the in-process one."""
 import os
 import shutil
 import signal
@@ -119,6 +119,26 @@ def test_sessions_folder_through_processing_with_two_workers(qgis_app, rides, in
     assert res["FRAMES"] == in_process.frames_mapped
     assert np.array_equal(read_band(res["OUTPUT_CLASSES"])[0], read_band(in_process.classes)[0])
     assert _polygons(res["OUTPUT_POLYGONS"]) == _polygons(in_process.polygons)
+
+
+def test_tile_map_of_two_rides_on_two_workers_is_the_in_process_one(rides, tmp_path):
+    from osgeo import ogr
+    from street2gis.algorithms.scaling.cluster import DaskSettings
+    from street2gis.algorithms.scaling.views import run_build_tilemap
+    _, _, paths = rides
+    made = {}
+    for workers in (1, 2):
+        out = tmp_path / f"w{workers}" / "tilemap.gpkg"
+        out.parent.mkdir()
+        summary = run_build_tilemap(sessions=paths[:2], output_gpkg=str(out), settings=DaskSettings(workers=workers))
+        ds = ogr.Open(str(out))
+        tiles = [(f.GetField("frame"), f.GetField("x"), f.GetField("y"), f.GetField("landmarks"))
+                 for f in ds.GetLayerByName("tiles")]
+        ds = None
+        files = {p.name: p.read_bytes() for p in (out.parent / "tilemap_tiles").iterdir()}
+        made[workers] = (summary.tiles, tiles, files)
+    assert made[1][0] > 0 and made[1][:2] == made[2][:2]
+    assert made[1][2].keys() == made[2][2].keys() and all(made[1][2][k] == made[2][2][k] for k in made[1][2])
 
 
 def test_a_session_outside_the_orthophoto_is_named(rides, tmp_path):

@@ -7,6 +7,7 @@ existing cluster. Before any task, every worker is asked to import what the
 tasks need, so a worker without the packages is named up front."""
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import multiprocessing
 import os
@@ -17,6 +18,7 @@ from dataclasses import dataclass
 from ..progress import UserError
 
 # What a worker imports to run the tasks: the project's core (tasks.py) and the libraries it calls.
+POLL_S = 0.25   # how long a runner waits for tasks before it looks at cancel again
 WORKER_MODULES = (__name__.rsplit(".", 1)[0] + ".tasks", "numpy", "onnxruntime", "cv2", "rasterio", "pyproj")
 
 
@@ -100,6 +102,17 @@ def check_workers(client, modules=WORKER_MODULES):
         raise UserError(f"{len(bad)} of {len(answers)} Dask workers lack packages the tasks need: {lines}. "
                         "Install the plugin's core and requirements.txt there and put the plugin's parent "
                         "folder on the workers' PYTHONPATH (docs/scaling.md).")
+
+
+def wait_a_little(futures):
+    """Until one of ``futures`` ends, or POLL_S passes (the caller looks at cancel between)."""
+    from distributed import wait
+    if not futures:
+        return
+    try:
+        wait(futures, timeout=POLL_S, return_when="FIRST_COMPLETED")
+    except (TimeoutError, concurrent.futures.TimeoutError):
+        pass
 
 
 def _python_for_workers():

@@ -15,16 +15,14 @@ a UserError (bad input) stops the run as it does in-process. Cancel stops the
 tasks; nothing is written before every tile is merged."""
 from __future__ import annotations
 
-import concurrent.futures
 import math
 from dataclasses import dataclass, field
 
 from ..progress import UserError
 from ..street2gis.pipeline import Accumulated, street_to_gis
 from . import tasks
-from .cluster import dask_client, onnx_threads
+from .cluster import dask_client, onnx_threads, wait_a_little
 
-POLL_S = 0.25           # how often the loop looks at cancel while it waits for tasks
 FRAMES_PER_WORKER = 8   # frame tasks queued per worker thread ahead of the results
 
 
@@ -153,13 +151,5 @@ class DaskVotes:
 
     @staticmethod
     def _wait(run, tiles):
-        """Until a task ends, or POLL_S passes (cancel is looked at between)."""
-        from distributed import wait
         pending = [f for j, f in run.frame_futures.items() if j not in run.finished]
-        pending += [t.future for t in tiles if t.future is not None]
-        if not pending:
-            return
-        try:
-            wait(pending, timeout=POLL_S, return_when="FIRST_COMPLETED")
-        except (TimeoutError, concurrent.futures.TimeoutError):
-            pass
+        wait_a_little(pending + [t.future for t in tiles if t.future is not None])

@@ -12,7 +12,7 @@ from pyproj import Transformer
 
 from ..progress import SILENT, UserError
 from .composite import build_composite
-from .frames import generate_views, session_frames
+from .frames import StreetFrames, generate_views, session_frames
 from .ground import GROUND_RES, GroundProjector, build_ground_map
 from .models import Generator, LandmarkModel
 from .tilemap import MOSAIC, metric_crs, tiles_folder, write_tilemap
@@ -29,21 +29,25 @@ class TilemapSummary:
 
 
 def build_tilemap(session_gpkg, output_gpkg, *, generator_path=None, landmarks_path=None, stream="stereo",
-                  progress=SILENT):
-    """The tile map of the mapping run ``session_gpkg``, written to ``output_gpkg``."""
+                  generate=None, progress=SILENT):
+    """The tile map of the mapping run ``session_gpkg`` (a path, or a list of sessions mapped one after
+    the other), written to ``output_gpkg``. ``generate``: how the views are made (default
+    frames.generate_views; algorithms/scaling makes them on Dask)."""
     output_gpkg = Path(output_gpkg)
     if output_gpkg.suffix.lower() != ".gpkg":
         raise UserError(f"The tile map must be a GeoPackage (.gpkg), not {output_gpkg.name}.")
     gen, lm = Generator(generator_path), LandmarkModel(landmarks_path)
-    frames = session_frames(session_gpkg, stream=stream)
+    sessions = [session_gpkg] if isinstance(session_gpkg, (str, Path)) else list(session_gpkg)
+    frames = _sessions_frames(sessions, stream)
+    session_gpkg = ";".join(map(str, sessions))
     placed = np.isfinite(frames.lat) & np.isfinite(frames.lon) & np.isfinite(frames.heading)
     if not placed.any():
         raise UserError(f"No frame of {session_gpkg} has a position and heading: a mapping run needs "
                         "geotagged frames (GNSS).")
     keep = np.nonzero(placed)[0]
     progress(0.02, f"{len(keep)} of {len(placed)} frames have a position")
-    generated = generate_views([frames.paths[i] for i in keep], generator=gen, landmarks=lm,
-                               progress=progress.sub(0.02, 0.85))
+    generated = (generate or generate_views)([frames.paths[i] for i in keep], generator=gen, landmarks=lm,
+                                             progress=progress.sub(0.02, 0.85))
     ok = generated.ok
     if not ok.any():
         raise UserError(f"None of the {len(keep)} images of {session_gpkg} decodes; check the recording "
@@ -76,3 +80,13 @@ def build_tilemap(session_gpkg, output_gpkg, *, generator_path=None, landmarks_p
     return TilemapSummary(tiles=len(keep), skipped_no_position=skipped_no_position,
                           skipped_undecodable=skipped_undecodable, mosaic=str(tiles_folder(output_gpkg) / MOSAIC),
                           output=str(output_gpkg))
+
+
+def _sessions_frames(sessions, stream):
+    """The frames of ``sessions``, one after the other."""
+    parts = [session_frames(s, stream=stream) for s in sessions]
+    if len(parts) == 1:
+        return parts[0]
+    return StreetFrames(paths=[p for part in parts for p in part.paths],
+                        **{k: np.concatenate([getattr(part, k) for part in parts])
+                           for k in ("frame", "time_ns", "heading", "lat", "lon")})
