@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..algorithms.classes import CLASS_CODES, CLASS_NAMES
+from ..algorithms.classes import CLASS_CODES, CLASS_NAMES, NODATA
 from ..algorithms.street2gis.occlusion import hide_where_seen, occlude
 from ..algorithms.camera.projection import STREET_CHANNELS, splat
 from ..algorithms.model_contract import ModelContract
@@ -107,16 +107,22 @@ def make_samples(seeds, per_world, depth_model, rng, seasons=("summer", "winter"
     return np.stack(sats), np.stack(streets), np.stack(labels), np.stack(dsms).astype(np.float32)
 
 
-def group_target(y, channels):
-    """Class codes -> the channel of a feature group that scores each (0 where none does)."""
+def group_target(y, channels, ignore=None):
+    """Class codes -> the channel of a feature group that scores each (0 where none does;
+    -100, cross_entropy's ignore index, where ``ignore``)."""
     target = y.new_zeros(y.shape)
     for channel, names in enumerate(channels):
         for name in names:
             target[y == CLASS_CODES[name]] = channel
+    if ignore is not None:
+        target[ignore] = -100
     return target
 
 
 def scores(pred, ref, codes=(1, 2, 3, 4)):
+    """{code: (IoU, F1)} over the cells with a label (NODATA cells left out)."""
+    valid = ref != NODATA
+    pred, ref = pred[valid], ref[valid]
     out = {}
     for c in codes:
         tp = np.sum((pred == c) & (ref == c))
@@ -126,46 +132,46 @@ def scores(pred, ref, codes=(1, 2, 3, 4)):
     return out
 
 
-def main(output_dir: Path, quick: bool = False) -> Path:
-    torch = torch_single_thread(1)
+def validation_set(sat, street, labels, seed=7):
+    """(satellite, street, classes, satellite hidden where the street view reaches, hidden cells):
+    the hidden copy asks whether the street branch works."""
+    vrng = np.random.default_rng(seed)
+    hid = [hide_where_seen(v, st[5] > 0, vrng) for v, st in zip(sat, street)]
+    return sat, street, labels, np.stack([h[0] for h in hid]), np.stack([h[1] for h in hid]) & (street[:, 5] > 0)
+
+
+def train_cross_view(model, feats, train, val, *, rng, budget_s, max_steps, log_every, curve, max_lr=3e-3,
+                     batch=8, freeze_norm=False, device="cpu", progress=None):
+    """The training loop of the cross-view and feature models, shared by ``make train``
+    (simulated worlds, from scratch) and fine-tuning (a user's tiles, from a model).
+    ``train``: (satellite u8, street f16, classes u8 with NODATA = no label, elevation m);
+    ``val``: validation_set(...). ``freeze_norm`` keeps BatchNorm statistics fixed.
+    ``progress(fraction, step)`` is called each step (it may raise Cancelled).
+    Returns the number of steps run."""
+    import torch
     import torch.nn.functional as F
-    from ..algorithms.onnx_runner import OnnxModel
-    from .street2gis_nets import CrossView, FeatureNet
-    rng = np.random.default_rng(1)
-    depth_path = Path(output_dir) / "street_depth.onnx"
-    if not depth_path.is_file():
-        depth_path = Path(__file__).resolve().parent / "street_depth.onnx"
-    depth_model = OnnxModel(depth_path, task="street_depth", threads=1)
-    t0 = time.time()
-    seeds = TRAIN_SEEDS[:1] if quick else TRAIN_SEEDS
-    sat, street, lab, dsm = make_samples(seeds, 4 if quick else 60, depth_model, rng, ("summer",) if quick else ("summer", "winter"))
-    vsat, vstreet, vlab, vdsm = make_samples(VAL_SEEDS, 4 if quick else 40, depth_model, rng, ("winter",) if quick else ("summer", "winter"))
-    print(f"data: {len(sat)} train, {len(vsat)} val tiles in {time.time() - t0:.0f} s", flush=True)
-    # validation with the orthophoto hidden where the street view reaches: does the street branch work?
-    vrng = np.random.default_rng(7)
-    vhid = [hide_where_seen(v, st[5] > 0, vrng) for v, st in zip(vsat, vstreet)]
-    vsat_hidden = np.stack([h[0] for h in vhid])
-    vhidden = np.stack([h[1] for h in vhid]) & (vstreet[:, 5] > 0)
+    from .onnx_weights import freeze_norms
+    sat, street, lab, dsm = train
+    vsat, vstreet, vlab, vsat_hidden, vhidden = val
     mean = torch.tensor(SAT_MEAN)[None, :, None, None]
     std = torch.tensor(SAT_STD)[None, :, None, None]
 
     def prep_sat(a):
-        return (torch.from_numpy(a.astype(np.float32)) / 255 - mean) / std
+        return ((torch.from_numpy(a.astype(np.float32)) / 255 - mean) / std).to(device)
 
-    model, feats = CrossView(), FeatureNet()
     params = list(model.parameters()) + list(feats.parameters())
-    steps = 20 if quick else 5000
-    batch = 8
     opt = torch.optim.Adam(params, lr=2e-3)
-    sched = WallClockSchedule(opt, 3e-3, 10 if quick else BUDGET_S, steps)
-    curve = Curve("cross_view")
-    weights = torch.tensor([2.0, 1.0, 1.5, 1.0, 1.0, 2.0])   # loss weight by class code
+    sched = WallClockSchedule(opt, max_lr, budget_s, max_steps)
+    weights = torch.tensor([2.0, 1.0, 1.5, 1.0, 1.0, 2.0]).to(device)   # loss weight by class code
     running = []
     step = 0
     while not sched.done():
         step += 1
         model.train()
         feats.train()
+        if freeze_norm:
+            freeze_norms(model)
+            freeze_norms(feats)
         idx = rng.integers(0, len(sat), batch)
         sb = sat[idx].copy()
         drop_np = rng.random(batch) < STREET_DROPOUT
@@ -178,47 +184,77 @@ def main(output_dir: Path, quick: bool = False) -> Path:
                 pixel_w[j][hidden & (street[idx[j], 5] > 0)] = HIDDEN_WEIGHT
             elif u < HIDE_SEEN + OCCLUSION:
                 sb[j] = occlude(sb[j], rng)
-        s, st = prep_sat(sb), torch.from_numpy(street[idx].astype(np.float32))
-        y = torch.from_numpy(lab[idx].astype(np.int64))
-        e = torch.from_numpy(dsm[idx] / ELEV_SCALE)[:, None]
-        drop = torch.from_numpy(drop_np.astype(np.float32))[:, None, None, None]
+        unlabelled = lab[idx] == NODATA
+        pixel_w[unlabelled] = 0.0
+        s, st = prep_sat(sb), torch.from_numpy(street[idx].astype(np.float32)).to(device)
+        y = torch.from_numpy(np.where(unlabelled, 0, lab[idx]).astype(np.int64)).to(device)
+        e = torch.from_numpy(dsm[idx] / ELEV_SCALE)[:, None].to(device)
+        drop = torch.from_numpy(drop_np.astype(np.float32))[:, None, None, None].to(device)
         st = st * (1 - drop)
-        pw = torch.from_numpy(pixel_w)
+        pw = torch.from_numpy(pixel_w).to(device)
+        ignore = torch.from_numpy(unlabelled).to(device)
         # random 90-degree rotation and flip of the whole tile (top-down: valid)
         r = int(rng.integers(4))
-        s, st, y, e, pw = (torch.rot90(t, r, (-2, -1)) for t in (s, st, y, e, pw))
+        s, st, y, e, pw, ignore = (torch.rot90(t, r, (-2, -1)) for t in (s, st, y, e, pw, ignore))
         if rng.random() < 0.5:
-            s, st, y, e, pw = (t.flip(-1) for t in (s, st, y, e, pw))
+            s, st, y, e, pw, ignore = (t.flip(-1) for t in (s, st, y, e, pw, ignore))
         s = s * float(rng.uniform(0.85, 1.15)) + float(rng.uniform(-0.2, 0.2))
         logits, elev = model(s, st)
         ce = F.cross_entropy(logits, y, weight=weights, reduction="none")
-        loss_cls = (ce * pw).sum() / (weights[y] * pw).sum()
+        loss_cls = (ce * pw).sum() / (weights[y] * pw).sum().clamp_min(1e-6)
         loss_elev = (elev - e).abs().mean()
         probs = torch.softmax(logits, 1).detach()
         rs, bv = feats(s, probs, elev.detach())
-        loss_f = F.cross_entropy(rs, group_target(y, FEATURE_GROUPS["road_sidewalk"])) + \
-            F.cross_entropy(bv, group_target(y, FEATURE_GROUPS["building_vegetation"]))
+        loss_f = F.cross_entropy(rs, group_target(y, FEATURE_GROUPS["road_sidewalk"], ignore)) + \
+            F.cross_entropy(bv, group_target(y, FEATURE_GROUPS["building_vegetation"], ignore))
         loss = loss_cls + loss_elev + 0.5 * loss_f
         opt.zero_grad()
         loss.backward()
         opt.step()
         sched.step()
         running.append((loss_cls.item(), loss_elev.item(), loss_f.item()))
-        if step % (10 if quick else 200) == 0 or sched.done():
+        if progress is not None:
+            progress(sched.fraction(), step)
+        if step % log_every == 0 or sched.done():
             model.eval()
 
             def predict(sats):
                 with torch.no_grad():
                     return np.concatenate([model(prep_sat(sats[i:i + 16]), torch.from_numpy(
-                        vstreet[i:i + 16].astype(np.float32)))[0].argmax(1).numpy() for i in range(0, len(sats), 16)])
+                        vstreet[i:i + 16].astype(np.float32)).to(device))[0].argmax(1).cpu().numpy()
+                        for i in range(0, len(sats), 16)])
             pred = predict(vsat)
             sc = scores(pred, vlab)
-            hidden_acc = float((predict(vsat_hidden)[vhidden] == vlab[vhidden]).mean())
+            seen = vhidden & (vlab != NODATA)
+            hidden_acc = float((predict(vsat_hidden)[seen] == vlab[seen]).mean()) if seen.any() else float("nan")
             run = np.mean(running, axis=0)
             curve.add(step, train_ce=run[0], train_elev_l1=run[1], train_features_ce=run[2],
                       val_macro_f1=np.mean([v[1] for v in sc.values()]),
                       val_iou_sidewalk=sc[2][0], val_hidden_accuracy=hidden_acc)
             running = []
+    return step
+
+
+def main(output_dir: Path, quick: bool = False) -> Path:
+    torch = torch_single_thread(1)
+    from ..algorithms.onnx_runner import OnnxModel
+    from .street2gis_nets import CrossView, FeatureNet
+    rng = np.random.default_rng(1)
+    depth_path = Path(output_dir) / "street_depth.onnx"
+    if not depth_path.is_file():
+        depth_path = Path(__file__).resolve().parent / "street_depth.onnx"
+    depth_model = OnnxModel(depth_path, task="street_depth", threads=1)
+    t0 = time.time()
+    seeds = TRAIN_SEEDS[:1] if quick else TRAIN_SEEDS
+    sat, street, lab, dsm = make_samples(seeds, 4 if quick else 60, depth_model, rng, ("summer",) if quick else ("summer", "winter"))
+    vsat, vstreet, vlab, vdsm = make_samples(VAL_SEEDS, 4 if quick else 40, depth_model, rng, ("winter",) if quick else ("summer", "winter"))
+    print(f"data: {len(sat)} train, {len(vsat)} val tiles in {time.time() - t0:.0f} s", flush=True)
+    model, feats = CrossView(), FeatureNet()
+    batch = 8
+    curve = Curve("cross_view")
+    step = train_cross_view(model, feats, (sat, street, lab, dsm), validation_set(vsat, vstreet, vlab), rng=rng,
+                            budget_s=10 if quick else BUDGET_S, max_steps=20 if quick else 5000,
+                            log_every=10 if quick else 200, curve=curve, batch=batch)
     curve.save(quick)
     Path(output_dir).mkdir(parents=True, exist_ok=True)
     info = (f"simulated world seeds {seeds.start}-{seeds.stop - 1}, summer+winter, {len(sat)} tiles of "
