@@ -2,7 +2,7 @@
 (street2sat: the thesis method or the improved one) and evaluate."""
 from qgis.core import (QgsProcessingOutputNumber, QgsProcessingParameterBoolean, QgsProcessingParameterEnum,
                        QgsProcessingParameterFile, QgsProcessingParameterFileDestination,
-                       QgsProcessingParameterNumber)
+                       QgsProcessingParameterNumber, QgsProcessingParameterString)
 
 from .base import Street2GisAlgorithm
 
@@ -27,7 +27,10 @@ class LocalizeImagesAlgorithm(Street2GisAlgorithm):
         "route (frames whose candidates all miss are interpolated and flagged); <b>PRIOR_RADIUS</b> (m, 0 = off) "
         "restricts the search around the GNSS fix.<br>"
         "<b>INPUT</b>: session GeoPackage of a query run, or a folder of images (no heading: 8 headings "
-        "are tried). <b>TRUTH</b> (optional): a simulated world's truth.json or a GeoPackage with a "
+        "are tried), or several sessions ('a.gpkg;b.gpkg', a folder of them), each localized on its own into "
+        "one layer and report. <b>WORKERS</b> > 1 / <b>SCHEDULER</b>: the generated views on local Dask "
+        "workers / an existing Dask cluster (docs/scaling.md).<br><b>TRUTH</b> (optional): a simulated "
+        "world's truth.json or a GeoPackage with a "
         "<i>trajectory</i> layer; without it the session's GNSS is the reference.<br>"
         "<b>OUTPUT</b>: point layer with score, tile number, error_m and a flag (no landmark seen, image "
         "does not decode, ...); <b>REPORT</b>: JSON and HTML (error CDF) with Haversine mean / median / "
@@ -54,6 +57,10 @@ class LocalizeImagesAlgorithm(Street2GisAlgorithm):
                                                      extension="onnx", optional=True))
         self.addParameter(QgsProcessingParameterFile("LANDMARKS", "Landmark model (default: shipped)",
                                                      extension="onnx", optional=True))
+        self.addParameter(QgsProcessingParameterNumber("WORKERS", "Worker processes (1 = in this process)",
+                                                       QgsProcessingParameterNumber.Integer, 1, minValue=1))
+        self.addParameter(QgsProcessingParameterString("SCHEDULER", "Dask scheduler address (optional)",
+                                                       optional=True))
         self.addParameter(QgsProcessingParameterFileDestination("OUTPUT", "Localized points",
                                                                 fileFilter="GeoPackage (*.gpkg)"))
         self.addParameter(QgsProcessingParameterFileDestination("REPORT", "Report (JSON; HTML beside it)",
@@ -64,7 +71,10 @@ class LocalizeImagesAlgorithm(Street2GisAlgorithm):
 
     def execute(self, parameters, context, progress, feedback):
         # imported here, after the base class has checked REQUIRES (onnxruntime, OpenCV)
-        from ..algorithms.street2sat.localize import Options, run_localization
+        from ..algorithms.scaling.cluster import DaskSettings
+        from ..algorithms.scaling.inputs import query_sources
+        from ..algorithms.scaling.views import run_localize_images
+        from ..algorithms.street2sat.localize import Options
         method = self.parameterAsEnumString(parameters, "METHOD", context) or "improved"
         options = Options(method=method, smooth=self.parameterAsBool(parameters, "SMOOTH", context),
                           use_landmarks=self.parameterAsBool(parameters, "USE_LANDMARKS", context),
@@ -72,12 +82,15 @@ class LocalizeImagesAlgorithm(Street2GisAlgorithm):
                           prior_radius_m=self.parameterAsDouble(parameters, "PRIOR_RADIUS", context))
         output = self.parameterAsFileOutput(parameters, "OUTPUT", context)
         report = self.parameterAsFileOutput(parameters, "REPORT", context) or None
-        run = run_localization(self.parameterAsFile(parameters, "INPUT", context),
-                               self.parameterAsFile(parameters, "TILEMAP", context), options=options, output=output,
-                               report=report, truth=self.parameterAsFile(parameters, "TRUTH", context) or None,
-                               generator_path=self.parameterAsFile(parameters, "GENERATOR", context) or None,
-                               landmarks_path=self.parameterAsFile(parameters, "LANDMARKS", context) or None,
-                               progress=progress)
+        settings = DaskSettings(workers=self.parameterAsInt(parameters, "WORKERS", context),
+                                scheduler=self.parameterAsString(parameters, "SCHEDULER", context).strip() or None)
+        run = run_localize_images(source=query_sources(self.parameterAsFile(parameters, "INPUT", context)),
+                                  tilemap_path=self.parameterAsFile(parameters, "TILEMAP", context),
+                                  settings=settings, options=options, output=output, report=report,
+                                  truth=self.parameterAsFile(parameters, "TRUTH", context) or None,
+                                  generator_path=self.parameterAsFile(parameters, "GENERATOR", context) or None,
+                                  landmarks_path=self.parameterAsFile(parameters, "LANDMARKS", context) or None,
+                                  progress=progress)
         e = run.evaluation
 
         def metres(v):

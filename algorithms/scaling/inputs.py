@@ -8,6 +8,7 @@ import glob
 from pathlib import Path
 
 from ..progress import UserError
+from ..street2sat.frames import IMAGE_SUFFIXES
 
 
 def session_paths(value, *, suffix=".gpkg"):
@@ -31,3 +32,15 @@ def session_paths(value, *, suffix=".gpkg"):
     if missing:
         raise UserError(f"INPUT names {len(missing)} file(s) that do not exist: {', '.join(missing)}.")
     return paths
+
+
+def query_sources(value):
+    """localize_images's INPUT: one session or one folder of images, as given; or several sessions (a list)."""
+    text = str(value or "").strip()
+    folder = Path(text)
+    if ";" not in text and not glob.has_magic(text):
+        names = [q.suffix.lower() for q in folder.iterdir()] if folder.is_dir() else []
+        if not (".gpkg" in names and not IMAGE_SUFFIXES & set(names)):
+            return text
+    paths = session_paths(text)
+    return paths if len(paths) > 1 else paths[0]

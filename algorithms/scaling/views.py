@@ -1,5 +1,6 @@
 """street2sat on Dask: the generated views (generator + landmark model) of a
-tile map's or a localization's images, one task per batch of BATCH images.
+tile map's or a localization's images, one task per batch of BATCH images
+(the ground projection and the matching stay in the calling process).
 The batches are those frames.generate_views makes in-process, so the models
 see the same inputs and the views are the same. A batch that fails twice
 stops the run (a tile map with holes would not be the same map)."""
@@ -8,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..street2sat.build import build_tilemap
+from ..street2sat.localize import run_localization
 from ..street2sat.frames import GeneratedViews
 from . import tasks
 from .cluster import dask_client, wait_a_little
@@ -47,3 +49,11 @@ def run_build_tilemap(*, sessions, output_gpkg, settings, **options):
     with dask_client(settings) as client:
         generate = DaskViews(client) if client is not None else None
         return build_tilemap(sessions, output_gpkg, generate=generate, **options)
+
+
+def run_localize_images(*, source, tilemap_path, settings, **options):
+    """street2sat.localize.run_localization of ``source`` (one query or a list of sessions) with ``settings``:
+    the views on Dask, the matching in this process."""
+    with dask_client(settings) as client:
+        generate = DaskViews(client) if client is not None else None
+        return run_localization(source, tilemap_path, generate=generate, **options)

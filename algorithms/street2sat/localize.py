@@ -27,7 +27,7 @@ from .frames import generate_views, query_frames
 from .generated_view import GeneratedViewMatcher
 from .ground_candidates import GroundCandidates
 from .models import Generator, LandmarkModel
-from .report import Evaluation, evaluate, reference_positions, write_points, write_report
+from .report import Evaluation, Reference, evaluate, reference_positions, write_points, write_report
 from .smoothing import interpolate_skipped, viterbi
 from .thesis import thesis_match
 from .tilemap import load_tilemap
@@ -100,8 +100,9 @@ def refuse_positions_outside_prior(est, *, n_with_prior: int) -> list:
 
 
 def localize(source, tilemap_path, *, options=None, generator_path=None, landmarks_path=None, stream="stereo",
-             progress=SILENT):
-    """Localize every image of ``source`` (a session GeoPackage or a folder of images)."""
+             generate=None, progress=SILENT):
+    """Localize every image of ``source`` (a session GeoPackage or a folder of images). ``generate``:
+    how the views are made (default frames.generate_views; algorithms/scaling makes them on Dask)."""
     opt = options or Options()
     if opt.method not in METHODS:
         raise UserError(f"METHOD must be one of {', '.join(METHODS)}, not {opt.method!r}.")
@@ -113,7 +114,8 @@ def localize(source, tilemap_path, *, options=None, generator_path=None, landmar
     query = query_frames(source, stream=stream)
     n = len(query)
     progress(0.02, f"{n} query images, {tm.count} tiles")
-    generated = generate_views(query.paths, generator=gen, landmarks=lm, progress=progress.sub(0.02, 0.6))
+    generated = (generate or generate_views)(query.paths, generator=gen, landmarks=lm,
+                                             progress=progress.sub(0.02, 0.6))
     if not generated.ok.any():
         raise UserError(f"None of the {n} query images decodes (first: {query.paths[0]}).")
     est = Estimates.empty(n)
@@ -221,11 +223,19 @@ class LocalizationRun:
 
 
 def run_localization(source, tilemap_path, *, options, output=None, report=None, truth=None, generator_path=None,
-                     landmarks_path=None, progress=SILENT):
-    """localize + reference + evaluation + output layer (``output``) + report (``report``: JSON, HTML beside it)."""
-    result = localize(source, tilemap_path, options=options, generator_path=generator_path,
-                      landmarks_path=landmarks_path, progress=progress.sub(0, 0.95))
-    reference = reference_positions(result, truth)
+                     landmarks_path=None, generate=None, progress=SILENT):
+    """localize + reference + evaluation + output layer (``output``) + report (``report``: JSON, HTML beside it).
+    ``source``: one query, or a list of sessions, each localized (and smoothed) on its own, in one layer and report."""
+    sources = source if isinstance(source, (list, tuple)) else [source]
+    runs = [localize(s, tilemap_path, options=options, generator_path=generator_path, landmarks_path=landmarks_path,
+                     generate=generate, progress=progress.sub(0.95 * k / len(sources), 0.95 * (k + 1) / len(sources)))
+            for k, s in enumerate(sources)]
+    references = [reference_positions(r, truth) for r in runs]
+    result, reference = _concatenated(runs), references[0]
+    if len(runs) > 1:
+        source = ";".join(map(str, sources))
+        reference = Reference(lat=np.concatenate([r.lat for r in references]),
+                              lon=np.concatenate([r.lon for r in references]), name=reference.name)
     evaluation = evaluate(result, reference)
     figures = {**evaluation.figures(), "method": options.method, "smooth": options.smooth,
                "prior_radius_m": options.prior_radius_m, "use_landmarks": options.use_landmarks,
@@ -237,3 +247,21 @@ def run_localization(source, tilemap_path, *, options, output=None, report=None,
     if report:
         run.report_json, run.report_html = write_report(report, figures, evaluation.errors_m)
     return run
+
+
+def _concatenated(runs):
+    """The Localizations of several queries on one tile map as one, query after query."""
+    if len(runs) == 1:
+        return runs[0]
+    first, joined = runs[0], {}
+    for name in Localization.__dataclass_fields__:
+        values = [getattr(r, name) for r in runs]
+        if isinstance(values[0], np.ndarray):
+            joined[name] = np.concatenate(values)
+        elif isinstance(values[0], list):
+            joined[name] = [v for part in values for v in part]
+    counts = [len(r.frame) for r in runs]
+    timed = [(r.seconds_per_query, n) for r, n in zip(runs, counts) if np.isfinite(r.seconds_per_query)]
+    seconds = sum(t * n for t, n in timed) / sum(n for _, n in timed) if timed else float("nan")
+    return Localization(**joined, seconds_per_query=seconds, tiles=first.tiles, method=first.method,
+                        crs_epsg=first.crs_epsg)
