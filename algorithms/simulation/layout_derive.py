@@ -209,11 +209,11 @@ def assemble(source: SourceFeatures, *, window: Window, seed: int, progress=SILE
         crossings += made
         progress.log(f"Derived {len(made)} crosswalks across the legs of the road junctions.")
     for poly, _ in source.crosswalk_areas:
-        add("crosswalk", poly, kind="crosswalk", **_zebra(poly))
+        add("crosswalk", poly, kind="crosswalk")
         walk_lines.extend(_area_centrelines(poly))
     for ln in crossings:
         band = ln.buffer(CROSSWALK_WIDTH / 2, cap_style=FLAT)
-        add("crosswalk", band.intersection(carriageway), kind="crosswalk", **_zebra(band))
+        add("crosswalk", band.intersection(carriageway), kind="crosswalk")
         add("sidewalk", band.difference(carriageway).intersection(ln.buffer(PATH_WIDTH / 2, cap_style=FLAT)),
             kind="path", name=None, derived=1)
         walk_lines.append(ln)
@@ -250,16 +250,6 @@ def assemble(source: SourceFeatures, *, window: Window, seed: int, progress=SILE
 
 
 REFERENCE_CLASSES_AND_OTHER = (OTHER_SURFACE,) + tuple(REFERENCE_CLASSES)
-
-
-def _zebra(poly):
-    """The orthophoto's zebra bars run along the axis (ns/ew) nearest the
-    traffic's, between edge0 and edge1: the crossing's longer side is across
-    the road."""
-    x0, y0, x1, y1 = poly.bounds
-    if x1 - x0 >= y1 - y0:
-        return {"axis": "ns", "edge0": float(x0), "edge1": float(x1)}
-    return {"axis": "ew", "edge0": float(y0), "edge1": float(y1)}
 
 
 def _sidewalk_strip(line, width, sides):

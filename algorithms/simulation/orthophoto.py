@@ -82,6 +82,23 @@ def _burn(world, feats, value_of):
     return rfeatures.rasterize(shapes, out_shape=world.shape, transform=tr, fill=0, dtype="int32")
 
 
+def _crossing_frame(geometry):
+    """(x0, y0, ux, uy, length) of a crosswalk polygon: a corner of its minimum
+    rotated rectangle, the unit vector of the rectangle's long side (the
+    direction a pedestrian crosses, along which the bars alternate) and that
+    side's length; None for a degenerate polygon."""
+    corners = np.asarray(geometry.minimum_rotated_rectangle.exterior.coords)[:4]
+    if len(corners) < 4:
+        return None
+    sides = [corners[1] - corners[0], corners[2] - corners[1]]
+    long_side = max(sides, key=lambda v: float(np.hypot(*v)))
+    length = float(np.hypot(*long_side))
+    if length < 1.0:
+        return None
+    start = corners[0] if long_side is sides[0] else corners[1]
+    return (float(start[0]), float(start[1]), float(long_side[0] / length), float(long_side[1] / length), length)
+
+
 def _lerp(a, b, t):
     t = np.asarray(t, np.float32)
     if t.ndim == a.ndim - 1:
@@ -128,19 +145,32 @@ def _layers(world: World, season: str):
         dash = (axis > 0) & (np.abs(across) <= 0.13) & (np.mod(along, 6.0) < 3.0) & (cls == ROAD)
         g[dash] = _lerp(g[dash], MARKING, 0.85 - 0.15 * np.clip(n_mid[dash], 0, 1))
     # Zebra crossings: 0.5 m bars parallel to the traffic, 0.5 m gaps.
+    wear = np.clip(0.92 - 0.12 * np.abs(n_mid) - (0.35 if winter else 0.0) * np.clip(n_low, 0, 1), 0, 1)
     cw = world.features.get("crosswalk", [])
-    cw_idx = _burn(world, cw, lambda i, a: i + 1)
-    if cw:
-        axis = np.array([0] + [1 if a["axis"] == "ns" else 2 for _, a in cw])[cw_idx]
+    # The grid city's crossings carry their axis and edges; any other layout's
+    # (OpenStreetMap, municipal layers) get theirs from the polygon's shape.
+    gridded = [(gm, a) for gm, a in cw if "axis" in a]
+    cw_idx = _burn(world, gridded, lambda i, a: i + 1)
+    if gridded:
+        axis = np.array([0] + [1 if a["axis"] == "ns" else 2 for _, a in gridded])[cw_idx]
         e0 = np.array([0.0] + [a["edge0"] - (world.origin_x if a["axis"] == "ns" else world.origin_y)
-                               for _, a in cw])[cw_idx]
+                               for _, a in gridded])[cw_idx]
         e1 = np.array([0.0] + [a["edge1"] - (world.origin_x if a["axis"] == "ns" else world.origin_y)
-                               for _, a in cw])[cw_idx]
+                               for _, a in gridded])[cw_idx]
         pos = np.where(axis == 1, X, Y)
         rel = pos - e0
         bar = (cw_idx > 0) & (np.floor((rel - 0.25) / 0.5).astype(np.int64) % 2 == 0) \
             & (rel > 0.25) & (pos < e1 - 0.25) & (cls == CROSSWALK)
-        wear = np.clip(0.92 - 0.12 * np.abs(n_mid) - (0.35 if winter else 0.0) * np.clip(n_low, 0, 1), 0, 1)
+        g[bar] = _lerp(g[bar], MARKING, wear[bar])
+    shaped = [(gm, _crossing_frame(gm)) for gm, a in cw if "axis" not in a]
+    shaped = [(gm, f) for gm, f in shaped if f is not None]
+    shaped_idx = _burn(world, shaped, lambda i, a: i + 1)
+    if shaped:
+        frames = np.array([(0.0, 0.0, 1.0, 0.0, 0.0)] + [f for _, f in shaped])[shaped_idx]
+        wx, wy = X + world.origin_x, Y + world.origin_y
+        rel = (wx - frames[..., 0]) * frames[..., 2] + (wy - frames[..., 1]) * frames[..., 3]
+        bar = (shaped_idx > 0) & (np.floor((rel - 0.25) / 0.5).astype(np.int64) % 2 == 0) \
+            & (rel > 0.25) & (rel < frames[..., 4] - 0.25) & (cls == CROSSWALK)
         g[bar] = _lerp(g[bar], MARKING, wear[bar])
 
     # Sidewalks: concrete pavers with 1 m tiles; plazas red paving; park paths gravel.
