@@ -20,9 +20,13 @@ from shapely.ops import unary_union
 from ..classes import BURN_ORDER, REFERENCE_CLASSES
 from ..geo import utm_epsg
 from .layout import OTHER_SURFACE, LandmarkSite, Layout, LayoutFeature, Roof
+from .layout_irregular import irregular_layout
 from .painter import BUILDING_ID0, CURB_HEIGHT
 from .shapes import circle, clean, rect
 from .world_model import Tree
+
+# The procedural cities (Processing's CITY): the grid here, the irregular one in layout_irregular.py.
+CITIES = ("grid", "irregular")
 
 # ---------------------------------------------------------------- layout knobs
 WORLD_SIZE = (360.0, 300.0)        # width (east), height (north), metres
@@ -621,13 +625,16 @@ class _ProceduralCity:
 
 
 def procedural_layout(seed: int, *, center_lat: float = 58.38, center_lon: float = 26.72,
-                      cell: float = 0.25, rng=None) -> Layout:
+                      cell: float = 0.25, rng=None, irregular: bool = False) -> Layout:
     """The seeded procedural city around (center_lat, center_lon), coordinates
-    snapped to ``cell``.
+    snapped to ``cell``; ``irregular``: the irregular city of
+    ``layout_irregular.py`` instead of the grid.
 
     ``rng`` (numpy Generator, default ``numpy.random.default_rng(seed)``) is
     the one stream everything is drawn from; ``generate_world`` hands the same
     generator on to the painter afterwards."""
+    if irregular:
+        return irregular_layout(seed, center_lat=center_lat, center_lon=center_lon, cell=cell, rng=rng)
     city = _ProceduralCity(np.random.default_rng(int(seed)) if rng is None else rng,
                            center_lat=center_lat, center_lon=center_lon, cell=cell)
     city.roads()

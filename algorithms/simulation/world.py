@@ -43,13 +43,16 @@ def choose_loop(world: World, length_m: float) -> np.ndarray:
 
 
 def generate_world(seed: int, center_lat: float = 58.38, center_lon: float = 26.72,
-                   cell: float = 0.25) -> World:
-    """Build the seeded simulated city around (center_lat, center_lon).
+                   cell: float = 0.25, irregular: bool = False) -> World:
+    """Build the seeded simulated city around (center_lat, center_lon): the
+    grid city, or with ``irregular`` the city of curved and diagonal streets
+    (``layout_irregular.py``).
 
     Deterministic: the same seed (and centre, cell) gives identical arrays,
     landmarks, trees, features and loops."""
     rng = np.random.default_rng(int(seed))
-    layout = procedural_layout(seed=seed, center_lat=center_lat, center_lon=center_lon, cell=cell, rng=rng)
+    layout = procedural_layout(seed=seed, center_lat=center_lat, center_lon=center_lon, cell=cell, rng=rng,
+                               irregular=irregular)
     return paint(layout=layout, seed=seed, rng=rng, cell=cell)
 
 
