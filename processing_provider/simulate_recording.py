@@ -2,7 +2,8 @@
 DELTA-style recording of a ride through it, with ground truth."""
 from dataclasses import asdict
 
-from qgis.core import (QgsProcessingOutputFile, QgsProcessingOutputFolder, QgsProcessingParameterBoolean,
+from qgis.core import (QgsProcessingOutputFile, QgsProcessingOutputFolder, QgsProcessingOutputRasterLayer,
+                       QgsProcessingOutputVectorLayer, QgsProcessingParameterBoolean,
                        QgsProcessingParameterEnum, QgsProcessingParameterExtent, QgsProcessingParameterFile,
                        QgsProcessingParameterFolderDestination, QgsProcessingParameterNumber)
 
@@ -79,6 +80,10 @@ class SimulateRecordingAlgorithm(Street2GisAlgorithm):
         self.addOutput(QgsProcessingOutputFolder("RECORDING", "Recording folder"))
         self.addOutput(QgsProcessingOutputFolder("WORLD", "World (truth) folder"))
         self.addOutput(QgsProcessingOutputFile("TRUTH", "Ground truth JSON"))
+        # For graphical models: the world's orthophoto, class raster and reference layers.
+        self.addOutput(QgsProcessingOutputRasterLayer("ORTHOPHOTO", "Orthophoto"))
+        self.addOutput(QgsProcessingOutputRasterLayer("CLASSES", "Class raster (the truth at ride time)"))
+        self.addOutput(QgsProcessingOutputVectorLayer("REFERENCE", "Reference layers (GeoPackage)"))
 
     def execute(self, parameters, context, progress, feedback):
         # Imported here so the algorithm registers (and says what to install)
@@ -100,8 +105,8 @@ class SimulateRecordingAlgorithm(Street2GisAlgorithm):
         result = simulate_recording(output, options=options, progress=progress)
         for name, path in asdict(result).items():
             feedback.pushInfo(f"{name}: {path}")
-        return {"OUTPUT": output, "RECORDING": result.recording,
-                "WORLD": result.world, "TRUTH": result.truth}
+        return {"OUTPUT": output, "RECORDING": result.recording, "WORLD": result.world, "TRUTH": result.truth,
+                "ORTHOPHOTO": result.orthophoto, "CLASSES": result.classes, "REFERENCE": result.reference}
 
     def _extent(self, parameters, context):
         """EXTENT as (xmin, ymin, xmax, ymax, crs WKT), or None when not set."""
