@@ -109,6 +109,17 @@ def test_a_worker_killed_mid_run_changes_nothing(rides, in_process, tmp_path):
     _assert_same_outputs(in_process, result)
 
 
+def test_cancel_stops_the_tasks_and_writes_nothing(rides, tmp_path):
+    from street2gis.algorithms.progress import Cancelled, Progress
+    from street2gis.algorithms.scaling.cluster import DaskSettings
+    root, _, paths = rides
+    ticks = []
+    with pytest.raises(Cancelled):
+        _map(root, _frames(paths), tmp_path, DaskSettings(workers=2, tile_cells=SMALL_TILES),
+             Progress(lambda fraction, message: ticks.append(fraction), lambda: len(ticks) >= 3))
+    assert not list(tmp_path.iterdir()), list(tmp_path.iterdir())
+
+
 def test_sessions_folder_through_processing_with_two_workers(qgis_app, rides, in_process, tmp_path):
     root, folder, _ = rides
     res = run_processing("street2gis:street_to_gis", {

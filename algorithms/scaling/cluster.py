@@ -11,7 +11,6 @@ import concurrent.futures
 import contextlib
 import multiprocessing
 import os
-import shutil
 import sys
 from dataclasses import dataclass
 
@@ -116,9 +115,8 @@ def wait_a_little(futures):
 
 
 def _python_for_workers():
-    """Local workers are new Python processes; inside QGIS, sys.executable is QGIS itself."""
-    if "python" in os.path.basename(sys.executable).lower():
-        return
-    python = shutil.which(f"python{sys.version_info.major}.{sys.version_info.minor}") or shutil.which("python3")
-    if python:
-        multiprocessing.set_executable(python)
+    """Local workers are new processes of this Python. Embedded in QGIS, sys.executable is a guess from
+    PATH (another Python, or QGIS itself): start them with the interpreter of this installation."""
+    here = os.path.join(sys.exec_prefix, "bin", f"python{sys.version_info.major}.{sys.version_info.minor}")
+    if os.path.isfile(here) and os.path.realpath(here) != os.path.realpath(sys.executable or ""):
+        multiprocessing.set_executable(here)
