@@ -48,6 +48,66 @@ def target(depth):
     return np.log(np.clip(d, MIN_DEPTH, MAX_DEPTH)).astype(np.float32)
 
 
+def prep_images(rgb):
+    """uint8 RGB (n, S, S, 3) -> the model's normalised input tensor (n, 3, S, S)."""
+    import torch
+    mean = np.array(MEAN, np.float32)[None, :, None, None]
+    std = np.array(STD, np.float32)[None, :, None, None]
+    return torch.from_numpy((np.moveaxis(rgb, -1, 1).astype(np.float32) / 255 - mean) / std)
+
+
+def absrel(pred, depth):
+    """Mean |pred - d| / d over the pixels with a depth under 80 m (0 = none: sky, no LiDAR return)."""
+    valid = (depth > 0) & (depth < 80)
+    return float(np.mean(np.abs(pred[valid] - depth[valid]) / depth[valid]))
+
+
+def train_street_depth(model, x_all, y_all, xv, dv, *, rng, budget_s, max_steps, log_every, curve, mask=None,
+                       max_lr=3e-3, batch=8, freeze_norm=False, device="cpu", progress=None):
+    """The training loop of the depth model, shared by ``make train`` (exact simulated depth,
+    from scratch) and fine-tuning (a session's LiDAR or stereo depth, from a model).
+    ``x_all``/``xv``: normalised images (n, 3, S, S); ``y_all``: log-depth targets (n, 1, S, S);
+    ``mask``: where a target exists (sparse LiDAR; None = everywhere); ``dv``: validation depth (m).
+    Returns the number of steps run."""
+    import torch
+    from .onnx_weights import freeze_norms
+    opt = torch.optim.Adam(model.parameters(), lr=2e-3)
+    sched = WallClockSchedule(opt, max_lr, budget_s, max_steps)
+    running = []
+    step = 0
+    while not sched.done():
+        step += 1
+        model.train()
+        if freeze_norm:
+            freeze_norms(model)
+        idx = torch.from_numpy(rng.integers(0, len(x_all), batch))
+        x, y = x_all[idx], y_all[idx]
+        m = mask[idx] if mask is not None else None
+        if rng.random() < 0.5:
+            x, y = x.flip(-1), y.flip(-1)
+            m = m.flip(-1) if m is not None else None
+        # colour jitter: brightness/contrast per sample
+        x = x * torch.from_numpy(rng.uniform(0.8, 1.2, (batch, 1, 1, 1)).astype(np.float32)) + \
+            torch.from_numpy(rng.uniform(-0.3, 0.3, (batch, 1, 1, 1)).astype(np.float32))
+        error = (model(x.to(device)) - y.to(device)).abs()
+        loss = error.mean() if m is None else (error * m.to(device)).sum() / m.sum().clamp_min(1.0)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        sched.step()
+        running.append(loss.item())
+        if progress is not None:
+            progress(sched.fraction(), step)
+        if step % log_every == 0 or sched.done():
+            model.eval()
+            with torch.no_grad():
+                pred = np.exp(torch.cat([model(xv[i:i + 16].to(device)).cpu()
+                                         for i in range(0, len(xv), 16)]).numpy()[:, 0])
+            curve.add(step, train_l1_log=np.mean(running), val_absrel=absrel(pred, dv))
+            running = []
+    return step
+
+
 def main(output_dir: Path, quick: bool = False) -> Path:
     torch = torch_single_thread(0)
     from .street2gis_nets import StreetDepth
@@ -58,46 +118,13 @@ def main(output_dir: Path, quick: bool = False) -> Path:
     images, depths = dataset(seeds, per_world, rng)
     val_images, val_depths = dataset(VAL_SEEDS[:1], 4 if quick else 20, rng)
     print(f"data: {len(images)} train, {len(val_images)} val frames in {time.time() - t0:.0f} s", flush=True)
-    mean = np.array(MEAN, np.float32)[None, :, None, None]
-    std = np.array(STD, np.float32)[None, :, None, None]
-
-    def prep(rgb):
-        return torch.from_numpy((np.moveaxis(rgb, -1, 1).astype(np.float32) / 255 - mean) / std)
-
-    x_all, y_all = prep(images), torch.from_numpy(target(depths))[:, None]
-    xv, dv = prep(val_images), val_depths
+    x_all, y_all = prep_images(images), torch.from_numpy(target(depths))[:, None]
     model = StreetDepth()
-    steps = 20 if quick else 4000
     batch = 8
-    opt = torch.optim.Adam(model.parameters(), lr=2e-3)
-    sched = WallClockSchedule(opt, 3e-3, 15 if quick else BUDGET_S, steps)
     curve = Curve("street_depth")
-    running = []
-    step = 0
-    while not sched.done():
-        step += 1
-        model.train()
-        idx = torch.from_numpy(rng.integers(0, len(x_all), batch))
-        x, y = x_all[idx], y_all[idx]
-        if rng.random() < 0.5:
-            x, y = x.flip(-1), y.flip(-1)
-        # colour jitter: brightness/contrast per sample
-        x = x * torch.from_numpy(rng.uniform(0.8, 1.2, (batch, 1, 1, 1)).astype(np.float32)) + \
-            torch.from_numpy(rng.uniform(-0.3, 0.3, (batch, 1, 1, 1)).astype(np.float32))
-        loss = (model(x) - y).abs().mean()
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        sched.step()
-        running.append(loss.item())
-        if step % (10 if quick else 100) == 0 or sched.done():
-            model.eval()
-            with torch.no_grad():
-                pred = np.exp(torch.cat([model(xv[i:i + 16]) for i in range(0, len(xv), 16)]).numpy()[:, 0])
-            valid = (dv > 0) & (dv < 80)
-            absrel = float(np.mean(np.abs(pred[valid] - dv[valid]) / dv[valid]))
-            curve.add(step, train_l1_log=np.mean(running), val_absrel=absrel)
-            running = []
+    step = train_street_depth(model, x_all, y_all, prep_images(val_images), val_depths, rng=rng,
+                              budget_s=15 if quick else BUDGET_S, max_steps=20 if quick else 4000,
+                              log_every=10 if quick else 100, curve=curve, batch=batch)
     curve.save(quick)
     out = Path(output_dir) / "street_depth.onnx"
     Path(output_dir).mkdir(parents=True, exist_ok=True)
