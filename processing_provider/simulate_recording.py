@@ -7,6 +7,7 @@ from qgis.core import (QgsProcessingOutputFile, QgsProcessingOutputFolder, QgsPr
                        QgsProcessingParameterEnum, QgsProcessingParameterExtent, QgsProcessingParameterFile,
                        QgsProcessingParameterFolderDestination, QgsProcessingParameterNumber)
 
+from ..algorithms.simulation.layout_procedural import CITIES
 from ..algorithms.simulation.traffic import TRAFFIC_LEVELS
 from ..algorithms.simulation.trajectory import DIRECTIONS
 from ..algorithms.simulation.world_model import SEASONS
@@ -30,7 +31,9 @@ class SimulateRecordingAlgorithm(Street2GisAlgorithm):
         "<b>OUTPUT</b> gets <i>world/</i> (orthophoto.tif, classes.tif, heights.tif, "
         "reference.gpkg, truth.json, per-frame true depth and labels) and <i>recording/</i> "
         "(see docs/recording-format.md).<br>"
-        "<b>SEED</b> alone decides the city's layout. <b>ROUTE_LENGTH</b> is the length of "
+        "<b>SEED</b> alone decides the city's layout; <b>CITY</b> grid = rectangular blocks, irregular = "
+        "curved and diagonal streets, T-junctions, dead ends, sidewalks of varying width on both, one or no "
+        "side, some behind a verge or a parking lane. <b>ROUTE_LENGTH</b> is the length of "
         "one sweep in metres. <b>DIRECTION</b> both = a clockwise then a counter-clockwise "
         "sweep of the same loop; clockwise and counterclockwise runs of one seed give a "
         "mapping run and a query run of the same world. <b>SEASON</b> changes vegetation, "
@@ -54,6 +57,8 @@ class SimulateRecordingAlgorithm(Street2GisAlgorithm):
         self.addParameter(QgsProcessingParameterNumber(
             "ROUTE_LENGTH", "Route length of one sweep (m)", QgsProcessingParameterNumber.Double,
             defaultValue=600.0, minValue=20.0, maxValue=20000.0))
+        self.addParameter(QgsProcessingParameterEnum(
+            "CITY", "Procedural city", options=list(CITIES), defaultValue=CITIES[0], usesStaticStrings=True))
         self.addParameter(QgsProcessingParameterEnum(
             "SEASON", "Season", options=list(SEASONS), defaultValue=SEASONS[0],
             usesStaticStrings=True))
@@ -100,7 +105,8 @@ class SimulateRecordingAlgorithm(Street2GisAlgorithm):
             camera_effects=self.parameterAsBoolean(parameters, "CAMERA_EFFECTS", context),
             layout=self.parameterAsFile(parameters, "LAYOUT", context) or "",
             extent=self._extent(parameters, context),
-            route=self.parameterAsFile(parameters, "ROUTE", context) or "")
+            route=self.parameterAsFile(parameters, "ROUTE", context) or "",
+            irregular=self.parameterAsEnumString(parameters, "CITY", context) == "irregular")
         output = self.parameterAsString(parameters, "OUTPUT", context)
         result = simulate_recording(output, options=options, progress=progress)
         for name, path in asdict(result).items():

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from pyproj import CRS, Transformer
+from shapely.affinity import translate
 from shapely.geometry import LineString, Point, Polygon, box
 from shapely.geometry.polygon import orient
 from shapely.ops import polygonize, unary_union
@@ -28,7 +29,7 @@ from shapely.ops import polygonize, unary_union
 from ..classes import REFERENCE_CLASSES
 from ..geo import utm_epsg
 from .landmarks import LANDMARK_COLOURS
-from .layout import OTHER_SURFACE, LandmarkSite, Layout, LayoutFeature, Roof
+from .layout import DEFAULT_BURN_ORDER, OTHER_SURFACE, LandmarkSite, Layout, LayoutFeature, Roof
 from .painter import CURB_HEIGHT
 from .shapes import circle, clean, polygon_parts
 from .world_model import Tree
@@ -73,9 +74,6 @@ PARK_KINDS = (("fountain",), ("gazebo", "statue", "obelisk", "memorial_column"))
 PLAZA_SIZE = {"water_tower": 10.0, "gazebo": 9.5, "tower": 9.0, "round_tower": 9.0, "arch": 9.0}
 NICHE_SIZE = {"bus_shelter": (6.0, 4.5), "sign_board": (6.0, 4.5), "kiosk": (5.5, 4.5)}
 
-# Features are cut so they do not overlap; the order only settles the
-# cells a shared edge passes through.
-IRREGULAR_BURN_ORDER = (OTHER_SURFACE, "vegetation", "sidewalk", "road", "crosswalk", "building")
 FLAT = 2                           # shapely's flat line end
 
 
@@ -195,7 +193,9 @@ class _IrregularCity:
         self.W, self.H = WORLD_SIZE
         self.ox = float(round(cx - self.W / 2))
         self.oy = float(round(cy + self.H / 2)) - self.H
-        self.frame = box(self.ox, self.oy, self.ox + self.W, self.oy + self.H)
+        # Built in local metres (origin at the south-west corner): GEOS's
+        # overlays are robust there, less so at UTM magnitudes; moved at the end.
+        self.frame = box(0.0, 0.0, self.W, self.H)
         self.features = {name: [] for name in (OTHER_SURFACE,) + tuple(REFERENCE_CLASSES)}
         self.trees = []
         self.sites = []          # LandmarkSite
@@ -213,7 +213,7 @@ class _IrregularCity:
 
     # --- the street network ----------------------------------------------
     def draw_network(self):
-        for _ in range(200):
+        for self.draws in range(1, 201):
             streets = self._template()
             if self._network_ok(streets):
                 self.streets = streets
@@ -221,13 +221,16 @@ class _IrregularCity:
         raise RuntimeError("no street network met the junction spacing in 200 draws")
 
     def _template(self):
-        rng, W, H, ox, oy = self.rng, self.W, self.H, self.ox, self.oy
+        rng, W, H = self.rng, self.W, self.H
 
         def at(xs, ys):
-            return LineString([(ox + x, oy + y) for x, y in zip(xs, ys)])
+            return LineString(list(zip(xs, ys)))
 
-        yc, amp, wave, phase = rng.uniform(185, 215), rng.uniform(6, 12), rng.uniform(500, 700), rng.uniform(0, 2 * np.pi)
-        avenue_y = lambda x: yc + amp * np.sin(2 * np.pi * x / wave + phase)   # noqa: E731
+        yc, amp, wave, phase = rng.uniform(195, 220), rng.uniform(14, 26), rng.uniform(380, 520), rng.uniform(0, 2 * np.pi)
+
+        def avenue_y(x):
+            return yc + amp * np.sin(2 * np.pi * x / wave + phase)
+
         xs = np.arange(-10.0, W + 10.1, 5.0)
         avenue = at(xs, avenue_y(xs))
         xw, xe, ys = rng.uniform(65, 95), rng.uniform(295, 325), rng.uniform(65, 95)
@@ -242,7 +245,7 @@ class _IrregularCity:
         # The north street leaves the diagonal eastwards, bending on its way to the edge.
         yn = yd + rng.uniform(0.45, 0.6) * (y_end - yd)
         xn = xd - (yn - yd) / math.tan(theta)
-        bend = rng.uniform(-15, 15)
+        bend = rng.uniform(-30, 30)
         t = np.linspace(0.0, 1.0, 25)
         bx = (1 - t) ** 2 * xn + 2 * t * (1 - t) * ((xn + W) / 2) + t ** 2 * (W + 10.0)
         by = yn + 2 * t * (1 - t) * bend + t ** 2 * rng.uniform(-10, 10)
@@ -392,14 +395,24 @@ class _IrregularCity:
             axis = _axis_of(s.line)
             attrs = dict(kind="segment" if axis else "street", axis=axis, name=s.name, width=round(s.width, 2),
                          centre=(s.line.coords[0][0] if axis == "ns" else s.line.coords[0][1]) if axis else None)
+            head = None
+            if s.dead_end:
+                head = circle(*s.line.coords[-1], s.width / 2 + TURNING_HEAD).difference(
+                    s.line.buffer(s.width / 2, cap_style=FLAT))
+                road = road.difference(head)
             self.add(road.difference(road_done), "road", 0.0, **attrs)
             road_done = road_done.union(road)
+            if head is not None:
+                self.add(head.difference(road_done), "road", 0.0, **dict(attrs, kind="turning_head", axis=None,
+                                                                          centre=None))
+                road_done = road_done.union(head)
         for (i, j), sq in zip(self.junctions, squares):
             g = sq if crosswalk_all is None else sq.difference(crosswalk_all)
+            t_junction = i in (streets[j].starts_on, streets[j].ends_on) or j in (streets[i].starts_on,
+                                                                                 streets[i].ends_on)
             self.add(g, "road", 0.0, kind="intersection", axis=None, name=f"{streets[i].name} / {streets[j].name}",
-                     width=None, centre=None)
+                     width=None, centre=None, legs=3 if t_junction else 4)
         # Strips outside the junction zones: parking (asphalt), verge (grass), sidewalk.
-        heads = unary_union([c for s, c in zip(streets, self.carriage) if s.dead_end])
         verge_lines = []
         for s in streets:
             for sign, side_name in ((1, "left"), (-1, "right")):
@@ -416,8 +429,7 @@ class _IrregularCity:
                     if g is not None:
                         verge_lines.append((_offset(s.line, sign, (a1 + a2) / 2), g))
                 if side.sidewalk:
-                    self.add(_strip(s.line, sign, a2, a3).difference(zones).difference(carriage_all)
-                             .difference(heads), "sidewalk", CURB_HEIGHT, kind="sidewalk",
+                    self.add(_strip(s.line, sign, a2, a3).difference(zones).difference(carriage_all), "sidewalk", CURB_HEIGHT, kind="sidewalk",
                              **dict(common, width=round(side.sidewalk, 2)))
         corner = zones.difference(carriage_all)
         if crosswalk_all is not None:
@@ -663,6 +675,38 @@ class _IrregularCity:
             self.trees.append(self._new_tree(x, y))
             placed += 1
 
+    # --- export -----------------------------------------------------------
+    def to_world(self, layout):
+        """The layout moved from local metres to the world CRS."""
+        ox, oy = self.ox, self.oy
+
+        def shifted(attrs):
+            a = dict(attrs)
+            along = {"ns": ox, "ew": oy}.get(a.get("axis"))
+            for key in ("centre", "edge0", "edge1"):
+                if a.get(key) is not None and along is not None:
+                    a[key] = float(a[key] + along)
+            return a
+
+        def feature(f):
+            roof = f.roof
+            if roof is not None and roof.frame is not None:
+                x0, y0, x1, y1 = roof.frame
+                roof = Roof(shape=roof.shape, ridge=roof.ridge, rise=roof.rise, frame=(x0 + ox, y0 + oy, x1 + ox, y1 + oy))
+            g = translate(f.geometry, ox, oy)
+            if not g.is_valid:       # parts touching in local metres may overlap by a rounding at UTM magnitudes
+                g = g.buffer(0)
+            return LayoutFeature(geometry=g, attributes=shifted(f.attributes), top=f.top, roof=roof)
+
+        return Layout(crs_epsg=layout.crs_epsg, extent=(ox, oy, ox + self.W, oy + self.H),
+                      features={k: [feature(f) for f in v] for k, v in layout.features.items()},
+                      trees=[Tree(x=t.x + ox, y=t.y + oy, crown_radius=t.crown_radius, crown_bottom=t.crown_bottom,
+                                  crown_top=t.crown_top) for t in layout.trees],
+                      landmarks=[LandmarkSite(kind=s.kind, x=float(s.x + ox), y=float(s.y + oy), facing=s.facing)
+                                 for s in layout.landmarks],
+                      loops=[lp + np.array([ox, oy]) for lp in layout.loops],
+                      walkways=[translate(w, ox, oy) for w in layout.walkways], burn_order=layout.burn_order)
+
     # --- routes -----------------------------------------------------------
     def walkways(self):
         """The sidewalk centrelines (extended over the crosswalks) kept where
@@ -720,6 +764,6 @@ def irregular_layout(seed: int, *, center_lat: float = 58.38, center_lon: float 
     city.place_sites()
     city.fill_blocks()
     walk = city.walkways()
-    return Layout(crs_epsg=city.epsg, extent=(city.ox, city.oy, city.ox + city.W, city.oy + city.H),
-                  features=city.features, trees=city.trees, landmarks=city.sites, loops=city.loops(walk),
-                  walkways=walk, burn_order=IRREGULAR_BURN_ORDER)
+    return city.to_world(Layout(crs_epsg=city.epsg, extent=(0.0, 0.0, city.W, city.H), features=city.features,
+                                trees=city.trees, landmarks=city.sites, loops=city.loops(walk), walkways=walk,
+                                burn_order=DEFAULT_BURN_ORDER))   # features do not overlap: the default will do

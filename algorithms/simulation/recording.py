@@ -65,6 +65,7 @@ class SimulationOptions:
     layout: str = ""                     # a real layout file (.osm.pbf, .osm, .gpkg); "" = the procedural city
     extent: tuple | None = None          # (xmin, ymin, xmax, ymax, crs) of the layout to build; None = default
     route: str = ""                      # a line file to ride; "" = a planned loop of route_length_m
+    irregular: bool = False              # the procedural city: curved and diagonal streets instead of the grid
 
     def validate(self):
         if self.route_length_m is None or not np.isfinite(self.route_length_m) or self.route_length_m <= 0:
@@ -79,6 +80,8 @@ class SimulationOptions:
             raise UserError(f"TRAFFIC must be one of {', '.join(TRAFFIC_LEVELS)}, not {self.traffic!r}.")
         if not 0.0 <= float(self.orthophoto_changes) <= 50.0:
             raise UserError(f"ORTHOPHOTO_CHANGES must be 0-50 %, not {self.orthophoto_changes}.")
+        if self.irregular and self.layout:
+            raise UserError("CITY irregular is a procedural city: leave LAYOUT empty, or CITY at grid.")
 
 
 def lidar_to_camera(seed):
@@ -162,7 +165,8 @@ def _simulate_into(root, opt, progress, layout=None):
     rng = np.random.default_rng([opt.seed, 1])
 
     progress(0.0, "generating the world")
-    world = layout_world(layout, seed=opt.seed) if layout is not None else generate_world(opt.seed)
+    world = (layout_world(layout, seed=opt.seed) if layout is not None
+             else generate_world(opt.seed, irregular=opt.irregular))
     progress(0.08, "planning the route")
     route = plan_route(world=world, walkways=layout.walkways if layout is not None else [],
                        route_path=opt.route, length_m=opt.route_length_m, direction=opt.direction,
@@ -193,7 +197,7 @@ def _simulate_into(root, opt, progress, layout=None):
     truth = {"format": "street2gis-truth", "format_version": FORMAT_VERSION, "seed": opt.seed,
              # The layout knobs only when used: the procedural city's truth stays as it was.
              "options": {k: v for k, v in asdict(opt).items()
-                         if k != "motion" and (v or k not in ("layout", "extent", "route"))},
+                         if k != "motion" and (v or k not in ("layout", "extent", "route", "irregular"))},
              "crs_epsg": world.crs_epsg, "host_epoch_ns": HOST_EPOCH_NS,
              "clocks": {"host_minus_utc_s": host_minus_utc_s,
                         "camera_device_minus_host_s": camera_minus_host_s},
@@ -397,11 +401,13 @@ def _write_audio(rec, manifest, truth, traj, opt, audio_start_s, camera_start_s,
     folder = rec / "audio"
     folder.mkdir()
     duration = traj.duration - audio_start_s
-    events = audio_sim.random_events(duration, seed=opt.seed)
+    # The rider's ears on the recorder's clock (its sample 0 is ride time audio_start_s).
+    listener = audio_sim.Listener(t_s=traj.t - audio_start_s, x=traj.x, y=traj.y)
+    events = audio_sim.street_events(duration, listener, seed=opt.seed)
     # The camera track starts (camera_start_s - audio_start_s) after the recorder's.
     lag_s = camera_start_s - audio_start_s
-    recorder, camera, audio_truth = audio_sim.simulate_audio(
-        duration, events, recorder_rate=opt.audio_rate, camera_rate=opt.camera_audio_rate,
+    recorder, camera, audio_truth = audio_sim.simulate_street_audio(
+        duration, listener, events, recorder_rate=opt.audio_rate, camera_rate=opt.camera_audio_rate,
         lag_s=lag_s, seed=opt.seed)
     audio_sim.write_wav(folder / "recorder.wav", recorder, opt.audio_rate)
     audio_sim.write_wav(rec / "camera" / "audio.wav", camera, opt.camera_audio_rate)
