@@ -6,6 +6,7 @@ raster is the same cell for cell. The rides (one simulated ride of seed 3 cut
 into four sessions) are kept in .build/bench_scaling/ for the next run.
 Results also go to .build/bench_scaling.json."""
 import json
+import os
 import shutil
 import time
 from pathlib import Path
@@ -86,6 +87,7 @@ def measure():
             classes = ds.read(1)
         out[name] = {"seconds": seconds, "frames": result.frames_mapped, "classes": classes,
                      "seconds_per_frame": result.seconds_per_frame}
+    out["load_average"] = os.getloadavg()[1]   # the last 5 minutes: what else ran on the cores meanwhile
     out["cluster_start_s"] = _cluster_start(2)
     out["round_trip_s"] = _round_trip()
     summary = {k: {kk: vv for kk, vv in v.items() if kk != "classes"} if isinstance(v, dict) else v
@@ -130,4 +132,6 @@ def run():
         Figure("LocalCluster start (2 workers)", r["cluster_start_s"], "s"),
         Figure("class cells differing from in-process (2 workers)", r["cells_differing"]["two_workers"], "cells",
                target="0"),
+        Figure(f"load average over the runs (on {os.cpu_count()} cores; above it the speed-up cannot show)",
+               r["load_average"], ""),
     ]
