@@ -22,6 +22,7 @@ ALGORITHMS = [
     ("evaluate_gis", "EvaluateGisAlgorithm"),
     ("build_tilemap", "BuildTilemapAlgorithm"),
     ("localize_images", "LocalizeImagesAlgorithm"),
+    ("detect_audio_events", "DetectAudioEventsAlgorithm"),
 ]
 
 

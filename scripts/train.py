@@ -16,6 +16,7 @@ TRAINERS = [
     ("cross_view", "models.train_cross_view"),
     ("street2sat_generator", "models.train_street2sat_generator"),
     ("landmark_segmentation", "models.train_landmarks"),
+    ("audio_events", "models.train_audio_events"),
 ]
 
 
