@@ -73,35 +73,42 @@ def training_setup(quick, seed, minutes_env, default_minutes, default_threads=1)
     return torch, rng, seeds, budget, train, val
 
 
-def main(output_dir: Path, quick: bool = False) -> Path:
-    from .street2sat_nets import PatchDiscriminator, UNetGenerator
-    torch, rng, seeds, budget, (tr_s, tr_t, _), (va_s, va_t, _) = training_setup(
-        quick, 0, "STREET2SAT_GEN_MINUTES", 21)
-    gen, disc = UNetGenerator(), PatchDiscriminator()
+def train_generator(gen, disc, train, val, *, rng, torch, budget, started_at=None, batch=8, lam=100.0,
+                    freeze_norm=False, device="cpu", progress=None):
+    """The pix2pix loop of the generator, shared by ``make train`` (simulated pairs, from
+    scratch) and fine-tuning (a user's mapped rides, from a model): ``train``/``val`` are
+    (street u8 (n, 128, 128, 3), satellite u8 (n, 64, 64, 3)); ``budget`` in seconds from
+    ``started_at`` (a time.time(); default now). Returns the curve rows (one per round)."""
+    from .onnx_weights import freeze_norms
+    tr_s, tr_t = train
+    va_s, va_t = val
     opt_g = torch.optim.Adam(gen.parameters(), lr=2e-4, betas=(0.5, 0.999))
     opt_d = torch.optim.Adam(disc.parameters(), lr=2e-4, betas=(0.5, 0.999))
     bce = torch.nn.BCEWithLogitsLoss()
-    batch, lam = 8, 100.0
     curves = []
-    start = time.time()
+    start = time.time() if started_at is None else started_at
     epoch = 0
     done = False
     last_log, log_every = time.time(), (budget / 15.0)   # a curve point every 1/15 of the budget
     while not done:
         epoch += 1   # a round: one epoch or 1/15 of the time budget, whichever ends first
         gen.train(); disc.train()
+        if freeze_norm:
+            freeze_norms(gen)
         sums = np.zeros(3); count = 0
         for idx in _batches(len(tr_s), min(batch, len(tr_s)), rng):
             elapsed = time.time() - start
             if elapsed > budget:
                 done = True
                 break
+            if progress is not None:
+                progress(elapsed / budget, epoch)
             # thesis schedule, in time: constant for the first half, then linear decay to 0
             lr = 2e-4 * min(1.0, 2.0 * (1.0 - elapsed / budget))
             for o in (opt_g, opt_d):
                 for g in o.param_groups:
                     g["lr"] = lr
-            x, y = to_tensor(tr_s, tr_t, idx, rng, torch)
+            x, y = (t.to(device) for t in to_tensor(tr_s, tr_t, idx, rng, torch))
             fake = gen(x)
             d_real, d_fake = disc(x, y), disc(x, fake.detach())
             loss_d = 0.5 * (bce(d_real, torch.ones_like(d_real)) + bce(d_fake, torch.zeros_like(d_fake)))
@@ -115,17 +122,34 @@ def main(output_dir: Path, quick: bool = False) -> Path:
             if time.time() - last_log >= log_every:
                 break
         last_log = time.time()
-        gen.eval()
-        with torch.no_grad():
-            vl = []
-            for i in range(0, len(va_s), 64):
-                x, y = to_tensor(va_s, va_t, np.arange(i, min(i + 64, len(va_s))), rng, torch, augment=False)
-                vl.append((gen(x) - y).abs().mean().item() * len(x))
         row = {"round": epoch, "seconds": round(time.time() - start, 1), "pairs": count * batch,
                "train_l1": sums[0] / max(count, 1), "train_adv": sums[1] / max(count, 1),
-               "train_d": sums[2] / max(count, 1), "val_l1": float(np.sum(vl) / len(va_s))}
+               "train_d": sums[2] / max(count, 1), "val_l1": validation_l1(gen, va_s, va_t, rng, torch, device)}
         curves.append(row)
         print(f"   epoch {epoch}: {json.dumps(row)}", flush=True)
+    return curves
+
+
+def validation_l1(gen, street, sat, rng, torch, device="cpu"):
+    """Mean L1 (in [-1, 1] units) of the generator's views against the orthophoto's."""
+    gen.eval()
+    with torch.no_grad():
+        vl = []
+        for i in range(0, len(street), 64):
+            x, y = to_tensor(street, sat, np.arange(i, min(i + 64, len(street))), rng, torch, augment=False)
+            vl.append((gen(x.to(device)).cpu() - y).abs().mean().item() * len(x))
+    return float(np.sum(vl) / len(street))
+
+
+def main(output_dir: Path, quick: bool = False) -> Path:
+    from .street2sat_nets import PatchDiscriminator, UNetGenerator
+    torch, rng, seeds, budget, (tr_s, tr_t, _), (va_s, va_t, _) = training_setup(
+        quick, 0, "STREET2SAT_GEN_MINUTES", 21)
+    gen, disc = UNetGenerator(), PatchDiscriminator()
+    batch = 8
+    start = time.time()
+    curves = train_generator(gen, disc, (tr_s, tr_t), (va_s, va_t), rng=rng, torch=torch, budget=budget,
+                             started_at=start, batch=batch)
     output_dir = Path(output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
     seen_pairs = sum(r["pairs"] for r in curves)
