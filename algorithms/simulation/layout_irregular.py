@@ -156,15 +156,6 @@ def _offset(line, sign, d):
     return parts
 
 
-def _zebra(poly):
-    """The orthophoto's zebra bars run along the axis (ns/ew) nearest the
-    traffic's, between edge0 and edge1 (the crossing's longer side is across the road)."""
-    x0, y0, x1, y1 = poly.bounds
-    if x1 - x0 >= y1 - y0:
-        return {"axis": "ns", "edge0": float(x0), "edge1": float(x1)}
-    return {"axis": "ew", "edge0": float(y0), "edge1": float(y1)}
-
-
 def _axis_of(line):
     """"ns" / "ew" for a straight axis-aligned line, else None."""
     c = np.asarray(line.coords)
@@ -382,7 +373,7 @@ class _IrregularCity:
         self.crosswalks = []
         for p in crossings:
             g = p if taken is None else p.difference(taken)
-            g = self.add(g, "crosswalk", 0.0, kind="crosswalk", **_zebra(g)) if clean(g) else None
+            g = self.add(g, "crosswalk", 0.0, kind="crosswalk") if clean(g) else None
             if g is not None:
                 self.crosswalks.append(g)
                 taken = g if taken is None else taken.union(g)
