@@ -190,3 +190,14 @@ def test_session_inputs(rides, tmp_path):
     assert session_paths(str(folder / "ride*.gpkg")) == paths
     with pytest.raises(UserError, match="do not exist"):
         session_paths(f"{paths[0]};{tmp_path / 'nowhere.gpkg'}")
+
+
+def test_map_tiles_take_every_frame_whose_footprint_reaches_them():
+    from street2gis.algorithms.scaling.votes import map_tiles
+    # a 160-cell frame tile at row -10, col 100 on a 200 x 300 grid of 48-cell tiles, and one inside a single tile
+    tiles = map_tiles(200, 300, 48, [(-10, 100, 160), (50, 50, 10)])
+    reached = {t.window[0] // 48 * 10 + t.window[2] // 48: t.frames for t in tiles}
+    first = sorted(k for k, frames in reached.items() if 0 in frames)
+    assert first == [r * 10 + c for r in range(4) for c in range(2, 6)]
+    assert [k for k, frames in reached.items() if 1 in frames] == [11]
+    assert all(t.window[1] <= 200 and t.window[3] <= 300 for t in tiles)

@@ -97,7 +97,7 @@ class DaskVotes:
                     next_frame += 1
                 self._collect_frames(run, jobs, progress)
                 for k, tile in enumerate(tiles):
-                    if tile.future is None and all(j in run.finished for j in tile.frames):
+                    if not tile.done and tile.future is None and all(j in run.finished for j in tile.frames):
                         ok = [j for j in tile.frames if j not in run.failed]
                         tile.future = client.submit(tasks.merge_tile, tile.window,
                                                     [run.frame_futures[j] for j in ok],
