@@ -401,11 +401,13 @@ def _write_audio(rec, manifest, truth, traj, opt, audio_start_s, camera_start_s,
     folder = rec / "audio"
     folder.mkdir()
     duration = traj.duration - audio_start_s
-    events = audio_sim.random_events(duration, seed=opt.seed)
+    # The rider's ears on the recorder's clock (its sample 0 is ride time audio_start_s).
+    listener = audio_sim.Listener(t_s=traj.t - audio_start_s, x=traj.x, y=traj.y)
+    events = audio_sim.street_events(duration, listener, seed=opt.seed)
     # The camera track starts (camera_start_s - audio_start_s) after the recorder's.
     lag_s = camera_start_s - audio_start_s
-    recorder, camera, audio_truth = audio_sim.simulate_audio(
-        duration, events, recorder_rate=opt.audio_rate, camera_rate=opt.camera_audio_rate,
+    recorder, camera, audio_truth = audio_sim.simulate_street_audio(
+        duration, listener, events, recorder_rate=opt.audio_rate, camera_rate=opt.camera_audio_rate,
         lag_s=lag_s, seed=opt.seed)
     audio_sim.write_wav(folder / "recorder.wav", recorder, opt.audio_rate)
     audio_sim.write_wav(rec / "camera" / "audio.wav", camera, opt.camera_audio_rate)
