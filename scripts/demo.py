@@ -37,6 +37,8 @@ def steps(out):
         ("street2gis:import_recording",
          {"INPUT": sim / "recording", "OUTPUT": out / "session.gpkg"}),
         ("street2gis:sync_streams", {"INPUT": out / "session.gpkg"}),
+        ("street2gis:detect_audio_events",
+         {"INPUT": out / "session.gpkg", "OUTPUT": out / "audio_events.gpkg", "REPORT": out / "audio_events.html"}),
         ("street2gis:calibrate_lidar_camera",
          {"INPUT": sim / "recording" / "calibration", "OUTPUT": out / "extrinsics.json",
           "OVERLAY": out / "calibration_overlay.png"}),
