@@ -53,7 +53,7 @@ def run():
     tm_path = CACHE / "bench_map.gpkg"
     build_tilemap(pair.map, tm_path)
     reports = {}
-    for name, opt in (("thesis", Options(method="thesis")), ("improved", Options(method="improved")),
+    for name, opt in (("thesis", Options(method="thesis")), ("improved", Options(method="improved", smooth=False)),
                       ("improved+smoothing", Options(method="improved", smooth=True))):
         reports[name] = run_localization(pair.query, tm_path, options=opt, truth=pair.query_truth).evaluation
     th = reports["thesis"]
@@ -98,6 +98,7 @@ def run():
                                   repeat=3) / len(views)
         del big, desc
     ground = _ground_figures(tm, opt, q.paths[10:16], heads)
+    figures += _load_figures(tm_path, tm)
     per1600, kind = timings[1600]
     figures.append(_landmark_map50())
     thesis = ("thesis brute-force NCC over a 1,600-tile mosaic", t_thesis * 1e3)
@@ -201,6 +202,39 @@ def _ground_figures(tm, opt, paths, heads):
                     f"{len(search.matcher.anchor_rc):,} anchors + windowed masked NCC)", per_query(search),
                     ("1,600 tiles x linear growth", ms_1600 * n / 1600), "sub-linear growth"))
     return out
+
+
+def _load_figures(tm_path, tm):
+    """Tile map load with the shortlist index stored in it (tilemap.py) against the rebuild on
+    every load it replaces: the held-out map as loaded by localize (load_tilemap + the ground
+    search), and the shortlist index of a 1,600-tile ground map alone."""
+    import io
+
+    from street2gis.algorithms.street2sat.ground_candidates import GroundCandidates
+    from street2gis.algorithms.street2sat.ground_search import GroundSearch
+    from street2gis.algorithms.street2sat.tilemap import load_tilemap
+
+    def open_map(stored):
+        m = load_tilemap(tm_path)
+        if not stored:
+            m.ground_index = None
+        return GroundCandidates(m, top_k=40, landmark_weight=0.05)
+    stored_s, rebuilt_s = best_time(lambda: open_map(True), 2), best_time(lambda: open_map(False), 2)
+    big, xy = _replicate_ground(tm, 1600)
+    half = float(tm.info["ground"]["half_m"])
+    fitted = GroundSearch(big, xy, half)
+    buf = io.BytesIO()
+    np.savez(buf, **fitted.arrays())
+
+    def restore():
+        buf.seek(0)
+        with np.load(buf) as data:
+            GroundSearch(big, None, half, stored={k: data[k] for k in data.files})
+    return [Figure(f"tile map load, held-out map of {tm.count} tiles, shortlist index stored in the tile map",
+                   stored_s, "s", "index rebuilt on load (before)", rebuilt_s, "faster than the rebuild"),
+            Figure("ground search set-up, 1,600 tiles, shortlist index read from its stored arrays",
+                   best_time(restore, 2), "s", "index rebuilt (before)",
+                   best_time(lambda: GroundSearch(big, xy, half), 2), "faster than the rebuild")]
 
 
 def _views_of(tm, n):

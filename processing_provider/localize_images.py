@@ -23,8 +23,9 @@ class LocalizeImagesAlgorithm(Street2GisAlgorithm):
         "and matched against the tile map's ground map: a descriptor shortlist of places along the mapped "
         "route, then masked normalised cross-correlation around each (the whole map is searched, no GNSS "
         "needed; <b>USE_GROUND</b> off: its generated view turned north-up is matched over the generated "
-        "map), landmark agreement, multi-tile refinement; <b>SMOOTH</b> adds Viterbi smoothing along the "
-        "route (frames whose candidates all miss are interpolated and flagged); <b>PRIOR_RADIUS</b> (m, 0 = off) "
+        "map), landmark agreement, multi-tile refinement; <b>SMOOTH</b> (default on) adds Viterbi smoothing "
+        "along the route of a time-ordered session (frames whose candidates all miss are interpolated and "
+        "flagged); a folder of loose images has no time order and is never smoothed; <b>PRIOR_RADIUS</b> (m, 0 = off) "
         "restricts the search around the GNSS fix.<br>"
         "<b>INPUT</b>: session GeoPackage of a query run, or a folder of images (no heading: 8 headings "
         "are tried), or several sessions ('a.gpkg;b.gpkg', a folder of them), each localized on its own into "
@@ -32,8 +33,10 @@ class LocalizeImagesAlgorithm(Street2GisAlgorithm):
         "workers / an existing Dask cluster (docs/scaling.md).<br><b>TRUTH</b> (optional): a simulated "
         "world's truth.json or a GeoPackage with a "
         "<i>trajectory</i> layer; without it the session's GNSS is the reference.<br>"
-        "<b>OUTPUT</b>: point layer with score, tile number, error_m and a flag (no landmark seen, image "
-        "does not decode, ...); <b>REPORT</b>: JSON and HTML (error CDF) with Haversine mean / median / "
+        "<b>OUTPUT</b>: point layer with score, tile number, error_m, a flag (no landmark seen, image "
+        "does not decode, ...), <i>confidence</i> (improved: the estimated probability that the point is "
+        "within 10 m, calibrated on tuning worlds) and <i>ambiguous</i> (another place scores nearly as "
+        "well as the best match); <b>REPORT</b>: JSON and HTML (error CDF, reliability diagram) with Haversine mean / median / "
         "std, MAE / RMSE of lat and lon in degrees and the share under 5 / 10 / 25 m.")
 
     def initAlgorithm(self, config=None):  # noqa: N802
@@ -43,8 +46,8 @@ class LocalizeImagesAlgorithm(Street2GisAlgorithm):
         enum = QgsProcessingParameterEnum("METHOD", "Method", options=METHODS, defaultValue="improved")
         enum.setUsesStaticStrings(True)
         self.addParameter(enum)
-        self.addParameter(QgsProcessingParameterBoolean("SMOOTH", "Sequence smoothing (improved)",
-                                                        defaultValue=False))
+        self.addParameter(QgsProcessingParameterBoolean("SMOOTH", "Sequence smoothing of a session (improved)",
+                                                        defaultValue=True))
         self.addParameter(QgsProcessingParameterBoolean("USE_LANDMARKS", "Landmark agreement (improved)",
                                                         defaultValue=True))
         self.addParameter(QgsProcessingParameterBoolean("USE_GROUND", "Match the projected ground (improved)",
@@ -76,7 +79,9 @@ class LocalizeImagesAlgorithm(Street2GisAlgorithm):
         from ..algorithms.scaling.views import run_localize_images
         from ..algorithms.street2sat.localize import Options
         method = self.parameterAsEnumString(parameters, "METHOD", context) or "improved"
-        options = Options(method=method, smooth=self.parameterAsBool(parameters, "SMOOTH", context),
+        # SMOOTH on: smoothing where the query is a time-ordered session (None), never for loose images
+        smooth = None if self.parameterAsBool(parameters, "SMOOTH", context) else False
+        options = Options(method=method, smooth=smooth,
                           use_landmarks=self.parameterAsBool(parameters, "USE_LANDMARKS", context),
                           use_ground=self.parameterAsBool(parameters, "USE_GROUND", context),
                           prior_radius_m=self.parameterAsDouble(parameters, "PRIOR_RADIUS", context))

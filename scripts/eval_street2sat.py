@@ -1,7 +1,16 @@
-"""Held-out evaluation of street2sat (not part of the tests): for each
-held-out seed, map the clockwise recording, query the counter-clockwise one,
-and report the thesis method and the improved method's variants.
-Usage: eval_street2sat.py [--seeds 3 4 7 9] [--cache DIR] [--out docs/street2sat_eval.json]"""
+"""Evaluation of street2sat on worlds nobody tuned on (not part of the tests).
+
+Every world is a pair of rides of one whole loop: the map ridden clockwise,
+the queries counter-clockwise (algorithms/simulation/street2sat_pairs.py).
+TUNING worlds are where settings and the confidence calibration are chosen;
+EVALUATION worlds (other seeds, other Helsinki windows) are only reported.
+Prints each world and the worst; writes docs/street2sat_eval.json.
+
+Usage:
+  eval_street2sat.py [--worlds NAME ...] [--set tuning|evaluation|all] [--simulate-only]
+                     [--calibrate] [--variants NAME ...] [--cache DIR] [--out FILE]
+--calibrate fits models/street2sat_confidence.json on the tuning worlds (only them).
+Run under `nice -n 10`; pairs and tile maps are cached under --cache."""
 import argparse
 import json
 import sys
@@ -11,59 +20,184 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / ".build" / "pkg"))
 
+HELSINKI = str(ROOT / "data" / "layouts" / "helsinki-centre.osm.pbf")
+UTM35 = "EPSG:32635"
+
+
+def _worlds():
+    from street2gis.algorithms.simulation.street2sat_pairs import PairWorld
+    busy = dict(traffic="busy", camera_effects=True)
+    light = dict(traffic="light", camera_effects=True)
+
+    def helsinki(name, seed, length, x0, y0, size=500.0, **kw):
+        return PairWorld(name=name, seed=seed, length_m=length, city="layout", layout=HELSINKI,
+                         extent=(x0, y0, x0 + size, y0 + size, UTM35), **kw)
+    tuning = [PairWorld(name="tune-grid-s11-300m", seed=11, length_m=300, **light),
+              PairWorld(name="tune-irregular-s14-300m-winter", seed=14, length_m=300, city="irregular",
+                        season="winter", **light),
+              helsinki("tune-helsinki-sw-300m-busy", 41, 300, 385450.0, 6671450.0, **busy)]
+    evaluation = [PairWorld(name="grid-s21-300m", seed=21, length_m=300, **light),
+                  PairWorld(name="grid-s22-600m-winter", seed=22, length_m=600, season="winter", **light),
+                  PairWorld(name="grid-s23-1200m-busy", seed=23, length_m=1200, **busy),
+                  PairWorld(name="grid-s24-300m-winter-busy", seed=24, length_m=300, season="winter", **busy),
+                  PairWorld(name="irregular-s31-400m", seed=31, length_m=400, city="irregular", **light),
+                  PairWorld(name="irregular-s32-450m-winter", seed=32, length_m=450, city="irregular",
+                            season="winter", **light),
+                  PairWorld(name="irregular-s33-300m-busy", seed=33, length_m=300, city="irregular", **busy),
+                  PairWorld(name="irregular-s34-800m-winter", seed=34, length_m=800, city="irregular",
+                            season="winter", **light),
+                  helsinki("helsinki-se-400m", 42, 400, 385950.0, 6671550.0, **light),
+                  helsinki("helsinki-nw-500m-winter", 46, 500, 385450.0, 6672550.0, season="winter", **light),
+                  helsinki("helsinki-ne-300m-busy", 44, 300, 385950.0, 6672550.0, **busy),
+                  helsinki("helsinki-centre-600m-winter", 45, 600, 385650.0, 6672000.0, size=600.0,
+                           season="winter", **light)]
+    return tuning, evaluation
+
+
+# single frame: smoothing off; smoothed: the default for a session
 VARIANTS = {"thesis": dict(method="thesis"),
-            "improved": dict(method="improved"),
-            "improved, generated view": dict(method="improved", use_ground=False),
-            "improved, generated view + smoothing": dict(method="improved", use_ground=False, smooth=True),
-            "improved, whole-map ground match": dict(method="improved", exhaustive_ground=True),
-            "improved + smoothing, whole-map ground match": dict(method="improved", smooth=True,
-                                                                 exhaustive_ground=True),
-            "improved, no landmark term": dict(method="improved", use_landmarks=False),
-            "improved + smoothing": dict(method="improved", smooth=True),
-            "improved + GNSS prior 15 m": dict(method="improved", prior_radius_m=15.0),
-            "improved + smoothing + GNSS prior 15 m": dict(method="improved", smooth=True, prior_radius_m=15.0)}
-KEYS = ("mean_m", "median_m", "std_m", "p95_m", "max_m", "mae_lat_deg", "mae_lon_deg", "rmse_lat_deg",
-        "rmse_lon_deg", "share_under_5m", "share_under_10m", "share_under_25m", "seconds_per_query", "queries",
-        "tiles", "flags")
+            "improved": dict(method="improved", smooth=False),
+            "improved + smoothing": dict(method="improved", smooth=True)}
+KEYS = ("mean_m", "median_m", "p95_m", "max_m", "share_under_10m", "share_over_25m", "queries",
+        "confident_share", "confident_within_10m", "ambiguous", "seconds_per_query")
+TARGETS = {"improved": {"median_m": 3.0, "mean_m": 8.0}, "improved + smoothing": {"p95_m": 10.0}}
 
 
-def main():
+def figures(errors, confidence):
+    import numpy as np
+    e = np.asarray(errors, float)
+    ok = np.isfinite(e)
+    out = {"queries": int(len(e)), "localized": int(ok.sum())}
+    if ok.any():
+        v = e[ok]
+        out.update(mean_m=float(v.mean()), median_m=float(np.median(v)), p95_m=float(np.percentile(v, 95)),
+                   max_m=float(v.max()), share_under_10m=float((v < 10).mean()),
+                   share_over_25m=float((v > 25).mean()))
+    c = np.asarray(confidence, float)
+    if np.isfinite(c).any():
+        sure = ok & (c >= 0.9)
+        out["confident_share"] = float(sure.sum() / max(len(e), 1))
+        out["confident_within_10m"] = float((e[sure] < 10).mean()) if sure.any() else None
+    return out
+
+
+def run_world(world, cache, variants, *, confidence=True):
+    """Figures of each variant on one world, with per-query errors, confidence and features."""
     import numpy as np
     from street2gis.algorithms.simulation.street2sat_pairs import make_pair
     from street2gis.algorithms.street2sat.build import build_tilemap
     from street2gis.algorithms.street2sat.localize import Options, run_localization
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--seeds", nargs="*", type=int, default=[3, 4, 7, 9])
-    ap.add_argument("--lengths", nargs="*", type=float, default=None)
-    ap.add_argument("--cache", default=str(ROOT / ".build" / "cache" / "street2sat_heldout"))
-    ap.add_argument("--out", default=str(ROOT / "docs" / "street2sat_eval.json"))
-    args = ap.parse_args()
-    lengths = args.lengths or [250.0 if s in (3, 4) else 200.0 for s in args.seeds]
-    out = {"seeds": {}, "pooled": {}}
-    pooled = {k: [] for k in VARIANTS}
-    for seed, length in zip(args.seeds, lengths):
-        if seed >= 1000:
-            raise SystemExit("held-out seeds are < 1000")
-        pair = make_pair(Path(args.cache), seed, length)
-        tm = Path(args.cache) / f"seed{seed}_map.gpkg"
-        t0 = time.time()
+    pair = make_pair(cache, world.seed, world.length_m, world=world)
+    tm = cache / f"{world.name}_map.gpkg"
+    if not tm.is_file():
         build_tilemap(pair.map, tm)
-        out["seeds"][seed] = {"build_s": round(time.time() - t0, 1)}
-        for name, kw in VARIANTS.items():
-            rep = Path(args.cache) / f"seed{seed}_{name.replace(' ', '_').replace(',', '')}.json"
-            run = run_localization(pair.query, tm, options=Options(**kw), report=rep, truth=pair.query_truth)
-            pooled[name].append(np.asarray(run.evaluation.errors_m, float))
-            out["seeds"][seed][name] = {k: run.report.get(k) for k in KEYS}
-            print(seed, name, {k: round(run.report[k], 2) for k in ("mean_m", "median_m", "p95_m")}, flush=True)
-    for name, errs in pooled.items():
-        e = np.concatenate(errs)
-        e = e[np.isfinite(e)]
-        out["pooled"][name] = {"queries": int(len(e)), "mean_m": float(e.mean()), "median_m": float(np.median(e)),
-                               "std_m": float(e.std()), "p95_m": float(np.percentile(e, 95)),
-                               "share_under_5m": float((e < 5).mean()), "share_under_10m": float((e < 10).mean()),
-                               "share_under_25m": float((e < 25).mean())}
-        print("pooled", name, {k: round(v, 2) for k, v in out["pooled"][name].items()}, flush=True)
-    Path(args.out).write_text(json.dumps(out, indent=1))
+    out = {}
+    for name in variants:
+        run = run_localization(pair.query, tm, options=Options(**VARIANTS[name], confidence=confidence), truth=pair.query_truth)
+        res = run.result
+        out[name] = {**figures(run.evaluation.errors_m, res.confidence),
+                     "ambiguous": int(np.sum(res.ambiguous)), "seconds_per_query": res.seconds_per_query,
+                     "errors_m": [round(float(v), 2) for v in run.evaluation.errors_m],
+                     "confidence": [None if not np.isfinite(v) else round(float(v), 4) for v in res.confidence],
+                     "features": _features(res)}
+    return out
+
+
+def _features(res):
+    """The confidence features of every point (confidence.point_features), for --calibrate."""
+    import numpy as np
+    from street2gis.algorithms.street2sat.confidence import point_features
+    if res.method == "thesis":
+        return None
+    feats = point_features(cands=res.candidates, chosen=res.chosen, x=res.x, y=res.y, time_ns=res.time_ns)
+    return {k: [None if not np.isfinite(v) else round(float(v), 5) for v in getattr(feats, k)]
+            for k in ("score", "margin", "support", "agreement", "interpolated")}
+
+
+def calibrate(results, tuning_names):
+    """Fit the confidence models on the tuning worlds' points and write them."""
+    import numpy as np
+    from street2gis.algorithms.atomic import atomic_write_text
+    from street2gis.algorithms.street2sat.confidence import (CALIBRATION, MODES, WITHIN_M, Calibration,
+                                                             fit_logistic)
+    models = {}
+    for mode, names in MODES.items():
+        variant = "improved + smoothing" if mode == "smoothed" else "improved"
+        rows, right = [], []
+        for w in tuning_names:
+            r = results[w][variant]
+            f = np.array([[np.nan if v is None else v for v in r["features"][k]] for k in names], float).T
+            e = np.asarray(r["errors_m"], float)
+            ok = np.isfinite(f).all(1) & np.isfinite(e)
+            rows.append(f[ok])
+            right.append(e[ok] < WITHIN_M)
+        models[mode] = fit_logistic(np.vstack(rows), np.concatenate(right))
+        print("calibration", mode, models[mode], flush=True)
+    cal = Calibration(models=models, tuning_worlds=list(tuning_names),
+                      about={"fitted_by": "scripts/eval_street2sat.py --calibrate", "within_m": WITHIN_M})
+    atomic_write_text(CALIBRATION, cal.to_json())
+
+
+def main():
+    import numpy as np
+    tuning, evaluation = _worlds()
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--set", choices=("tuning", "evaluation", "all"), default="evaluation")
+    ap.add_argument("--worlds", nargs="*", default=None)
+    ap.add_argument("--variants", nargs="*", default=list(VARIANTS))
+    ap.add_argument("--simulate-only", action="store_true")
+    ap.add_argument("--calibrate", action="store_true", help="fit the confidence calibration on the tuning worlds")
+    ap.add_argument("--cache", default=str(ROOT / ".build" / "cache" / "s2s_eval"))
+    ap.add_argument("--out", default=None)
+    args = ap.parse_args()
+    chosen = {"tuning": tuning, "evaluation": evaluation, "all": tuning + evaluation}[
+        "tuning" if args.calibrate else args.set]
+    if args.worlds:
+        by_name = {w.name: w for w in tuning + evaluation}
+        chosen = [by_name[name] for name in args.worlds]
+    cache = Path(args.cache)
+    cache.mkdir(parents=True, exist_ok=True)
+    if args.simulate_only:
+        from street2gis.algorithms.simulation.street2sat_pairs import make_pair
+        for w in chosen:
+            t0 = time.time()
+            make_pair(cache, w.seed, w.length_m, world=w)
+            print(w.name, f"simulated in {time.time() - t0:.0f} s", flush=True)
+        return
+    results, worst = {}, {}
+    for w in chosen:
+        t0 = time.time()
+        results[w.name] = run_world(w, cache, args.variants, confidence=not args.calibrate)
+        for name, r in results[w.name].items():
+            print(f"{w.name:34s} {name:22s} " + " ".join(
+                f"{k}={r[k]:.3g}" for k in KEYS if isinstance(r.get(k), (int, float))), flush=True)
+        print(f"  ({time.time() - t0:.0f} s)", flush=True)
+    if args.calibrate:
+        calibrate(results, [w.name for w in chosen])
+        return
+    summary = {}
+    for name in args.variants:
+        errs = np.concatenate([np.asarray(results[w][name]["errors_m"], float) for w in results])
+        conf = np.concatenate([np.asarray([np.nan if v is None else v for v in results[w][name]["confidence"]],
+                                          float) for w in results])
+        pooled = figures(errs, conf)
+        per = {w: results[w][name] for w in results}
+        key = "p95_m" if name == "improved + smoothing" else "mean_m"
+        bad = max(per, key=lambda w: per[w].get(key, np.inf))
+        worst[name] = {"world": bad, key: per[bad].get(key)}
+        met = {k: sum(1 for w in per if per[w].get(k, np.inf) <= v) for k, v in TARGETS.get(name, {}).items()}
+        summary[name] = {"pooled": pooled, "worst": worst[name], "worlds_meeting_target": met}
+        print(f"pooled {name}: " + " ".join(f"{k}={v:.3g}" for k, v in pooled.items()
+                                             if isinstance(v, (int, float))), flush=True)
+        print(f"worst {name}: {bad} {key}={per[bad].get(key, float('nan')):.3g}; worlds meeting target {met}",
+              flush=True)
+    out = Path(args.out or ROOT / "docs" / "street2sat_eval.json")
+    slim = {w: {v: {k: r[k] for k in r if k not in ("errors_m", "confidence", "features")}
+                for v, r in res.items()} for w, res in results.items()}
+    out.write_text(json.dumps({"worlds": slim, "summary": summary,
+                               "tuning_worlds": [w.name for w in tuning],
+                               "evaluation_worlds": [w.name for w in evaluation]}, indent=1))
+    (out.with_suffix(".points.json")).write_text(json.dumps(results))
 
 
 if __name__ == "__main__":

@@ -164,3 +164,96 @@ def test_ground_projection_puts_flat_ground_ahead_of_the_camera():
         assert np.allclose(feats[0, seen], 200 / 255, atol=1e-3)   # luminance of a grey ground
         assert np.allclose(feats[1:, seen], 0.0, atol=1e-3)        # and no colour
     assert GROUND_RES * n == 2 * HALF_M
+
+
+def _cands(scores, xs):
+    n = len(scores)
+    return Candidates(np.arange(n), np.asarray(scores, float), np.asarray(xs, float), np.zeros(n))
+
+
+def test_confidence_features_margin_ambiguity_and_support():
+    """confidence.py: the margin is to the best candidate of another place (> RIVAL_M away),
+    a near-tie with one is ambiguous, and support counts the neighbours within reach."""
+    from street2gis.algorithms.street2sat.confidence import NO_RIVAL_MARGIN, point_features
+    cands = [_cands([0.8, 0.79, 0.5], [0.0, 2.0, 50.0]),      # rival 50 m away, 0.3 lower
+             _cands([0.8, 0.79], [1.5, 60.0]),                # rival 0.01 lower: ambiguous
+             _cands([0.7], [3.0]),                            # one place only
+             _cands([0.9], [200.0]),                          # far from its neighbours
+             None]
+    x, y = np.array([0.0, 1.5, 3.0, 200.0, np.nan]), np.zeros(5)
+    t = np.arange(1, 6) * 1_000_000_000
+    f = point_features(cands=cands, chosen=np.zeros(5, int), x=x, y=y, time_ns=t)
+    assert f.margin[0] == pytest.approx(0.3) and f.margin[1] == pytest.approx(0.01)
+    assert f.margin[2] == NO_RIVAL_MARGIN and np.isnan(f.margin[4])
+    assert f.ambiguous.tolist() == [False, True, False, False, False]
+    assert f.support[0] == 2 / 3 and f.support[3] == 0.0          # frame 3 is 197 m from the others
+    assert np.all(f.agreement[:4] == 1) and np.all(f.interpolated[:4] == 0)
+    # a folder of loose images (no time): no support
+    assert np.isnan(point_features(cands=cands, chosen=np.zeros(5, int), x=x, y=y,
+                                   time_ns=np.full(5, -1)).support).all()
+
+
+def test_confidence_logistic_fit_and_reliability():
+    from street2gis.algorithms.street2sat.confidence import fit_logistic, reliability
+    rng = np.random.default_rng(0)
+    margin = rng.uniform(0, 0.3, 4000)
+    right = rng.random(4000) < 1 / (1 + np.exp(-(margin - 0.1) * 40))
+    model = fit_logistic(margin[:, None], right, l2=1e-4)
+    assert model["coef"][0] == pytest.approx(40, rel=0.15) and -model["intercept"] / model["coef"][0] == \
+        pytest.approx(0.1, abs=0.01)
+    p = 1 / (1 + np.exp(-(model["intercept"] + model["coef"][0] * margin)))
+    table = reliability(p, right)
+    assert sum(table["count"]) == 4000
+    seen = np.array(table["count"]) > 100
+    assert np.allclose(np.array(table["mean_probability"])[seen], np.array(table["share_right"])[seen], atol=0.08)
+
+
+def test_shipped_calibration_rises_with_the_margin(tmp_path):
+    from street2gis.algorithms.street2sat.confidence import MODES, PointFeatures, load_calibration
+    from street2gis.algorithms.street2sat.report import plot_reliability
+    cal = load_calibration()
+    assert set(cal.models) == set(MODES) and cal.tuning_worlds
+    assert not any(w in cal.tuning_worlds for w in ("grid-s21-300m", "helsinki-se-400m"))   # evaluation worlds
+    margin = np.array([0.0, 0.05, 0.3])
+    ones = np.ones(3)
+    f = PointFeatures(score=ones * 0.6, margin=margin, support=ones, agreement=ones, interpolated=0 * ones,
+                      ambiguous=margin < 0.02)
+    for mode in MODES:
+        p = cal.probability(f, mode)
+        assert np.all((p >= 0) & (p <= 1)) and np.all(np.diff(p) > 0), (mode, p)
+    png = tmp_path / "r.png"
+    assert plot_reliability(png, {"edges": np.linspace(0, 1, 11).tolist(), "count": [0] * 9 + [5],
+                                  "mean_probability": [np.nan] * 9 + [0.95], "share_right": [np.nan] * 9 + [1.0]})
+    assert cv2.imread(str(png)) is not None
+
+
+def test_descriptor_index_and_ground_search_restore_from_their_arrays():
+    """The shortlist index a tile map stores: restored from its arrays, it scores and
+    finds exactly as the index fitted on load."""
+    from street2gis.algorithms.street2sat.ground import window_px
+    from street2gis.algorithms.street2sat.ground_search import GroundSearch
+    rng = np.random.default_rng(2)
+    desc = rng.normal(size=(600, 16)).astype(np.float32)
+    desc /= np.linalg.norm(desc, axis=1, keepdims=True)
+    for ivf in (False, True):
+        fitted = DescriptorIndex(desc, ivf=ivf)
+        restored = DescriptorIndex.from_arrays(fitted.arrays())
+        for a, b in zip(fitted.scores(desc[:3]), restored.scores(desc[:3])):
+            assert np.array_equal(a, b)
+    half = 16.0
+    gm, texture = _textured_ground_map(4.0)
+    xs = np.arange(gm.x0 + half, gm.x0 + 130 - half, 2.0)
+    route = (xs, np.full(len(xs), gm.y1 - 95.0))
+    fitted = GroundSearch(gm, route, half)
+    restored = GroundSearch(gm, None, half, stored=dict(np.load(_saved(fitted.arrays()))))
+    patch, seen = _wedge_patch(texture, 158, 90, window_px(gm.res, half))
+    for a, b in zip(fitted.candidates([(patch, seen)], top_k=3), restored.candidates([(patch, seen)], top_k=3)):
+        assert np.array_equal(a, b)
+
+
+def _saved(arrays):
+    import io
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    buf.seek(0)
+    return buf

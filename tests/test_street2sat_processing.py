@@ -70,7 +70,7 @@ def test_tilemap_contract(tilemap):
 
 def test_thesis_and_improved(pair, tilemap, tmp_path):
     _, thesis = _localize(pair, tilemap, tmp_path, "thesis")
-    res, improved = _localize(pair, tilemap, tmp_path, "improved")
+    res, improved = _localize(pair, tilemap, tmp_path, "improved", SMOOTH=False)   # single frame
     _, smoothed = _localize(pair, tilemap, tmp_path, "improved", SMOOTH=True)
     _, prior = _localize(pair, tilemap, tmp_path, "improved", PRIOR_RADIUS=15.0)
     print("thesis", {k: thesis.get(k) for k in ("mean_m", "median_m", "p95_m")})
@@ -93,6 +93,34 @@ def test_thesis_and_improved(pair, tilemap, tmp_path):
     assert layer.GetFeatureCount() == improved["queries"]
     assert {"score", "tile", "error_m", "flag"} <= {layer.GetLayerDefn().GetFieldDefn(i).GetName()
                                                      for i in range(layer.GetLayerDefn().GetFieldCount())}
+
+
+def test_session_smoothed_by_default_with_confidence(pair, tilemap, tmp_path):
+    """SMOOTH left at its default: a time-ordered session is smoothed; every point has a
+    confidence in [0, 1] and an ambiguous flag; the report draws the reliability diagram.
+    The stored shortlist index is what a rebuild on load would fit."""
+    from osgeo import ogr
+    from street2gis.algorithms.street2sat.ground_candidates import GroundCandidates
+    from street2gis.algorithms.street2sat.tilemap import load_tilemap
+    _, default = _localize(pair, tilemap, tmp_path, "improved")
+    (tmp_path / "s").mkdir()
+    _, smoothed = _localize(pair, tilemap, tmp_path / "s", "improved", SMOOTH=True)
+    assert default["smooth"] == "auto" and default["errors_m"] == smoothed["errors_m"]
+    ds = ogr.Open(str(tmp_path / "improved.gpkg"))
+    rows = [(f.GetField("confidence"), f.GetField("ambiguous"), f.GetField("error_m"))
+            for f in ds.GetLayerByName("localized")]
+    ds = None
+    conf = np.array([r[0] for r in rows], float)
+    assert np.all((conf >= 0) & (conf <= 1)) and {r[1] for r in rows} <= {0, 1}
+    assert 0 <= default["confident_share"] <= 1 and "reliability" in default
+    assert (tmp_path / "improved_reliability.png").is_file()
+    assert "reliability diagram" in (tmp_path / "improved.html").read_text()
+    tm = load_tilemap(tilemap)
+    assert tm.ground_index is not None
+    stored = GroundCandidates(tm, top_k=40, landmark_weight=0.05).matcher.arrays()
+    tm.ground_index = None
+    for key, value in GroundCandidates(tm, top_k=40, landmark_weight=0.05).matcher.arrays().items():
+        assert np.array_equal(value, stored[key]), key
 
 
 def test_a_model_whose_contract_does_not_fit(app, pair, tmp_path):
@@ -168,3 +196,4 @@ def test_undecodable_and_landmark_free_images(app, pair, tilemap, tmp_path):
         assert "no landmark seen" in flags[1]
         rep = json.loads((tmp_path / f"{method}.json").read_text())
         assert rep["reference"] == "session GNSS" and rep["evaluated"] == 0   # a folder has no GNSS
+        assert not any("interpolated" in f for f in flags)   # loose images are not smoothed (SMOOTH default on)

@@ -25,7 +25,7 @@ class GroundCandidates:
         if exhaustive:
             self.matcher = GroundMatcher(tilemap.ground, self.projector.half_m)
         else:
-            self.matcher = GroundSearch(tilemap.ground, xy, self.projector.half_m)
+            self.matcher = GroundSearch(tilemap.ground, xy, self.projector.half_m, stored=tilemap.ground_index)
         self.tree = cKDTree(np.column_stack(xy))
 
     def query_items(self, paths, progress=SILENT):

@@ -43,6 +43,13 @@ NMS_M = 2.0            # candidates at least this far apart (as ground.GroundMat
 MIN_CELL_SHARE = 0.5    # a coarse or fine cell counts as seen when this share of its cells was
 
 
+def index_settings(half):
+    """The settings a stored shortlist index was fitted with: a tile map's stored index is
+    used only when they are this version's."""
+    return {"coarse_m": COARSE_M, "anchor_step_m": ANCHOR_STEP_M, "anchor_reach_m": ANCHOR_REACH_M,
+            "pca_dims": PCA_DIMS, "pca_sample": PCA_SAMPLE, "min_cell_share": MIN_CELL_SHARE, "half_m": float(half)}
+
+
 def block_mean(values, weight, f):
     """(C, H, W) values with (H, W) weights -> weighted means over f x f blocks
     (the last partial block dropped) and each block's mean weight."""
@@ -86,7 +93,8 @@ def principal_axes(d, dims, oversample=16, power=2, seed=0):
 class GroundSearch:
     """Same ``candidates`` as ``ground.GroundMatcher``, in two stages."""
 
-    def __init__(self, gm, positions, half=HALF_M, ivf=None):
+    def __init__(self, gm, positions, half=HALF_M, ivf=None, stored=None):
+        """``stored``: the ``arrays()`` of this search as the tile map stores them (None: fitted here)."""
         self.fft, self.gm, self.half = fft, gm, half
         seen = (gm.count > 0).astype(np.float32)
         # coarse map and anchors (coarse top-left corners of the camera's window)
@@ -94,6 +102,27 @@ class GroundSearch:
         self.coarse, share = block_mean(gm.rgb, seen, self.fc)
         self.coarse_seen = share >= MIN_CELL_SHARE
         self.nc = window_px(COARSE_M, half)
+        if stored is not None:
+            self.anchor_rc, self.basis = np.asarray(stored["anchor_rc"], int), np.asarray(stored["basis"], np.float32)
+            self.index = DescriptorIndex.from_arrays(stored)
+        else:
+            self._fit_anchors(positions, ivf)
+        # fine map, padded so every anchor's search window fits
+        self.ff = int(round(FINE_M / gm.res))
+        fine, fshare = block_mean(gm.rgb, seen, self.ff)
+        self.nf = window_px(FINE_M, half)
+        self.pad = int(round(SEARCH_M / FINE_M))
+        p = self.pad
+        self.fine = np.pad(fine, ((0, 0), (p, p + self.nf), (p, p + self.nf)))
+        self.fine_seen = np.pad((fshare >= MIN_CELL_SHARE).astype(np.float32), ((p, p + self.nf), (p, p + self.nf)))
+
+    def arrays(self):
+        """The anchors, the PCA basis and the descriptor index: what a tile map stores, so that
+        loading it does not fit them again."""
+        return {"anchor_rc": self.anchor_rc, "basis": self.basis, **self.index.arrays()}
+
+    def _fit_anchors(self, positions, ivf):
+        gm, half = self.gm, self.half
         x, y = np.asarray(positions[0], float), np.asarray(positions[1], float)
         rows_c, cols_c = self.coarse.shape[1] - self.nc + 1, self.coarse.shape[2] - self.nc + 1
         near = np.ones((rows_c, cols_c), bool)
@@ -110,14 +139,6 @@ class GroundSearch:
         ar, ac = ar[on_grid], ac[on_grid]
         self.anchor_rc = np.column_stack([ar, ac])
         self._fit_descriptors(ivf)
-        # fine map, padded so every anchor's search window fits
-        self.ff = int(round(FINE_M / gm.res))
-        fine, fshare = block_mean(gm.rgb, seen, self.ff)
-        self.nf = window_px(FINE_M, half)
-        self.pad = int(round(SEARCH_M / FINE_M))
-        p = self.pad
-        self.fine = np.pad(fine, ((0, 0), (p, p + self.nf), (p, p + self.nf)))
-        self.fine_seen = np.pad((fshare >= MIN_CELL_SHARE).astype(np.float32), ((p, p + self.nf), (p, p + self.nf)))
 
     def _windows(self, rc):
         r, c = rc[:, 0], rc[:, 1]

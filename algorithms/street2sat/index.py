@@ -36,6 +36,25 @@ class DescriptorIndex:
     def __len__(self):
         return len(self.desc)
 
+    def arrays(self):
+        """What ``from_arrays`` needs to rebuild this index without fitting it again (stored in the tile map)."""
+        out = {"desc": self.desc, "ivf": np.array(self.ivf), "nprobe": np.array(self.nprobe)}
+        if self.ivf:
+            out.update(centroids=self.centroids, lists_order=self.lists_order, lists_start=self.lists_start)
+        return out
+
+    @classmethod
+    def from_arrays(cls, arrays):
+        index = cls.__new__(cls)
+        index.desc = np.ascontiguousarray(arrays["desc"], np.float32)
+        index.ivf, index.nprobe = bool(arrays["ivf"]), int(arrays["nprobe"])
+        if index.ivf:
+            index.centroids = np.asarray(arrays["centroids"], np.float32)
+            index.lists_order = np.asarray(arrays["lists_order"], np.int64)
+            index.lists_start = np.asarray(arrays["lists_start"], np.int64)
+            index.sorted_desc = index.desc[index.lists_order]
+        return index
+
     def scores(self, q):
         """(H, D) queries -> (candidate tile indices, (H, C) scores). Exact: every tile."""
         q = np.asarray(q, np.float32)

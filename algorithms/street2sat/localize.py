@@ -23,11 +23,13 @@ import numpy as np
 
 from ..progress import SILENT, UserError
 from .candidates import Estimates, refine
+from .confidence import load_calibration, point_features
 from .frames import generate_views, query_frames
 from .generated_view import GeneratedViewMatcher
 from .ground_candidates import GroundCandidates
 from .models import Generator, LandmarkModel
-from .report import Evaluation, Reference, evaluate, reference_positions, write_points, write_report
+from .report import (Evaluation, Reference, confidence_figures, evaluate, reference_positions, write_points,
+                     write_report)
 from .smoothing import interpolate_skipped, viterbi
 from .thesis import thesis_match
 from .tilemap import load_tilemap
@@ -39,7 +41,7 @@ ALL_HEADINGS = np.arange(0.0, 360.0, 45.0)   # tried when a query has no heading
 @dataclass
 class Options:
     method: str = "improved"
-    smooth: bool = False           # Viterbi sequence smoothing along the route
+    smooth: bool = None            # Viterbi sequence smoothing along the route; None: on for a time-ordered session
     use_landmarks: bool = True     # landmark agreement term (improved)
     use_ground: bool = True        # improved: match the projected ground (ground.py), not the generated view
     prior_radius_m: float = 0.0    # GNSS prior: only tiles within this radius (0 = off)
@@ -53,6 +55,8 @@ class Options:
     smooth_temperature: float = 0.2  # score scale of the Viterbi emissions
     coast_score: float = 0.2       # Viterbi emission of a frame the path skips (its position interpolated)
     exhaustive_ground: bool = False  # ground match over the whole map (ground.GroundMatcher), not the two-stage search
+    confidence: bool = True        # the per-point confidence (confidence.py); off while calibrating it
+    calibration: str = None        # confidence calibration JSON (None: the shipped models/street2sat_confidence.json)
 
 
 @dataclass
@@ -72,6 +76,9 @@ class Localization:
     gnss_lat: np.ndarray       # the query's own GNSS, NaN without
     gnss_lon: np.ndarray
     candidates: list           # improved: candidates.Candidates per query, best first (None where not matched)
+    confidence: np.ndarray     # improved: estimated probability of being within 10 m (confidence.py), NaN without
+    ambiguous: np.ndarray      # improved: a rival place scores nearly as well as the best match
+    chosen: np.ndarray         # improved: the candidate each point stands on (0: best, -1: interpolated by smoothing)
     seconds_per_query: float   # matching time, models excluded
     tiles: int
     method: str
@@ -125,18 +132,25 @@ def localize(source, tilemap_path, *, options=None, generator_path=None, landmar
         elif not generated.seen[i]:
             est.flags[i] = "no landmark seen"
     warnings = []
+    confidence, ambiguous, chosen = np.full(n, np.nan), np.zeros(n, bool), np.zeros(n, int)
+    smooth = opt.smooth if opt.smooth is not None else time_ordered(query)
     if opt.method == "thesis":
         timings, cands = _thesis(tm, generated, est, progress.sub(0.6, 0.95)), [None] * n
     else:
         timings, cands = _improved(tm, query, generated, opt, est, progress.sub(0.6, 0.9))
-        if opt.smooth:
+        if smooth:
             progress(0.9, "sequence smoothing")
-            _smooth(tm, query, generated, cands, opt, est)
+            chosen = _smooth(tm, query, generated, cands, opt, est)
         with_prior = generated.ok & np.isfinite(query.lat) & np.isfinite(query.lon)
         warnings = refuse_positions_outside_prior(est, n_with_prior=int(with_prior.sum())
                                                   if opt.prior_radius_m > 0 else 0)
         for text in warnings:
             progress.log(f"Warning: {text}")
+        features = point_features(cands=cands, chosen=chosen, x=est.x, y=est.y, time_ns=query.time_ns)
+        ambiguous = features.ambiguous
+        if opt.confidence:
+            mode = "smoothed" if smooth else ("session" if time_ordered(query) else "loose")
+            confidence = load_calibration(opt.calibration).probability(features, mode)
     lat, lon = tm.to_wgs84(np.nan_to_num(est.x), np.nan_to_num(est.y))
     failed = ~np.isfinite(est.x)
     lat[failed], lon[failed] = np.nan, np.nan
@@ -144,7 +158,8 @@ def localize(source, tilemap_path, *, options=None, generator_path=None, landmar
     return Localization(lat=lat, lon=lon, x=est.x, y=est.y, score=est.score, tile=est.tile, flag=est.flags,
                         landmarks=[",".join(map(str, s)) for s in generated.seen], frame=query.frame,
                         time_ns=query.time_ns, file=[str(p) for p in query.paths], gnss_lat=query.lat,
-                        gnss_lon=query.lon, candidates=cands,
+                        gnss_lon=query.lon, candidates=cands, confidence=confidence, ambiguous=ambiguous,
+                        chosen=chosen,
                         seconds_per_query=float(np.mean(timings)) if timings else float("nan"), tiles=tm.count,
                         method=opt.method, crs_epsg=tm.crs_epsg, warnings=warnings)
 
@@ -201,15 +216,24 @@ def _improved(tm, query, generated, opt, est, progress):
     return timings, cands
 
 
+def time_ordered(query):
+    """Whether the query is a time-ordered session (every frame timed), not a folder of loose images."""
+    return len(query) > 1 and bool(np.all(np.asarray(query.time_ns) > 0))
+
+
 def _smooth(tm, query, generated, cands, opt, est):
-    """Viterbi along the frames that have candidates; the frames it skips are interpolated."""
+    """Viterbi along the frames that have candidates; the frames it skips are interpolated.
+    Returns the candidate each query's point stands on (-1: interpolated)."""
     order = [i for i in np.nonzero(generated.ok)[0] if cands[i] is not None and len(cands[i])]
     path = np.array(viterbi([cands[i] for i in order], query.time_ns[order], opt), int)
+    chosen = np.zeros(len(query), int)
+    chosen[np.array(order, int)] = path
     for i, j in zip(order, path):
         if j >= 0:
             est.set(i, refine(cands[i], j, radius_m=opt.refine_radius_m, temperature=opt.temperature))
     interpolate_skipped(order=np.array(order, int), path=path, time_ns=query.time_ns, estimates=est,
                         tile_x=tm.tiles["x"].astype(float), tile_y=tm.tiles["y"].astype(float))
+    return chosen
 
 
 @dataclass
@@ -237,7 +261,8 @@ def run_localization(source, tilemap_path, *, options, output=None, report=None,
         reference = Reference(lat=np.concatenate([r.lat for r in references]),
                               lon=np.concatenate([r.lon for r in references]), name=reference.name)
     evaluation = evaluate(result, reference)
-    figures = {**evaluation.figures(), "method": options.method, "smooth": options.smooth,
+    figures = {**evaluation.figures(), **confidence_figures(result.confidence, result.ambiguous, evaluation.errors_m),
+               "method": options.method, "smooth": "auto" if options.smooth is None else options.smooth,
                "prior_radius_m": options.prior_radius_m, "use_landmarks": options.use_landmarks,
                "reference": reference.name, "tiles": result.tiles, "seconds_per_query": result.seconds_per_query,
                "tilemap": str(tilemap_path), "source": str(source)}
@@ -245,7 +270,8 @@ def run_localization(source, tilemap_path, *, options, output=None, report=None,
         write_points(output, result=result, reference=reference, errors=evaluation.errors_m)
     run = LocalizationRun(result=result, evaluation=evaluation, reference=reference.name, report=figures)
     if report:
-        run.report_json, run.report_html = write_report(report, figures, evaluation.errors_m)
+        run.report_json, run.report_html = write_report(report, figures, evaluation.errors_m,
+                                                        confidence=result.confidence)
     return run
 
 

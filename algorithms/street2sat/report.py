@@ -1,8 +1,9 @@
 """Reporting of a localization: the reference positions, the evaluation
 against them as the thesis reports it (Tables 11-12: Haversine error mean /
 median / std in metres, MAE / RMSE of latitude and longitude in degrees, plus
-percentiles and the share under 5 / 10 / 25 m), the report as JSON and as
-HTML with an error CDF, and the output point layer ``localized``."""
+percentiles and the share under 5 / 10 / 25 m), the confidence figures and
+reliability diagram (``confidence.py``), the report as JSON and as HTML with
+an error CDF, and the output point layer ``localized``."""
 from __future__ import annotations
 
 import html
@@ -13,9 +14,10 @@ from pathlib import Path
 import numpy as np
 from pyproj import Transformer
 
-from ..atomic import atomic_write_text
+from ..atomic import atomic_path, atomic_write_text
 from ..geopackage import atomic_gpkg, ogr_modules, write_columns
 from ..progress import UserError
+from .confidence import WITHIN_M, reliability
 
 EARTH_RADIUS_M = 6371008.8
 
@@ -125,6 +127,57 @@ def evaluate(result, reference):
     return out
 
 
+CONFIDENT = 0.9    # "confident" points: confidence at least this
+
+
+def confidence_figures(confidence, ambiguous, errors):
+    """The report's confidence figures: the share of points with confidence >= CONFIDENT, the
+    share of those within WITHIN_M (when a reference is known), the ambiguous count and the
+    reliability table; empty when no point has a confidence (the thesis method)."""
+    c, e = np.asarray(confidence, float), np.asarray(errors, float)
+    if not np.isfinite(c).any():
+        return {}
+    sure = np.isfinite(c) & (c >= CONFIDENT)
+    out = {"confident_share": float(sure.mean()), "ambiguous": int(np.sum(ambiguous))}
+    known = np.isfinite(c) & np.isfinite(e)
+    if known.any():
+        out["reliability"] = reliability(c[known], e[known] < WITHIN_M)
+        if (sure & known).any():
+            out["confident_within_10m"] = float((e[sure & known] < WITHIN_M).mean())
+    return out
+
+
+def plot_reliability(path, table):
+    """The reliability diagram of a ``confidence.reliability`` table as a PNG (needs matplotlib;
+    returns False without it)."""
+    try:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return False
+    edges = np.asarray(table["edges"])
+    mid = (edges[:-1] + edges[1:]) / 2
+    p, share = np.asarray(table["mean_probability"], float), np.asarray(table["share_right"], float)
+    count = np.asarray(table["count"])
+    fig, (ax, hist) = plt.subplots(2, 1, figsize=(4.2, 5.2), gridspec_kw={"height_ratios": [3, 1]}, sharex=True)
+    ax.plot([0, 1], [0, 1], color="#999", lw=1, ls="--", label="perfectly calibrated")
+    ok = count > 0
+    ax.plot(p[ok], share[ok], "o-", color="#c0392b", label="observed")
+    ax.set_ylabel(f"share within {WITHIN_M:g} m")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.legend(fontsize=8, loc="upper left")
+    hist.bar(mid, count, width=edges[1] - edges[0], color="#7f8c8d")
+    hist.set_xlabel("confidence")
+    hist.set_ylabel("points")
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=100, format="png")
+    plt.close(fig)
+    return True
+
+
 THESIS = {"mean_m": 117.5, "median_m": 73.9, "std_m": 121.9, "mae_lat_deg": 0.00093, "mae_lon_deg": 0.00070,
           "rmse_lat_deg": 0.00141, "rmse_lon_deg": 0.00107, "seconds_per_query": 0.0067}
 
@@ -153,15 +206,30 @@ def _cdf_svg(errors, width=520, height=300):
             f'</svg>')
 
 
-def write_report(path, summary, errors, title="street2sat localization"):
+def write_report(path, summary, errors, title="street2sat localization", confidence=None):
     """``summary``: the report's figures (a dict, as JSON writes it), ``errors``: per
-    query. ``path``: the .json report; the .html goes beside it. Returns (json, html)."""
+    query. ``path``: the .json report; the .html goes beside it, with the reliability
+    diagram (``<report>_reliability.png``) when ``summary`` holds a reliability table.
+    ``confidence``: per query, written into the JSON. Returns (json, html)."""
     path = Path(path)
     if path.suffix.lower() == ".html":
         path = path.with_suffix(".json")
     path.parent.mkdir(parents=True, exist_ok=True)
     summary = dict(summary, thesis=THESIS, errors_m=[None if not np.isfinite(v) else round(float(v), 3)
                                                      for v in errors])
+    if confidence is not None:
+        summary["confidence"] = [None if not np.isfinite(v) else round(float(v), 4) for v in confidence]
+    diagram = "<p>No confidence against a reference (thesis method, or no reference).</p>"
+    if "reliability" in summary:
+        png = path.with_name(path.stem + "_reliability.png")
+        if plot_reliability(png, summary["reliability"]):
+            diagram = f"<img src='{html.escape(png.name)}' alt='reliability diagram'>"
+        else:
+            diagram = "<p>The reliability diagram needs matplotlib (not installed).</p>"
+        diagram += (f"<p>Points with confidence &ge; {CONFIDENT:g}: {summary['confident_share']:.0%} of all"
+                    + (f", {summary['confident_within_10m']:.0%} of them within {WITHIN_M:g} m"
+                       if "confident_within_10m" in summary else "")
+                    + f"; ambiguous best match: {summary['ambiguous']}.</p>")
     atomic_write_text(path, json.dumps(summary, indent=1))
     rows = "".join(f"<tr><td>{html.escape(k)}</td><td>{v:.6g}</td><td>{THESIS.get(k, '')}</td></tr>"
                    for k, v in summary.items() if isinstance(v, (int, float)) and not isinstance(v, bool))
@@ -169,7 +237,7 @@ def write_report(path, summary, errors, title="street2sat localization"):
     page = (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title></head><body>"
             f"<h1>{html.escape(title)}</h1><p>Method <b>{html.escape(str(summary.get('method')))}</b>, "
             f"reference: {html.escape(str(summary.get('reference')))}.</p>"
-            f"<h2>Error CDF</h2>{_cdf_svg(errors)}"
+            f"<h2>Error CDF</h2>{_cdf_svg(errors)}<h2>Reliability of the confidence</h2>{diagram}"
             f"<h2>Figures</h2><table border='1' cellpadding='3'><tr><th>figure</th><th>value</th><th>thesis</th></tr>"
             f"{rows}</table><h2>Flags</h2><ul>{flags or '<li>none</li>'}</ul></body></html>")
     html_path = path.with_suffix(".html")
@@ -188,6 +256,7 @@ def write_points(path, *, result, reference, errors):
             "method": np.array([result.method] * n, dtype=object),
             "tile": np.asarray(result.tile, np.int64), "score": np.asarray(result.score, float),
             "error_m": np.asarray(errors, float), "flag": np.array(result.flag, dtype=object),
+            "confidence": np.asarray(result.confidence, float), "ambiguous": np.asarray(result.ambiguous, bool),
             "landmarks": np.array(result.landmarks, dtype=object),
             "lat": np.asarray(result.lat, float), "lon": np.asarray(result.lon, float),
             "ref_lat": np.asarray(reference.lat, float), "ref_lon": np.asarray(reference.lon, float),

@@ -8,8 +8,12 @@ frame, time, heading, landmarks seen, metric x/y) and the table
 ``tilemap_info`` (key -> JSON), and the folder ``<map>_tiles/`` beside it with
 ``mosaic.png`` (the views as generated, heading-aligned: the thesis's mosaic),
 ``mosaic_north.png`` (the same tiles turned north-up with the frame's
-heading), ``generated_map.tif`` (``composite.py``) and ``ground_map.tif``
-(``ground.py``). Tile n (1-based) sits at row (n-1) // row_steps, column
+heading), ``generated_map.tif`` (``composite.py``), ``ground_map.tif``
+(``ground.py``) and ``ground_index.npz``: the shortlist index of the ground
+search (``ground_search.GroundSearch.arrays``: anchors, PCA basis,
+descriptors, IVF lists), fitted once when the map is written instead of on
+every load; a tile map without it, or fitted with other settings, has it
+rebuilt on load. Tile n (1-based) sits at row (n-1) // row_steps, column
 (n-1) % row_steps, so TileNumber = (y // step) * row_steps + x // step + 1.
 """
 from __future__ import annotations
@@ -28,14 +32,15 @@ from ..geo import utm_epsg
 from ..geopackage import atomic_gpkg, ogr_modules, open_geopackage, write_columns
 from ..progress import UserError
 from .composite import Composite, read_composite, write_composite
-from .ground import GroundMap, read_ground_map, write_ground_map
+from .ground import HALF_M, GroundMap, read_ground_map, write_ground_map
+from .ground_search import GroundSearch, index_settings
 
 FORMAT = "street2gis-tilemap"
 FORMAT_VERSION = 1
 TILES = "tiles"
 INFO = "tilemap_info"
 MOSAIC, MOSAIC_NORTH = "mosaic.png", "mosaic_north.png"
-GENERATED_MAP, GROUND_MAP = "generated_map.tif", "ground_map.tif"
+GENERATED_MAP, GROUND_MAP, GROUND_INDEX = "generated_map.tif", "ground_map.tif", "ground_index.npz"
 TEXT_COLUMNS = ("landmarks", "file", "time_utc")
 
 
@@ -76,6 +81,7 @@ class TileMap:
     views_north: np.ndarray  # (N, px, px, 3)
     composite: Composite = None  # the generated map
     ground: GroundMap = None     # the projected ground (None in tile maps made before it)
+    ground_index: dict = None    # the stored shortlist index (GroundSearch.arrays); None: fitted on use
 
     @property
     def count(self):
@@ -109,6 +115,13 @@ def write_tilemap(gpkg, *, tiles, lon, lat, views, views_north, composite, groun
             cv2.imwrite(str(tmp), arr[:, :, ::-1])
     write_composite(folder / GENERATED_MAP, composite, crs_epsg)
     write_ground_map(folder / GROUND_MAP, ground_map, crs_epsg)
+    # fitted on the map as it reads back, so a stored index equals one rebuilt on load
+    half = float(about.get("ground", {}).get("half_m", HALF_M))
+    search = GroundSearch(read_ground_map(folder / GROUND_MAP), (np.asarray(tiles["x"], float),
+                                                                np.asarray(tiles["y"], float)), half)
+    with atomic_path(folder / GROUND_INDEX) as tmp:
+        with open(tmp, "wb") as f:
+            np.savez(f, **search.arrays())
     tile = np.arange(1, n + 1)
     columns = {"tile": tile, **tiles, "mosaic_row": (tile - 1) // row_steps, "mosaic_col": (tile - 1) % row_steps}
     columns = {k: columns[k] for k in ("tile", "frame", "host_time_ns", "heading", "landmarks", "n_landmarks", "x",
@@ -118,6 +131,7 @@ def write_tilemap(gpkg, *, tiles, lon, lat, views, views_north, composite, groun
             "step": px, "row_steps": row_steps, "crs_epsg": crs_epsg, "view": view,
             "mosaic": f"{folder.name}/{MOSAIC}", "mosaic_north": f"{folder.name}/{MOSAIC_NORTH}",
             "generated_map": f"{folder.name}/{GENERATED_MAP}", "ground_map": f"{folder.name}/{GROUND_MAP}",
+            "ground_index": f"{folder.name}/{GROUND_INDEX}", "ground_index_settings": index_settings(half),
             **about}
     ogr, _ = ogr_modules()
     with atomic_gpkg(gpkg) as tmp:
@@ -170,4 +184,20 @@ def load_tilemap(gpkg):
         ground = read_ground_map(ground_path)
     return TileMap(info=info, tiles=tiles, landmarks=lms, mosaic=images["mosaic"],
                    views_north=unmosaic(images["mosaic_north"], len(order), px, rs),
-                   composite=read_composite(comp_path), ground=ground)
+                   composite=read_composite(comp_path), ground=ground, ground_index=_stored_index(folder, info))
+
+
+def _stored_index(folder, info):
+    """The stored shortlist index when the tile map has one fitted with this version's
+    settings; None (fitted on use) otherwise."""
+    path = folder / str(info.get("ground_index", ""))
+    half = float(info.get("ground", {}).get("half_m", HALF_M))
+    if not info.get("ground_index") or info.get("ground_index_settings") != index_settings(half) \
+            or not path.is_file():
+        return None
+    try:
+        with np.load(path) as data:
+            return {k: data[k] for k in data.files}
+    except (OSError, ValueError) as err:
+        raise UserError(f"The tile map's shortlist index {path} does not read ({err}); rebuild the tile map, "
+                        "or delete the file to have it fitted on every load.") from err
