@@ -2,27 +2,15 @@
 orthophoto -> class GeoTIFF, elevation GeoTIFF and polygons (contract 4)."""
 import os
 
-from qgis.core import (QgsProcessingLayerPostProcessorInterface, QgsProcessingOutputNumber,
-                       QgsProcessingOutputRasterLayer, QgsProcessingParameterBoolean,
+from qgis.core import (QgsProcessingOutputNumber, QgsProcessingOutputRasterLayer, QgsProcessingParameterBoolean,
                        QgsProcessingParameterEnum, QgsProcessingParameterFile,
                        QgsProcessingParameterNumber, QgsProcessingParameterRasterDestination,
                        QgsProcessingParameterRasterLayer, QgsProcessingParameterString,
                        QgsProcessingParameterVectorDestination)
 
 from .base import Street2GisAlgorithm
-
-_POST = {}   # post-processors must outlive processAlgorithm
-
-
-class _Style(QgsProcessingLayerPostProcessorInterface):
-    def __init__(self, qml):
-        super().__init__()
-        self.qml = qml
-
-    def postProcessLayer(self, layer, context, feedback):  # noqa: N802 (QGIS API)
-        if layer is not None and os.path.isfile(self.qml):
-            layer.loadNamedStyle(self.qml)
-            layer.triggerRepaint()
+from .layer_inputs import parameter_as_layer_source, session_and_stream
+from .styled_outputs import load_on_completion, style_on_completion
 
 
 class StreetToGisAlgorithm(Street2GisAlgorithm):
@@ -94,14 +82,17 @@ class StreetToGisAlgorithm(Street2GisAlgorithm):
         from ..algorithms.scaling.inputs import session_paths
         from ..algorithms.scaling.votes import run_street_to_gis
         from ..algorithms.street2gis import frames as fr
-        from ..algorithms.street2gis.pipeline import Models
-        source = self.parameterAsFile(parameters, "INPUT", context)
+        from ..algorithms.street2gis.models import Models
+        # a path, a session's frames layer (file.gpkg|layername=frames_camera), a layer id or object
+        given = parameter_as_layer_source(self, parameters, "INPUT", context)
+        source = given.path if given else ""
         layer = self.parameterAsRasterLayer(parameters, "ORTHOPHOTO", context)
         if layer is None:
             raise UserError("ORTHOPHOTO is not a raster layer.")
         depth_source = self.parameterAsEnumString(parameters, "DEPTH_SOURCE", context)
         if source.lower().endswith(".gpkg") or ";" in source or "*" in source or os.path.isdir(source):
-            frames = fr.frames_from_sessions(gpkgs=session_paths(source), depth_source=depth_source)
+            stream = session_and_stream(given)[1] if given.layer_name else None
+            frames = fr.frames_from_sessions(gpkgs=session_paths(source), depth_source=depth_source, stream=stream)
         else:
             value = {n: (self.parameterAsDouble(parameters, n, context)
                          if parameters.get(n) not in (None, "") else None)
@@ -130,11 +121,9 @@ class StreetToGisAlgorithm(Street2GisAlgorithm):
         times = result.seconds_per_frame
         feedback.pushInfo(f"{result.frames_mapped} of {result.frames} frames mapped; "
                           f"per frame: " + ", ".join(f"{k} {v:.3f} s" for k, v in times.items()))
-        for key, path in outputs.items():
-            qml = os.path.splitext(path)[0] + ".qml"
-            if context.willLoadLayerOnCompletion(path) and os.path.isfile(qml):
-                _POST[path] = _Style(qml)
-                context.layerToLoadOnCompletionDetails(path).setPostProcessor(_POST[path])
+        for path in outputs.values():
+            style_on_completion(context, path)
+        load_on_completion(context, result.confidence, "Confidence", "OUTPUT_CONFIDENCE", vector=False)
         return {"OUTPUT_CLASSES": result.classes, "OUTPUT_ELEVATION": result.elevation,
                 "OUTPUT_POLYGONS": result.polygons or outputs["OUTPUT_POLYGONS"],
                 "OUTPUT_CONFIDENCE": result.confidence, "FRAMES": result.frames_mapped,

@@ -178,3 +178,32 @@ def test_memory_budget_gives_the_same_map(session, tmp_path):
             maps.append(c.read(1))
     assert np.array_equal(maps[0], maps[1])
     assert not [n for n in os.listdir(tmp_path) if n.startswith(".")]
+
+
+def test_a_frames_layer_uri_picks_its_stream(app, session, tmp_path):
+    """INPUT given as session.gpkg|layername=frames_camera maps the camera's
+    frames, not the stereo stream the bare session defaults to."""
+    import shutil
+    from street2gis.algorithms.progress import UserError
+    from street2gis.algorithms.street2gis.frames import frames_from_session
+    from street2gis.algorithms.sync import sync_streams
+    root, session_gpkg = session
+    gpkg = tmp_path / "synced.gpkg"      # the camera's frames are placed once its clock is synced
+    shutil.copyfile(session_gpkg, gpkg)
+    sync_streams(str(gpkg))
+    camera = frames_from_session(str(gpkg), stream="camera")
+    stereo = frames_from_session(str(gpkg))
+    assert camera and all("camera" in f.image for f in camera)
+    assert all("stereo" in f.image for f in stereo)
+    with pytest.raises(UserError, match="frames_nothing"):
+        frames_from_session(str(gpkg), stream="nothing")
+    from qgis.core import QgsProcessingException
+
+    def run(layer):
+        return run_processing("street2gis:street_to_gis", {
+            "INPUT": f"{gpkg}|layername={layer}", "ORTHOPHOTO": str(root / "world" / "orthophoto.tif"),
+            "RADIUS": 30, "FRAME_SPACING": 10, "OUTPUT_CLASSES": str(tmp_path / "c.tif"),
+            "OUTPUT_ELEVATION": str(tmp_path / "e.tif"), "OUTPUT_POLYGONS": str(tmp_path / "p.gpkg")})
+    assert run("frames_camera")["FRAMES"] > 0
+    with pytest.raises(QgsProcessingException, match="frames_nothing"):   # the URI's layer reaches the core
+        run("frames_nothing")

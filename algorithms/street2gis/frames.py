@@ -43,12 +43,15 @@ def frame_from_image(path, lat, lon, heading_deg, hfov_deg=90.0, camera_height_m
                  intrinsics_from_fov(w, h, hfov_deg), camera_height_m=camera_height_m, name=Path(path).name)
 
 
-def frames_from_session(gpkg, depth_source="mono", max_lidar_gap_s=0.25, progress=None):
-    """Frames of the session's stereo stream (else camera/images), with the
-    matched LiDAR scan and calibration when ``depth_source == 'lidar'``."""
+def frames_from_session(gpkg, depth_source="mono", max_lidar_gap_s=0.25, progress=None, stream=None):
+    """Frames of the session's ``stream`` (default: stereo, else camera/images),
+    with the matched LiDAR scan and calibration when ``depth_source == 'lidar'``."""
     from .. import session
     streams = session.frame_streams(gpkg)
-    stream = next((s for s in ("stereo", "camera", "images", "video") if s in streams), None)
+    if stream is not None and stream not in streams:
+        raise UserError(f"The session {gpkg} has no frames_{stream} layer; it has "
+                        f"{', '.join('frames_' + s for s in streams) or 'no frames layer'}.")
+    stream = stream or next((s for s in ("stereo", "camera", "images", "video") if s in streams), None)
     if stream is None:
         raise UserError(f"The session {gpkg} has no frames layer with images (frames_stereo, "
                         "frames_camera, frames_images).")
@@ -106,9 +109,10 @@ def frames_from_session(gpkg, depth_source="mono", max_lidar_gap_s=0.25, progres
     return frames
 
 
-def frames_from_sessions(gpkgs, depth_source="mono", max_lidar_gap_s=0.25):
+def frames_from_sessions(gpkgs, depth_source="mono", max_lidar_gap_s=0.25, stream=None):
     """The frames of several sessions, one session after the other (each as frames_from_session)."""
     frames = []
     for gpkg in gpkgs:
-        frames += frames_from_session(gpkg, depth_source=depth_source, max_lidar_gap_s=max_lidar_gap_s)
+        frames += frames_from_session(gpkg, depth_source=depth_source, max_lidar_gap_s=max_lidar_gap_s,
+                                      stream=stream)
     return frames
