@@ -5,6 +5,7 @@ from qgis.core import (QgsProcessingOutputFile, QgsProcessingOutputNumber, QgsPr
                        QgsProcessingParameterString)
 
 from .base import Street2GisAlgorithm
+from .styled_outputs import load_on_completion
 
 
 class BuildTilemapAlgorithm(Street2GisAlgorithm):
@@ -62,4 +63,5 @@ class BuildTilemapAlgorithm(Street2GisAlgorithm):
                                     progress=progress)
         feedback.pushInfo(f"{summary.tiles} tiles; skipped {summary.skipped_no_position} frames without "
                           f"a position and {summary.skipped_undecodable} images that do not decode")
+        load_on_completion(context, f"{output}|layername=tiles", "tile map", "OUTPUT")
         return {"OUTPUT": output, "TILES": summary.tiles, "MOSAIC": summary.mosaic}
