@@ -27,7 +27,7 @@ def _plot_curves(path, curves):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    keys = sorted({k for rows in curves.values() for r in rows for k in r} - {"step", "seconds"})
+    keys = sorted({k for rows in curves.values() for r in rows for k in r} - {"step", "seconds", "round", "pairs"})
     fig, axes = plt.subplots(1, len(keys), figsize=(3.6 * len(keys), 3), squeeze=False)
     for ax, key in zip(axes[0], keys):
         for name, rows in curves.items():
@@ -63,36 +63,45 @@ def _plot_maps(path, maps, validation):
     plt.close(fig)
 
 
-def write_report(html_path, *, figures, curves, maps, validation, title):
-    """``figures``: the JSON dict (before/after scores among them); ``curves``: {name: rows};
-    ``maps``: {title: class raster}; ``validation``: bool mask of the held-out cells.
-    Writes <stem>.json, <stem>.html, <stem>_curves.png, <stem>_predictions.png; returns the paths."""
+def class_table(before, after):
+    """The per-class rows (IoU and F1 before and after, validation cells) of two summary()s."""
+    header = ["class", "IoU before", "IoU after", "F1 before", "F1 after", "validation cells"]
+    rows = [[name, f"{b['iou']:.3f}", f"{after['classes'][name]['iou']:.3f}", f"{b['f1']:.3f}",
+             f"{after['classes'][name]['f1']:.3f}", str(b["support"])] for name, b in before["classes"].items()]
+    return header, rows
+
+
+def write_report(html_path, *, figures, curves, title, headline, table=None, maps=None, validation=None):
+    """``figures``: the JSON dict; ``curves``: {name: rows}; ``headline``: the sentence that
+    says before and after; ``table``: (header, rows) of text; ``maps``: {title: class raster}
+    drawn with ``validation`` (bool mask of the held-out cells) bright.
+    Writes <stem>.json, <stem>.html, <stem>_curves.png (and <stem>_predictions.png with maps);
+    returns the paths."""
     stem = os.path.splitext(str(html_path))[0]
     paths = {"json": stem + ".json", "html": stem + ".html"}
-    pictures = {"curves": stem + "_curves.png", "predictions": stem + "_predictions.png"}
+    pictures = {"curves": stem + "_curves.png"}
+    if maps:
+        pictures["predictions"] = stem + "_predictions.png"
     made = []
     try:
         _plot_curves(pictures["curves"], curves)
-        _plot_maps(pictures["predictions"], maps, validation)
+        if maps:
+            _plot_maps(pictures["predictions"], maps, validation)
         made = list(pictures)
     except ImportError:
         pass
     atomic_write_text(paths["json"], json.dumps({**figures, "curves": curves}, indent=1, default=float))
-    rows = []
-    before, after = figures["before"], figures["after"]
-    for name in before["classes"]:
-        b, a = before["classes"][name], after["classes"][name]
-        rows.append(f"<tr><td>{html.escape(name)}</td><td>{b['iou']:.3f}</td><td>{a['iou']:.3f}</td>"
-                    f"<td>{b['f1']:.3f}</td><td>{a['f1']:.3f}</td><td>{b['support']}</td></tr>")
+    rows = ""
+    if table:
+        header, body = table
+        rows = ("<table border='1' cellpadding='3'><tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in header)
+                + "</tr>" + "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>"
+                                    for r in body) + "</table>")
     pics = "".join(f'<p><img src="{os.path.basename(pictures[k])}" alt="{k}"></p>' for k in made) or \
         "<p>(no pictures: matplotlib is not installed)</p>"
     facts = "".join(f"<li>{html.escape(str(k))}: {html.escape(str(v))}</li>"
                     for k, v in figures.items() if not isinstance(v, (dict, list)))
     page = (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title></head><body>"
-            f"<h1>{html.escape(title)}</h1><p>Macro F1 on the held-out validation area: "
-            f"<b>{before['macro_f1']:.3f}</b> before, <b>{after['macro_f1']:.3f}</b> after.</p>"
-            "<table border='1' cellpadding='3'><tr><th>class</th><th>IoU before</th><th>IoU after</th>"
-            f"<th>F1 before</th><th>F1 after</th><th>validation cells</th></tr>{''.join(rows)}</table>"
-            f"<ul>{facts}</ul>{pics}</body></html>")
+            f"<h1>{html.escape(title)}</h1><p>{html.escape(headline)}</p>{rows}<ul>{facts}</ul>{pics}</body></html>")
     atomic_write_text(paths["html"], page)
     return {**paths, **{k: pictures[k] for k in made}}
