@@ -23,6 +23,9 @@ ALGORITHMS = [
     ("build_tilemap", "BuildTilemapAlgorithm"),
     ("localize_images", "LocalizeImagesAlgorithm"),
     ("detect_audio_events", "DetectAudioEventsAlgorithm"),
+    ("train_street_to_gis", "TrainStreetToGisAlgorithm"),
+    ("train_depth", "TrainDepthAlgorithm"),
+    ("train_street2sat", "TrainStreet2SatAlgorithm"),
 ]
 
 

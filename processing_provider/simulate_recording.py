@@ -43,7 +43,9 @@ class SimulateRecordingAlgorithm(Street2GisAlgorithm):
         "date (the <i>changes</i> layer of reference.gpkg says what differs). <b>FURNITURE</b> "
         "adds lamps, poles, signs, bins, benches, bollards, fences and hedges; "
         "<b>CAMERA_EFFECTS</b> exposure and white-balance drift, motion blur, noise, JPEG and "
-        "the wide camera's lens distortion (its coefficients in recording.json).<br>"
+        "the wide camera's lens distortion (its coefficients in recording.json). <b>CAMERA_HEIGHT</b> and "
+        "<b>STEREO_HFOV</b> change the rig (a backpack at 1.7 m, a narrower lens) for a domain the shipped "
+        "models never saw.<br>"
         "<b>LAYOUT</b> builds the world from real data instead: an OpenStreetMap extract or a "
         "GeoPackage with layers roads (required), sidewalks, crosswalks, buildings, trees, green, "
         "in any CRS (docs/layouts.md); <b>EXTENT</b> the part of it to build; <b>ROUTE</b> a "
@@ -73,6 +75,12 @@ class SimulateRecordingAlgorithm(Street2GisAlgorithm):
             QgsProcessingParameterNumber.Double, defaultValue=0.0, minValue=0.0, maxValue=50.0))
         self.addParameter(QgsProcessingParameterBoolean("FURNITURE", "Street furniture", defaultValue=False))
         self.addParameter(QgsProcessingParameterBoolean("CAMERA_EFFECTS", "Camera effects", defaultValue=False))
+        self.addParameter(QgsProcessingParameterNumber(
+            "CAMERA_HEIGHT", "Camera height above the ground (m; 1.2 e-scooter, about 1.7 backpack)",
+            QgsProcessingParameterNumber.Double, defaultValue=1.2, minValue=0.3, maxValue=5.0))
+        self.addParameter(QgsProcessingParameterNumber(
+            "STEREO_HFOV", "Stereo camera horizontal field of view (degrees)",
+            QgsProcessingParameterNumber.Double, defaultValue=90.0, minValue=30.0, maxValue=150.0))
         self.addParameter(QgsProcessingParameterFile(
             "LAYOUT", "Real layout: OpenStreetMap .osm.pbf/.osm or municipal GeoPackage (empty: procedural city)",
             optional=True, fileFilter="Layouts (*.osm.pbf *.pbf *.osm *.gpkg)"))
@@ -103,6 +111,8 @@ class SimulateRecordingAlgorithm(Street2GisAlgorithm):
             orthophoto_changes=self.parameterAsDouble(parameters, "ORTHOPHOTO_CHANGES", context),
             furniture=self.parameterAsBoolean(parameters, "FURNITURE", context),
             camera_effects=self.parameterAsBoolean(parameters, "CAMERA_EFFECTS", context),
+            camera_height_m=self.parameterAsDouble(parameters, "CAMERA_HEIGHT", context),
+            stereo_hfov_deg=self.parameterAsDouble(parameters, "STEREO_HFOV", context),
             layout=self.parameterAsFile(parameters, "LAYOUT", context) or "",
             extent=self._extent(parameters, context),
             route=self.parameterAsFile(parameters, "ROUTE", context) or "",

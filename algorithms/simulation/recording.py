@@ -80,6 +80,10 @@ class SimulationOptions:
             raise UserError(f"TRAFFIC must be one of {', '.join(TRAFFIC_LEVELS)}, not {self.traffic!r}.")
         if not 0.0 <= float(self.orthophoto_changes) <= 50.0:
             raise UserError(f"ORTHOPHOTO_CHANGES must be 0-50 %, not {self.orthophoto_changes}.")
+        if not 0.3 <= float(self.camera_height_m) <= 5.0:
+            raise UserError(f"CAMERA_HEIGHT must be 0.3-5 m, not {self.camera_height_m}.")
+        if not 30.0 <= float(self.stereo_hfov_deg) <= 150.0:
+            raise UserError(f"STEREO_HFOV must be 30-150 degrees, not {self.stereo_hfov_deg}.")
         if self.irregular and self.layout:
             raise UserError("CITY irregular is a procedural city: leave LAYOUT empty, or CITY at grid.")
 
