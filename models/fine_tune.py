@@ -31,6 +31,7 @@ from ..algorithms.training.tiles import CROP, LabelGrid, cross_view_tiles
 
 FINE_TUNE_LR = 1e-3         # peak learning rate from a trained model (make train: 3e-3 from scratch)
 EVAL_CODES_4 = (1, 2, 3, 4)  # the bench's classes (bench_street2gis), crosswalk left out
+CURVE_TILES = 32            # validation tiles of the training curve (the figures come from whole mapping runs)
 
 
 @dataclass
@@ -173,7 +174,7 @@ def fine_tune_street_to_gis(options: FineTuneOptions, progress=SILENT) -> FineTu
         grid = LabelGrid(classes=labels, gx0=transform.c, gy1=transform.f, cell=transform.a)
         rng = np.random.default_rng(options.seed)
         train_idx = evenly(split.train_frames, options.max_tiles)
-        val_idx = evenly(split.validation_frames, max(options.max_tiles // 8, 8))
+        val_idx = evenly(split.validation_frames, CURVE_TILES)
         t0 = time.time()
         ortho = Orthophoto(options.orthophoto)
         try:
