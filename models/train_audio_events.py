@@ -67,9 +67,11 @@ def soundscape_windows(seed: int):
 
 
 def make_data(seeds, workers):
+    """Windows, labels and the soundscape (index into ``seeds``) of each."""
     with ProcessPoolExecutor(max_workers=workers) as pool:
         parts = list(pool.map(soundscape_windows, seeds))
-    return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+    return (np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]),
+            np.concatenate([np.full(len(p[1]), k) for k, p in enumerate(parts)]))
 
 
 def audio_contract(mean, std, info):
@@ -94,22 +96,32 @@ def main(output_dir: Path, quick: bool = False) -> Path:
     threads = int(os.environ.get("STREET2GIS_AUDIO_THREADS", "2"))
     torch.set_num_threads(threads)
     torch.manual_seed(0)
-    budget_s = 20.0 if quick else float(os.environ.get("STREET2GIS_AUDIO_MINUTES", "6")) * 60.0
+    # the whole run, data included: 10 minutes on two cores at most
+    budget_s = 20.0 if quick else float(os.environ.get("STREET2GIS_AUDIO_MINUTES", "9")) * 60.0
     n_train, n_val = (2, 1) if quick else (int(os.environ.get("STREET2GIS_AUDIO_SOUNDSCAPES", "90")), 10)
     start = time.time()
     seeds = list(range(FIRST_SEED, FIRST_SEED + n_train + n_val))
-    x, y = make_data(seeds, workers=threads)
-    per_scape = len(x) // len(seeds)
-    split = n_train * per_scape
-    x_train, y_train, x_val, y_val = x[:split], y[:split], x[split:], y[split:]
+    # STREET2GIS_AUDIO_CACHE: an .npz of the windows, made once and reused (while tuning the training)
+    cache = os.environ.get("STREET2GIS_AUDIO_CACHE")
+    if cache and Path(cache).is_file():
+        with np.load(cache) as stored:
+            x, y, scape = stored["x"], stored["y"], stored["scape"]
+    else:
+        x, y, scape = make_data(seeds, workers=threads)
+        if cache:
+            np.savez(cache, x=x, y=y, scape=scape)
+    train = scape < n_train
+    x_train, y_train, x_val, y_val = x[train], y[train], x[~train], y[~train]
     mean, std = float(x_train.mean()), float(x_train.std() or 1.0)
     data_s = time.time() - start
     print(f"   {len(x_train)} training and {len(x_val)} validation windows in {data_s:.0f} s", flush=True)
     normalise = lambda a: torch.from_numpy((a - mean) / std)  # noqa: E731
     model = AudioEventNet(len(AUDIO_EVENT_CLASSES))
-    epochs = 1 if quick else int(os.environ.get("STREET2GIS_AUDIO_EPOCHS", "30"))
-    optimiser = torch.optim.AdamW(model.parameters(), lr=3e-3, weight_decay=1e-3)
-    schedule = torch.optim.lr_scheduler.OneCycleLR(optimiser, max_lr=3e-3, total_steps=epochs * (len(x_train) // 64 + 1))
+    epochs = 1 if quick else int(os.environ.get("STREET2GIS_AUDIO_EPOCHS", "24"))
+    max_lr = 3e-3
+    optimiser = torch.optim.AdamW(model.parameters(), lr=max_lr, weight_decay=1e-3)
+    steps, step = epochs * ((len(x_train) + 63) // 64), 0
+    train_budget_s = max(budget_s - data_s, 1.0)
     loss_fn = torch.nn.CrossEntropyLoss(label_smoothing=0.05)
     rng = np.random.default_rng(0)
     curves = []
@@ -122,11 +134,15 @@ def main(output_dir: Path, quick: bool = False) -> Path:
             # a random gain in dB below the peak and a shift of the floor: distance and traffic vary
             batch = np.maximum(batch - rng.uniform(0.0, 6.0, (len(idx), 1, 1, 1)).astype(np.float32),
                                -WINDOW.floor_db)
+            # warm-up, then cosine decay to zero by the last epoch or the end of the budget
+            done = max(step / steps, (time.time() - start - data_s) / train_budget_s)
+            for group in optimiser.param_groups:
+                group["lr"] = max_lr * min(1.0, (step + 1) / 50) * 0.5 * (1 + np.cos(np.pi * min(done, 1.0)))
+            step += 1
             optimiser.zero_grad()
             loss = loss_fn(model(normalise(batch)), torch.from_numpy(y_train[idx]))
             loss.backward()
             optimiser.step()
-            schedule.step()
         model.eval()
         with torch.no_grad():
             val = model(normalise(x_val)).numpy()
