@@ -202,7 +202,7 @@ def fine_tune_street_to_gis(options: FineTuneOptions, progress=SILENT) -> FineTu
             left = max(budget - (time.time() - t0), 0.0)
             training(fraction, f"training step {step}: about {left / 60:.1f} min of training left, "
                                "then one mapping run to measure it")
-        curve = Curve("fine_tune_cross_view")
+        curve = Curve("fine_tune_cross_view", log=progress.log)
         steps = train_cross_view(model, feats, (train.satellite, train.street, train.classes, train.elevation),
                                  validation_set(val.satellite, val.street, val.classes), rng=rng, budget_s=budget,
                                  max_steps=options.max_steps, log_every=max(min(options.max_steps // 10, 100), 1),

@@ -136,7 +136,7 @@ def fine_tune_depth(options: DepthFineTuneOptions, progress=SILENT) -> DepthFine
 
     def on_step(fraction, step):
         training(fraction, f"training step {step}: about {max(budget - (time.time() - t0), 0) / 60:.1f} min left")
-    curve = Curve("fine_tune_street_depth")
+    curve = Curve("fine_tune_street_depth", log=progress.log)
     steps = train_street_depth(model, prep_images(x_train), y[:, None], prep_images(x_val), d_val,
                                mask=torch.from_numpy(valid.astype(np.float32))[:, None], rng=np.random.default_rng(
                                    options.seed), budget_s=budget, max_steps=options.max_steps,

@@ -103,7 +103,7 @@ def fine_tune_street2sat(options: Street2SatFineTuneOptions, progress=SILENT) ->
     def on_round(fraction, epoch):
         training(fraction, f"round {epoch}: about {max(budget - (time.time() - t0), 0) / 60:.1f} min left")
     curves = train_generator(gen, disc, train, val, rng=rng, torch=torch, budget=budget, freeze_norm=True,
-                             device=device, progress=on_round)
+                             device=device, progress=on_round, log=progress.log)
     gen.cpu()
     after = curves[-1]["val_l1"]
     info = (f"fine-tuned from {Path(base).name} on {len(options.sessions)} session(s), {len(train_idx)} pairs of "

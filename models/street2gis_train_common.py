@@ -8,6 +8,11 @@ import numpy as np
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 
 
+def print_flushed(message):
+    """The trainers' default log: stdout, at once (make train is watched live)."""
+    print(message, flush=True)
+
+
 def torch_single_thread(seed=0):
     import torch
     torch.set_num_threads(1)
@@ -16,17 +21,20 @@ def torch_single_thread(seed=0):
 
 
 class Curve:
-    """Training curve: rows of (step, seconds, train loss, val metrics...), saved as JSON."""
-    def __init__(self, name):
+    """Training curve: rows of (step, seconds, train loss, val metrics...), saved as JSON.
+    Each row is printed, or given to ``log`` (a Processing log: qgis_process --json keeps
+    stdout for its JSON)."""
+    def __init__(self, name, log=print_flushed):
         self.name = name
         self.rows = []
         self.start = time.time()
+        self.log = log
 
     def add(self, step, **values):
         row = {"step": step, "seconds": round(time.time() - self.start, 1)}
         row.update({k: float(v) for k, v in values.items()})
         self.rows.append(row)
-        print(self.name, json.dumps(row), flush=True)
+        self.log(f"{self.name} {json.dumps(row)}")
 
     def save(self, quick):
         if quick:

@@ -13,6 +13,7 @@ import numpy as np
 from ..algorithms.model_contract import ModelContract
 from ..algorithms.street2sat.views import STREET_PX, VIEW_AHEAD_M, VIEW_PX, VIEW_SIDE_M
 from .export import export_onnx
+from .street2gis_train_common import print_flushed
 
 ROOT = Path(__file__).resolve().parents[1]
 CACHE = ROOT / ".build" / "cache"
@@ -74,11 +75,12 @@ def training_setup(quick, seed, minutes_env, default_minutes, default_threads=1)
 
 
 def train_generator(gen, disc, train, val, *, rng, torch, budget, started_at=None, batch=8, lam=100.0,
-                    freeze_norm=False, device="cpu", progress=None):
+                    freeze_norm=False, device="cpu", progress=None, log=print_flushed):
     """The pix2pix loop of the generator, shared by ``make train`` (simulated pairs, from
     scratch) and fine-tuning (a user's mapped rides, from a model): ``train``/``val`` are
     (street u8 (n, 128, 128, 3), satellite u8 (n, 64, 64, 3)); ``budget`` in seconds from
-    ``started_at`` (a time.time(); default now). Returns the curve rows (one per round)."""
+    ``started_at`` (a time.time(); default now); each round's row goes to ``log``.
+    Returns the curve rows (one per round)."""
     from .onnx_weights import freeze_norms
     tr_s, tr_t = train
     va_s, va_t = val
@@ -126,7 +128,7 @@ def train_generator(gen, disc, train, val, *, rng, torch, budget, started_at=Non
                "train_l1": sums[0] / max(count, 1), "train_adv": sums[1] / max(count, 1),
                "train_d": sums[2] / max(count, 1), "val_l1": validation_l1(gen, va_s, va_t, rng, torch, device)}
         curves.append(row)
-        print(f"   epoch {epoch}: {json.dumps(row)}", flush=True)
+        log(f"   epoch {epoch}: {json.dumps(row)}")
     return curves
 
 

@@ -78,3 +78,21 @@ def test_fine_tune_and_map_model_is_valid(app):
     assert ok, problems
     assert [c.algorithmId() for c in sorted(model.childAlgorithms().values(), key=lambda c: c.position().x())] == [
         "street2gis:train_street_to_gis", "street2gis:street_to_gis", "street2gis:raster_to_polygons"]
+
+
+def test_fine_tune_and_map_model_runs_headless(ride, tmp_path):
+    from tests.conftest import qgis_process_json
+    root, gpkg = ride
+    out = {name: tmp_path / name for name in ("cv.onnx", "features.onnx", "validation.gpkg", "report.html",
+                                                "classes.tif", "elevation.tif", "polygons.gpkg")}
+    rc, data, log = qgis_process_json(
+        "run", str(ROOT / "models" / "fine_tune_and_map.model3"), "--", f"SESSIONS={gpkg}",
+        f"ORTHOPHOTO={root / 'world' / 'orthophoto.tif'}", f"REFERENCE={root / 'world' / 'reference.gpkg'}",
+        "BLOCK_SIZE=10", "TIME_LIMIT=0.1", f"train_street_to_gis:MODEL={out['cv.onnx']}",
+        f"train_street_to_gis:FEATURES_MODEL={out['features.onnx']}",
+        f"train_street_to_gis:VALIDATION_AREA={out['validation.gpkg']}",
+        f"train_street_to_gis:REPORT={out['report.html']}", f"street_to_gis:CLASSES={out['classes.tif']}",
+        f"street_to_gis:ELEVATION={out['elevation.tif']}", f"raster_to_polygons:POLYGONS={out['polygons.gpkg']}")
+    assert rc == 0, log[-3000:]
+    assert data["results"]["raster_to_polygons:POLYGONS"] == str(out["polygons.gpkg"])
+    assert all(path.is_file() for path in out.values())
