@@ -35,6 +35,8 @@ CALIBRATION = "calibration"
 AUDIO_EVENTS = "audio_events"
 INFO = "session"
 FRAMES_PREFIX = "frames_"
+# The frame streams import writes (frames_<stream>), reference first.
+FRAME_STREAMS = ("stereo", "camera", "lidar", "images", "video")
 
 # calibration rows: one per estimated quantity
 CALIBRATION_FIELDS = {"name": "", "kind": "", "stream": "", "reference": "", "offset_ns": 0,

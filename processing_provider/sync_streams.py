@@ -2,8 +2,9 @@
 of every stream of a session with a reference stream."""
 from qgis.core import (QgsProcessingOutputString, QgsProcessingParameterEnum,
                        QgsProcessingParameterFile, QgsProcessingParameterNumber,
-                       QgsProcessingParameterString, QgsProcessingOutputFile)
+                       QgsProcessingOutputFile)
 
+from ..algorithms.session import FRAME_STREAMS as REFERENCE_STREAMS
 from .base import Street2GisAlgorithm
 
 METHODS = ("auto", "audio", "image", "none")
@@ -34,8 +35,9 @@ class SyncStreamsAlgorithm(Street2GisAlgorithm):
     def initAlgorithm(self, config=None):  # noqa: N802
         self.addParameter(QgsProcessingParameterFile(
             "INPUT", "Session GeoPackage", extension="gpkg"))
-        self.addParameter(QgsProcessingParameterString(
-            "REFERENCE", "Reference stream", defaultValue="stereo"))
+        self.addParameter(QgsProcessingParameterEnum(
+            "REFERENCE", "Reference stream", options=list(REFERENCE_STREAMS), defaultValue="stereo",
+            usesStaticStrings=True))
         self.addParameter(QgsProcessingParameterNumber(
             "MAX_GAP_MS", "Largest gap for a match (ms)", QgsProcessingParameterNumber.Double,
             defaultValue=50.0, minValue=0.0))
@@ -53,7 +55,7 @@ class SyncStreamsAlgorithm(Street2GisAlgorithm):
         from ..algorithms.sync import sync_streams
         path = self.parameterAsFile(parameters, "INPUT", context)
         result = sync_streams(
-            session_path=path, reference=self.parameterAsString(parameters, "REFERENCE", context) or "stereo",
+            session_path=path, reference=self.parameterAsEnumString(parameters, "REFERENCE", context) or "stereo",
             max_gap_ms=self.parameterAsDouble(parameters, "MAX_GAP_MS", context),
             camera_method=METHODS[self.parameterAsEnum(parameters, "CAMERA_METHOD", context)],
             search_window_s=self.parameterAsDouble(parameters, "SEARCH_WINDOW", context),
