@@ -14,7 +14,7 @@ import importlib
 import os
 import traceback
 
-from qgis.core import QgsProcessingAlgorithm, QgsProcessingException
+from qgis.core import QgsProcessingAlgorithm, QgsProcessingException, QgsProcessingParameterDefinition
 
 from ..algorithms.atomic import cancel_on_signals
 from ..algorithms.outputs import check_input_raster, check_output_path
@@ -28,7 +28,8 @@ DESTINATIONS = {"rasterDestination": False, "vectorDestination": False, "fileDes
 class Street2GisAlgorithm(QgsProcessingAlgorithm):
     """Subclasses set NAME, DISPLAY_NAME, GROUP, GROUP_ID, HELP and implement
     ``initAlgorithm`` and ``execute(parameters, context, progress, feedback)`` (not ``run``: that is QgsProcessingAlgorithm.run, which processing.run() calls).
-    ``REQUIRES`` lists (module, pip package) pairs checked before running."""
+    ``REQUIRES`` lists (module, pip package) pairs checked before running;
+    ``ADVANCED`` the parameters shown under the dialog's Advanced parameters."""
 
     NAME = ""
     DISPLAY_NAME = ""
@@ -36,6 +37,12 @@ class Street2GisAlgorithm(QgsProcessingAlgorithm):
     GROUP_ID = ""
     HELP = ""
     REQUIRES = ()
+    ADVANCED = ()
+
+    def addParameter(self, parameter, createOutput=True):  # noqa: N802 (QGIS API)
+        if parameter.name() in self.ADVANCED:
+            parameter.setFlags(parameter.flags() | QgsProcessingParameterDefinition.FlagAdvanced)
+        return super().addParameter(parameter, createOutput)
 
     def name(self):
         return self.NAME

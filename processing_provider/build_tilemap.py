@@ -14,6 +14,7 @@ class BuildTilemapAlgorithm(Street2GisAlgorithm):
     GROUP = "Localization"
     GROUP_ID = "localization"
     REQUIRES = (("onnxruntime", "onnxruntime"), ("cv2", "opencv-python-headless"))
+    ADVANCED = ("GENERATOR", "LANDMARKS", "WORKERS", "SCHEDULER")
     HELP = (
         "Turns every geotagged street image of a mapping run into a generated satellite view (the "
         "street-to-satellite generator) and lists the landmarks it sees (the landmark segmentation "

@@ -19,6 +19,8 @@ class StreetToGisAlgorithm(Street2GisAlgorithm):
     GROUP = "Street2GIS"
     GROUP_ID = "street2gis"
     REQUIRES = (("onnxruntime", "onnxruntime"), ("cv2", "opencv-python-headless"), ("rasterio", "rasterio"))
+    ADVANCED = ("LATITUDE", "LONGITUDE", "HEADING", "HFOV", "DEPTH_MODEL", "CROSS_VIEW_MODEL",
+                "FEATURES_MODEL", "WORKERS", "SCHEDULER")
     HELP = (
         "Maps roads, sidewalks, buildings, vegetation and crosswalks from street images and their "
         "positions (the thesis's Street2GIS). For each frame: the orthophoto tile within <b>RADIUS</b>, "

@@ -64,3 +64,16 @@ def test_qgis_process_reports_bad_input_clearly(tmp_path):
     assert rc != 0
     assert "ROUTE_LENGTH" in log or "Route length" in log
     assert not (tmp_path / "out" / "recording").exists()
+
+
+def test_model_paths_and_one_image_settings_are_advanced(qgis_app):
+    from qgis.core import QgsApplication, QgsProcessingParameterDefinition
+    from street2gis.processing_provider.provider import Street2GisProvider
+    registry = QgsApplication.processingRegistry()
+    if registry.providerById("street2gis") is None:
+        registry.addProvider(Street2GisProvider())
+    alg = registry.algorithmById("street2gis:street_to_gis")
+    advanced = {p.name() for p in alg.parameterDefinitions()
+                if p.flags() & QgsProcessingParameterDefinition.FlagAdvanced}
+    assert {"DEPTH_MODEL", "CROSS_VIEW_MODEL", "FEATURES_MODEL", "LATITUDE", "HFOV"} <= advanced
+    assert "INPUT" not in advanced and "ORTHOPHOTO" not in advanced
