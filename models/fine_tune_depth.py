@@ -98,11 +98,8 @@ def fine_tune_depth(options: DepthFineTuneOptions, progress=SILENT) -> DepthFine
         raise UserError("INPUT names no session GeoPackage.")
     if not options.output:
         raise UserError("OUTPUT (the fine-tuned .onnx) is not set.")
-    frames, targets = [], set()
-    for gpkg in options.sessions:
-        target = session_target(gpkg, options.target)
-        targets.add(target)
-        frames += frames_from_session(gpkg, depth_source=target)
+    targets = {gpkg: session_target(gpkg, options.target) for gpkg in options.sessions}
+    frames = [f for gpkg in options.sessions for f in frames_from_session(gpkg, depth_source=targets[gpkg])]
     epsg = utm_epsg(lat=float(np.median([f.lat for f in frames])), lon=float(np.median([f.lon for f in frames])))
     to_utm = Transformer.from_crs("EPSG:4326", f"EPSG:{epsg}", always_xy=True)
     split = ho.spatial_holdout([to_utm.transform(f.lon, f.lat) for f in frames], fraction=options.validation_fraction,
@@ -112,7 +109,7 @@ def fine_tune_depth(options: DepthFineTuneOptions, progress=SILENT) -> DepthFine
     base = options.base_model or str(shipped_model("street_depth.onnx"))
     by_target = {}
     for i in train_idx + val_idx:
-        by_target.setdefault(session_target(frames[i].session, options.target), []).append(i)
+        by_target.setdefault(targets[frames[i].session], []).append(i)
     images, depths = {}, {}
     for target, idx in by_target.items():
         im, d = depth_samples([frames[i] for i in idx], target=target, progress=progress.sub(0.0, 0.15))
@@ -143,7 +140,7 @@ def fine_tune_depth(options: DepthFineTuneOptions, progress=SILENT) -> DepthFine
                                log_every=max(min(options.max_steps // 10, 100), 1), curve=curve,
                                max_lr=FINE_TUNE_LR, freeze_norm=True, device=device, progress=on_step)
     model.cpu()
-    kind = "+".join(sorted(targets))
+    kind = "+".join(sorted(set(targets.values())))
     info = (f"fine-tuned from {Path(base).name} on {len(options.sessions)} session(s), {len(train_idx)} frames, "
             f"{kind} depth as the target, {steps} steps, seed {options.seed}; held-out AbsRel {curve.rows[-1]['val_absrel']:.3f}")
     out_dir = Path(options.output).resolve().parent
