@@ -233,7 +233,8 @@ def fine_tune_street_to_gis(options: FineTuneOptions, progress=SILENT) -> FineTu
                    "sessions": list(options.sessions), "reference": options.reference, "device": device,
                    "steps": steps, "train_tiles": len(train_idx), "validation_frames": len(split.validation_frames),
                    "validation_blocks": len(split.validation_blocks), "blocks_with_frames": split.blocks_with_frames,
-                   "block_m": options.block_m, "validation_cells": int(evaluated.sum()), "time_limit_min": options.time_limit_min,
+                   "block_m": options.block_m, "validation_cells": int(evaluated.sum()),
+                   "time_limit_min": options.time_limit_min,
                    "seconds_tiles": round(seconds["tiles"], 1), "seconds_training": round(seconds["training"], 1),
                    "seconds_evaluation": round(seconds["evaluation"], 1),
                    "seconds_total": round(time.time() - t_start, 1), "seed": options.seed,
@@ -244,7 +245,8 @@ def fine_tune_street_to_gis(options: FineTuneOptions, progress=SILENT) -> FineTu
         progress(0.98, "writing the report and the models")
         staged = work / "report.html"
         written = write_report(staged, figures=figures, curves={"cross_view": curve.rows},
-                               title="Fine-tuning street_to_gis", table=class_table(figures["before"], figures["after"]),
+                               title="Fine-tuning street_to_gis",
+                               table=class_table(figures["before"], figures["after"]),
                                headline=f"Macro F1 on the held-out validation area: {before['macro_f1']:.3f} before, "
                                         f"{after['macro_f1']:.3f} after.",
                                maps={"reference": labels, "base model": pred_before, "fine-tuned": pred_after},

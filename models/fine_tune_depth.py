@@ -142,7 +142,8 @@ def fine_tune_depth(options: DepthFineTuneOptions, progress=SILENT) -> DepthFine
     model.cpu()
     kind = "+".join(sorted(set(targets.values())))
     info = (f"fine-tuned from {Path(base).name} on {len(options.sessions)} session(s), {len(train_idx)} frames, "
-            f"{kind} depth as the target, {steps} steps, seed {options.seed}; held-out AbsRel {curve.rows[-1]['val_absrel']:.3f}")
+            f"{kind} depth as the target, {steps} steps, seed {options.seed}; "
+            f"held-out AbsRel {curve.rows[-1]['val_absrel']:.3f}")
     out_dir = Path(options.output).resolve().parent
     with scratch_dir(out_dir, "street2gis-finetune") as work:
         staged = work / "street_depth.onnx"

@@ -19,7 +19,8 @@ class TrainDepthAlgorithm(Street2GisAlgorithm):
         "Fine-tunes the monocular depth model (street_to_gis's DEPTH_MODEL) on your own camera. "
         "<b>TARGET</b>: lidar = the session's LiDAR scans projected through its LiDAR-camera calibration (run "
         "'Calibrate LiDAR to camera' first), stereo = OpenCV SGBM depth of the stereo pair, auto = lidar when the "
-        "session has a calibrated LiDAR, else stereo. <b>VALIDATION_FRACTION</b> of the <b>BLOCK_SIZE</b> (50 m) blocks holding "
+        "session has a calibrated LiDAR, else stereo. <b>VALIDATION_FRACTION</b> of the <b>BLOCK_SIZE</b> (50 m) "
+        "blocks holding "
         "frames is held out whole; <b>REPORT</b> gives AbsRel on those frames before and after, with the loss "
         "curves. <b>TIME_LIMIT</b> (minutes) covers reading the targets and training. Seeded; on the GPU when "
         "torch sees one. Cancel keeps nothing. See docs/fine-tuning.md.")

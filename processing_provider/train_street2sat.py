@@ -17,7 +17,8 @@ class TrainStreet2SatAlgorithm(Street2GisAlgorithm):
     HELP = (
         "Fine-tunes the street-to-satellite generator (build_tilemap's and localize_images's GENERATOR) on your "
         "mapped rides: each street image with a position and heading is paired with the heading-aligned "
-        "orthophoto square ahead of the camera. <b>VALIDATION_FRACTION</b> of the <b>BLOCK_SIZE</b> (50 m) blocks holding frames is "
+        "orthophoto square ahead of the camera. <b>VALIDATION_FRACTION</b> of the <b>BLOCK_SIZE</b> (50 m) blocks "
+        "holding frames is "
         "held out whole; <b>REPORT</b> gives the view L1 on those frames before and after. <b>TIME_LIMIT</b> "
         "(minutes) covers cutting the pairs and training. Seeded; on the GPU when torch sees one. Cancel keeps "
         "nothing. See docs/fine-tuning.md.")

@@ -142,7 +142,8 @@ def test_bad_input_is_refused_and_nothing_written(ride, municipal_layer, tmp_pat
     if case == "no class field":
         kw = dict(reference=str(municipal_layer))
     elif case == "unmapped class":
-        kw = dict(reference=str(municipal_layer), class_field="type", class_map=CLASS_MAP.replace(";zebra=crosswalk", ""))
+        kw = dict(reference=str(municipal_layer), class_field="type",
+                  class_map=CLASS_MAP.replace(";zebra=crosswalk", ""))
     elif case == "outside the orthophoto":
         moved = tmp_path / "elsewhere.tif"
         shutil.copyfile(ride[0] / "world" / "orthophoto.tif", moved)
