@@ -151,6 +151,9 @@ def fine_tune_street_to_gis(options: FineTuneOptions, progress=SILENT) -> FineTu
     check_reference(options.reference, options.class_field, options.class_map)
     if not options.output:
         raise UserError("OUTPUT (the fine-tuned .onnx) is not set.")
+    if options.output_validation_area and not options.output_validation_area.lower().endswith(".gpkg"):
+        raise UserError(f"OUTPUT_VALIDATION_AREA is written as a GeoPackage: give a .gpkg path, not "
+                        f"{options.output_validation_area}.")
     frames, positions, crs_wkt, warnings = frames_on_orthophoto(options.sessions, options.orthophoto,
                                                                 options.depth_source, progress)
     split = ho.spatial_holdout(positions, fraction=options.validation_fraction, seed=options.seed,
