@@ -154,8 +154,8 @@ def fine_tune_street_to_gis(options: FineTuneOptions, progress=SILENT) -> FineTu
     if options.output_validation_area and not options.output_validation_area.lower().endswith(".gpkg"):
         raise UserError(f"OUTPUT_VALIDATION_AREA is written as a GeoPackage: give a .gpkg path, not "
                         f"{options.output_validation_area}.")
-    frames, positions, crs_wkt, warnings = frames_on_orthophoto(options.sessions, options.orthophoto,
-                                                                options.depth_source, progress)
+    frames, positions, _, warnings = frames_on_orthophoto(options.sessions, options.orthophoto,
+                                                          options.depth_source, progress)
     split = ho.spatial_holdout(positions, fraction=options.validation_fraction, seed=options.seed,
                                block_m=options.block_m)
     base_cv = options.base_model or str(shipped_model("cross_view.onnx"))
