@@ -54,10 +54,16 @@ def _worlds():
     return tuning, evaluation
 
 
-# single frame: smoothing off; smoothed: the default for a session
+# single frame: smoothing off; smoothed: the default for a session; the others are ablations
 VARIANTS = {"thesis": dict(method="thesis"),
             "improved": dict(method="improved", smooth=False),
-            "improved + smoothing": dict(method="improved", smooth=True)}
+            "improved + smoothing": dict(method="improved", smooth=True),
+            "improved + smoothing, straight interpolation": dict(method="improved", smooth=True,
+                                                                 dead_reckoning=False),
+            "improved + smoothing, speed limit only": dict(method="improved", smooth=True, lateral_sigma_m=0.0),
+            "improved + smoothing, lateral 2 m": dict(method="improved", smooth=True, lateral_sigma_m=2.0),
+            "improved + smoothing, lateral 4 m": dict(method="improved", smooth=True, lateral_sigma_m=4.0)}
+DEFAULT_VARIANTS = ("thesis", "improved", "improved + smoothing")   # the rest: ablations on the tuning worlds
 KEYS = ("mean_m", "median_m", "p95_m", "max_m", "share_under_10m", "share_over_25m", "queries",
         "confident_share", "confident_within_10m", "ambiguous", "seconds_per_query")
 TARGETS = {"improved": {"median_m": 3.0, "mean_m": 8.0}, "improved + smoothing": {"p95_m": 10.0}}
@@ -81,19 +87,48 @@ def figures(errors, confidence):
     return out
 
 
+def markdown(results, summary, variants):
+    """The figures as the tables of docs/street2sat.md."""
+    lines = []
+    for name in variants:
+        lines += [f"\n**{name}**\n", "| world | queries | mean | median | p95 | > 25 m | conf >= 0.9 | of them < 10 m |",
+                  "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+        rows = [(w, results[w][name]) for w in results] + [("**pooled**", summary[name]["pooled"])]
+        for w, r in rows:
+            def m(k):
+                return f"{r[k]:.1f} m" if isinstance(r.get(k), (int, float)) else "-"
+
+            def pct(k):
+                return f"{100 * r[k]:.0f} %" if isinstance(r.get(k), (int, float)) else "-"
+            lines.append(f"| {w} | {r.get('queries')} | {m('mean_m')} | {m('median_m')} | {m('p95_m')} | "
+                         f"{pct('share_over_25m')} | {pct('confident_share')} | {pct('confident_within_10m')} |")
+        lines.append(f"\nworst: {summary[name]['worst']}; worlds meeting the target: "
+                     f"{summary[name]['worlds_meeting_target']}")
+    return "\n".join(lines)
+
+
 def run_world(world, cache, variants, *, confidence=True):
     """Figures of each variant on one world, with per-query errors, confidence and features."""
     import numpy as np
     from street2gis.algorithms.simulation.street2sat_pairs import make_pair
     from street2gis.algorithms.street2sat.build import build_tilemap
+    from street2gis.algorithms.street2sat.frames import generate_views
     from street2gis.algorithms.street2sat.localize import Options, run_localization
     pair = make_pair(cache, world.seed, world.length_m, world=world)
+    views = {}
+
+    def generate(paths, **kw):     # the models' views of the queries: the same for every variant
+        key = tuple(map(str, paths))
+        if key not in views:
+            views[key] = generate_views(paths, **kw)
+        return views[key]
     tm = cache / f"{world.name}_map.gpkg"
     if not tm.is_file():
         build_tilemap(pair.map, tm)
     out = {}
     for name in variants:
-        run = run_localization(pair.query, tm, options=Options(**VARIANTS[name], confidence=confidence), truth=pair.query_truth)
+        run = run_localization(pair.query, tm, options=Options(**VARIANTS[name], confidence=confidence),
+                               truth=pair.query_truth, generate=generate)
         res = run.result
         out[name] = {**figures(run.evaluation.errors_m, res.confidence),
                      "ambiguous": int(np.sum(res.ambiguous)), "seconds_per_query": res.seconds_per_query,
@@ -122,7 +157,7 @@ def calibrate(results, tuning_names):
                                                              fit_logistic)
     models = {}
     for mode, names in MODES.items():
-        variant = "improved + smoothing" if mode == "smoothed" else "improved"
+        variant = "improved + smoothing" if mode == "smoothed" else "improved"   # as shipped
         rows, right = [], []
         for w in tuning_names:
             r = results[w][variant]
@@ -144,17 +179,27 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--set", choices=("tuning", "evaluation", "all"), default="evaluation")
     ap.add_argument("--worlds", nargs="*", default=None)
-    ap.add_argument("--variants", nargs="*", default=list(VARIANTS))
+    ap.add_argument("--variants", nargs="*", default=list(DEFAULT_VARIANTS), choices=list(VARIANTS))
     ap.add_argument("--simulate-only", action="store_true")
+    ap.add_argument("--reuse", action="store_true",
+                    help="use a world's cached results (<cache>/<world>_results.json) when they hold the variants")
+    ap.add_argument("--wait", action="store_true", help="wait for the pairs another process is simulating")
     ap.add_argument("--calibrate", action="store_true", help="fit the confidence calibration on the tuning worlds")
     ap.add_argument("--cache", default=str(ROOT / ".build" / "cache" / "s2s_eval"))
     ap.add_argument("--out", default=None)
+    ap.add_argument("--shortlist", type=int, default=None,
+                    help="tuning experiments: ground_search.SHORTLIST for this run (tuning worlds only)")
     args = ap.parse_args()
     chosen = {"tuning": tuning, "evaluation": evaluation, "all": tuning + evaluation}[
         "tuning" if args.calibrate else args.set]
     if args.worlds:
         by_name = {w.name: w for w in tuning + evaluation}
         chosen = [by_name[name] for name in args.worlds]
+    if args.shortlist:
+        if any(w not in tuning for w in chosen):
+            raise SystemExit("--shortlist is a tuning experiment: tuning worlds only")
+        from street2gis.algorithms.street2sat import ground_search
+        ground_search.SHORTLIST = args.shortlist
     cache = Path(args.cache)
     cache.mkdir(parents=True, exist_ok=True)
     if args.simulate_only:
@@ -167,7 +212,18 @@ def main():
     results, worst = {}, {}
     for w in chosen:
         t0 = time.time()
-        results[w.name] = run_world(w, cache, args.variants, confidence=not args.calibrate)
+        saved = cache / f"{w.name}_results.json"
+        if args.wait:
+            while not all((cache / f"{w.name}_{d}" / "session.gpkg").is_file()
+                          for d in ("clockwise", "counterclockwise")):
+                time.sleep(30)
+            time.sleep(5)
+        if args.reuse and saved.is_file() and set(args.variants) <= set(json.loads(saved.read_text())):
+            results[w.name] = {k: v for k, v in json.loads(saved.read_text()).items() if k in args.variants}
+        else:
+            results[w.name] = run_world(w, cache, args.variants, confidence=not args.calibrate)
+            if not args.calibrate and not args.shortlist:
+                saved.write_text(json.dumps(results[w.name]))
         for name, r in results[w.name].items():
             print(f"{w.name:34s} {name:22s} " + " ".join(
                 f"{k}={r[k]:.3g}" for k in KEYS if isinstance(r.get(k), (int, float))), flush=True)
@@ -182,7 +238,7 @@ def main():
                                           float) for w in results])
         pooled = figures(errs, conf)
         per = {w: results[w][name] for w in results}
-        key = "p95_m" if name == "improved + smoothing" else "mean_m"
+        key = "p95_m" if "smoothing" in name else "mean_m"
         bad = max(per, key=lambda w: per[w].get(key, np.inf))
         worst[name] = {"world": bad, key: per[bad].get(key)}
         met = {k: sum(1 for w in per if per[w].get(k, np.inf) <= v) for k, v in TARGETS.get(name, {}).items()}
@@ -191,6 +247,7 @@ def main():
                                              if isinstance(v, (int, float))), flush=True)
         print(f"worst {name}: {bad} {key}={per[bad].get(key, float('nan')):.3g}; worlds meeting target {met}",
               flush=True)
+    print(markdown(results, summary, args.variants))
     out = Path(args.out or ROOT / "docs" / "street2sat_eval.json")
     slim = {w: {v: {k: r[k] for k in r if k not in ("errors_m", "confidence", "features")}
                 for v, r in res.items()} for w, res in results.items()}

@@ -257,3 +257,35 @@ def _saved(arrays):
     np.savez(buf, **arrays)
     buf.seek(0)
     return buf
+
+
+def test_coasted_frames_follow_the_route_round_a_corner():
+    """Smoothing's skipped frames (dead reckoning from the headings): a walk east then north
+    at 1 m/s, kept at its two ends and at the far end, skipped round the corner: the skipped
+    frames lie on the L, not on its diagonal (straight interpolation: 2.8 m off at the corner)."""
+    from street2gis.algorithms.street2sat.smoothing import dead_reckoned
+    t = np.arange(11, dtype=float)
+    heading = np.where(t < 5, 90.0, 0.0)
+    truth = np.column_stack([np.minimum(t, 5.0), np.maximum(t - 5.0, 0.0)])
+    kept = np.zeros(11, bool)
+    kept[[0, 1, 9, 10]] = True
+    x, y = dead_reckoned(t=t, heading_deg=heading, kept=kept, x=truth[:, 0], y=truth[:, 1])
+    off = np.hypot(x - truth[~kept, 0], y - truth[~kept, 1])
+    assert off.max() < 0.8, off
+    straight = np.column_stack([np.interp(t, t[kept], truth[kept, 0]), np.interp(t, t[kept], truth[kept, 1])])
+    assert np.hypot(*(straight[~kept] - truth[~kept]).T).max() > 2.5
+
+
+def test_viterbi_follows_the_headings_not_a_track_that_slides_sideways():
+    """The route's shape in the motion model: the rig heads east at 1 m/s; a slightly better
+    scoring track moves north at the same speed. On the speed limit alone it wins; with the
+    headings its sideways steps cost more than its score gains."""
+    opt = Options(smooth_temperature=0.2, lateral_sigma_m=1.0, jump_log_prob=-40.0)
+    cands = [Candidates(np.array([0, 1]), np.array([0.80, 0.85]), np.array([float(k), 0.0]),
+                        np.array([0.0, 50.0 + k])) for k in range(6)]
+    t = (np.arange(6) + 1) * 1_000_000_000
+    assert viterbi(cands, t, opt) == [1] * 6
+    assert viterbi(cands, t, opt, heading_deg=np.full(6, 90.0)) == [0] * 6
+    heading = np.full(6, 90.0)
+    heading[0] = np.nan                       # a frame without heading is filled from its neighbours
+    assert viterbi(cands, t, opt, heading_deg=heading) == [0] * 6

@@ -55,6 +55,9 @@ class Options:
     smooth_temperature: float = 0.2  # score scale of the Viterbi emissions
     coast_score: float = 0.2       # Viterbi emission of a frame the path skips (its position interpolated)
     exhaustive_ground: bool = False  # ground match over the whole map (ground.GroundMatcher), not the two-stage search
+    dead_reckoning: bool = True    # smoothing: frames it skips follow the route's shape (headings), not a straight line
+    # chosen on the tuning worlds (scripts/eval_street2sat.py; 0, 1, 2, 4 m tried: 1 m best pooled mean and share < 10 m)
+    lateral_sigma_m: float = 1.0   # smoothing: sideways tolerance of the motion along the headings (0: speed limit only)
     confidence: bool = True        # the per-point confidence (confidence.py); off while calibrating it
     calibration: str = None        # confidence calibration JSON (None: the shipped models/street2sat_confidence.json)
 
@@ -225,14 +228,16 @@ def _smooth(tm, query, generated, cands, opt, est):
     """Viterbi along the frames that have candidates; the frames it skips are interpolated.
     Returns the candidate each query's point stands on (-1: interpolated)."""
     order = [i for i in np.nonzero(generated.ok)[0] if cands[i] is not None and len(cands[i])]
-    path = np.array(viterbi([cands[i] for i in order], query.time_ns[order], opt), int)
+    path = np.array(viterbi([cands[i] for i in order], query.time_ns[order], opt,
+                            heading_deg=query.heading[order] if opt.lateral_sigma_m > 0 else None), int)
     chosen = np.zeros(len(query), int)
     chosen[np.array(order, int)] = path
     for i, j in zip(order, path):
         if j >= 0:
             est.set(i, refine(cands[i], j, radius_m=opt.refine_radius_m, temperature=opt.temperature))
     interpolate_skipped(order=np.array(order, int), path=path, time_ns=query.time_ns, estimates=est,
-                        tile_x=tm.tiles["x"].astype(float), tile_y=tm.tiles["y"].astype(float))
+                        tile_x=tm.tiles["x"].astype(float), tile_y=tm.tiles["y"].astype(float),
+                        heading_deg=query.heading if opt.dead_reckoning else None)
     return chosen
 
 
