@@ -74,7 +74,13 @@ class AudioEventClassifier:
             if shape[2] != self.spec.n_mels:
                 raise UserError(f"{name}: input shape {shape} has {shape[2]} mel bands, its log_mel "
                                 f"settings {self.spec.n_mels}.")
-            self.window = Window(**self.input.get("window", {}))
+            try:
+                self.window = Window(**self.input.get("window", {}))
+            except TypeError as err:
+                raise UserError(f"{name}: the contract's window settings do not fit ({err}).") from err
+            if self.window.reference not in ("window_peak", "absolute"):
+                raise UserError(f"{name}: window reference {self.window.reference!r} is not "
+                                "'window_peak' or 'absolute'.")
             self.kind = "log_mel"
         elif "waveform" in self.input:
             if len(shape) != 2 or shape[1] in (-1, None):

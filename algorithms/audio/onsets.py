@@ -22,7 +22,8 @@ class OnsetSettings:
     end_db: float = 3.0              # the event runs while its loudest bands stay this far above
     loud_bands: int = 12             # how many of the loudest bands are averaged
     before_s: tuple = (0.5, 0.05)    # the level before an onset: this window before it
-    after_s: float = 0.2             # the level after an onset: this window after it
+    after_s: float = 0.08            # the peak after an onset: within this window (short: an earlier
+                                     # noise flux peak must not borrow the event's rise)
     group_gap_s: float = 1.0         # an onset this soon after the last one continues its event
     max_duration_s: float = 12.0
     flux_mad: float = 2.0            # candidate onsets: flux peaks this many MADs above its median
