@@ -92,6 +92,12 @@ def run():
             Figure(f"street depth AbsRel on held-out frames, fine-tuned ({res['depth_minutes']:g} min, LiDAR target)",
                    d["absrel_after"], "", "shipped model", d["absrel_before"], "<= 0.7 x shipped")]
     for cls, c in s["after"]["classes"].items():
-        figs.append(Figure(f"IoU {cls} on the held-out area, fine-tuned", c["iou"], "", "shipped models",
-                           s["before"]["classes"][cls]["iou"], "", False))
+        before = s["before"]["classes"][cls]["iou"]
+        # a ratio needs a baseline: a class the shipped models never got right (or absent) is named with it
+        if before and before == before:
+            figs.append(Figure(f"IoU {cls} on the held-out area, fine-tuned", c["iou"], "", "shipped models",
+                               before, "", False))
+        else:
+            figs.append(Figure(f"IoU {cls} on the held-out area, fine-tuned (shipped: {before:.3g}, "
+                               f"{s['before']['classes'][cls]['support']} cells)", c["iou"], "", lower_is_better=False))
     return figs
