@@ -18,7 +18,7 @@ class Figure:
     def line(self):
         text = f"{self.name}: {self.value:.4g} {self.unit}"
         if self.baseline_name:
-            ratio = self.value / self.baseline_value
+            ratio = self.value / self.baseline_value if self.baseline_value else float("nan")
             text += (f"  | baseline {self.baseline_name}: {self.baseline_value:.4g} {self.unit}"
                      f"  (ratio {ratio:.3g}, {'lower' if self.lower_is_better else 'higher'} is better)")
         if self.target:
