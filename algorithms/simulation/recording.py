@@ -407,7 +407,8 @@ def _write_audio(rec, manifest, truth, traj, opt, audio_start_s, camera_start_s,
     duration = traj.duration - audio_start_s
     # The rider's ears on the recorder's clock (its sample 0 is ride time audio_start_s).
     listener = audio_sim.Listener(t_s=traj.t - audio_start_s, x=traj.x, y=traj.y)
-    events = audio_sim.street_events(duration, listener, seed=opt.seed)
+    # events from a second into the ride, once GNSS has its first fix (the recorder starts earlier)
+    events = audio_sim.street_events(duration, listener, seed=opt.seed, margin_s=1.0 - audio_start_s)
     # The camera track starts (camera_start_s - audio_start_s) after the recorder's.
     lag_s = camera_start_s - audio_start_s
     recorder, camera, audio_truth = audio_sim.simulate_street_audio(
