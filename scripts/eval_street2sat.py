@@ -4,7 +4,8 @@ Every world is a pair of rides of one whole loop: the map ridden clockwise,
 the queries counter-clockwise (algorithms/simulation/street2sat_pairs.py).
 TUNING worlds are where settings and the confidence calibration are chosen;
 EVALUATION worlds (other seeds, other Helsinki windows) are only reported.
-Prints each world and the worst; writes docs/street2sat_eval.json.
+Prints each world and the worst; writes docs/street2sat_eval_worlds.json (docs/street2sat_eval.json
+holds the earlier evaluation on grid seeds 3, 4, 7, 9).
 
 Usage:
   eval_street2sat.py [--worlds NAME ...] [--set tuning|evaluation|all] [--simulate-only]
@@ -248,13 +249,13 @@ def main():
         print(f"worst {name}: {bad} {key}={per[bad].get(key, float('nan')):.3g}; worlds meeting target {met}",
               flush=True)
     print(markdown(results, summary, args.variants))
-    out = Path(args.out or ROOT / "docs" / "street2sat_eval.json")
+    out = Path(args.out or ROOT / "docs" / "street2sat_eval_worlds.json")
     slim = {w: {v: {k: r[k] for k in r if k not in ("errors_m", "confidence", "features")}
                 for v, r in res.items()} for w, res in results.items()}
     out.write_text(json.dumps({"worlds": slim, "summary": summary,
                                "tuning_worlds": [w.name for w in tuning],
                                "evaluation_worlds": [w.name for w in evaluation]}, indent=1))
-    (out.with_suffix(".points.json")).write_text(json.dumps(results))
+    (cache / "eval_points.json").write_text(json.dumps(results))   # per point: errors, confidence, features
 
 
 if __name__ == "__main__":
