@@ -201,3 +201,13 @@ def test_scores_match_each_true_event_once():
                                found_lat=[58.00001, 58.0], found_lon=[26.0, 26.0])
     assert scores["recall"] == 1.0 and scores["top1"] == 0.5 and scores["top5"] == 1.0
     assert scores["position_error_m_max"] == pytest.approx(1.11, abs=0.01)
+
+
+def test_quick_training_exports_a_classifier_the_step_accepts(tmp_path):
+    pytest.importorskip("torch")
+    from street2gis.models.train_audio_events import main
+    classifier = AudioEventClassifier(main(tmp_path, quick=True))
+    assert classifier.classes == list(AUDIO_EVENT_CLASSES) and classifier.kind == "log_mel"
+    assert "seeds 1000" in classifier.model.contract.training_data
+    probabilities = classifier.classify(np.zeros(48000, np.float32), 48000, [0.2, 0.5])
+    assert probabilities.shape == (2, len(AUDIO_EVENT_CLASSES))
