@@ -31,7 +31,7 @@ from .traffic import TRAFFIC_LEVELS
 from .world_model import SEASONS
 
 FORMAT_VERSION = 1
-# Host clock at t=0 of the ride (2024-09-22T09:00:00Z, 11:00 local time in Tartu, the thesis's capture day).
+# Host clock at t=0 of the ride (2024-09-22T09:00:00Z, the thesis's capture day).
 HOST_EPOCH_NS = 1_726_995_600 * 1_000_000_000
 
 
