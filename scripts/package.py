@@ -2,11 +2,12 @@
 
 The ZIP holds one folder, ``street2gis/``, with what runs inside QGIS: the
 plugin root files, plugin/, processing_provider/, capture/, the modules of
-algorithms/ that those import (found by reading the imports with ``ast``, so
-training-only and evaluation-only modules stay out without a list to keep up
-to date), the shipped models (.onnx, .model3), the docs, LICENSE and the
-requirements the install dialog pins from. Tests, bench, scripts and the
-torch training code are left out. Files come from ``git ls-files`` (tracked
+algorithms/ and models/ that those import (found by reading the imports with
+``ast``: the fine-tuning the toolbox runs ships with the trainers it shares
+with `make train`, while `make train`-only and evaluation-only modules stay out
+without a list to keep up to date), the shipped models (.onnx, .model3), the
+docs, LICENSE and the requirements the install dialog pins from. Tests, bench
+and scripts are left out. Files come from ``git ls-files`` (tracked
 and untracked, less what .gitignore excludes: no venv, build or cache) when the
 checkout is a git repository.
 
@@ -30,7 +31,7 @@ PLUGIN_FOLDER = "street2gis"
 ROOT_FILES = ("__init__.py", "metadata.txt", "LICENSE", "icon.svg", "README.md", "requirements.txt",
               "constraints.txt")
 WHOLE_PACKAGES = ("plugin", "processing_provider", "capture")   # shipped whole: the entry points
-IMPORTED_PACKAGES = ("algorithms",)                            # shipped as far as the entry points import
+IMPORTED_PACKAGES = ("algorithms", "models")                  # shipped as far as the entry points import
 SHIPPED_SUFFIXES = {"models": (".onnx", ".model3"), "docs": (".md", ".png", ".svg", ".jpg")}
 PLACEHOLDER = "example.org"
 

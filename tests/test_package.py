@@ -33,7 +33,11 @@ def test_zip_is_lean_and_complete(plugin_zip):
         assert needed in rel, needed
     for left_out in ("tests/", "bench/", "scripts/", ".venv/", ".build/", "__pycache__"):
         assert not any(left_out in n for n in rel), left_out
-    assert not any(n.startswith("models/") and n.endswith(".py") for n in rel), "training code shipped"
+    # Fine-tuning runs in the toolbox (train_street_to_gis, train_depth, train_street2sat): its code
+    # and the trainers it shares with `make train` ship; trainers only `make train` runs do not.
+    assert "models/fine_tune.py" in rel and "models/train_cross_view.py" in rel
+    assert "models/train_landmarks.py" not in rel and "models/train_audio_events.py" not in rel, \
+        "make-train-only code shipped"
     assert "GNU GENERAL PUBLIC LICENSE" in (ROOT / "LICENSE").read_text()
 
 
