@@ -63,7 +63,10 @@ VARIANTS = {"thesis": dict(method="thesis"),
                                                                  dead_reckoning=False),
             "improved + smoothing, speed limit only": dict(method="improved", smooth=True, lateral_sigma_m=0.0),
             "improved + smoothing, lateral 2 m": dict(method="improved", smooth=True, lateral_sigma_m=2.0),
-            "improved + smoothing, lateral 4 m": dict(method="improved", smooth=True, lateral_sigma_m=4.0)}
+            "improved + smoothing, lateral 4 m": dict(method="improved", smooth=True, lateral_sigma_m=4.0),
+            "improved + smoothing, jump -20": dict(method="improved", smooth=True, jump_log_prob=-20.0),
+            "improved + smoothing, jump -80": dict(method="improved", smooth=True, jump_log_prob=-80.0),
+            "improved + smoothing, emission scale 0.1": dict(method="improved", smooth=True, smooth_temperature=0.1)}
 DEFAULT_VARIANTS = ("thesis", "improved", "improved + smoothing")   # the rest: ablations on the tuning worlds
 KEYS = ("mean_m", "median_m", "p95_m", "max_m", "share_under_10m", "share_over_25m", "queries",
         "confident_share", "confident_within_10m", "ambiguous", "seconds_per_query")
@@ -232,12 +235,20 @@ def main():
     if args.calibrate:
         calibrate(results, [w.name for w in chosen])
         return
+    from street2gis.algorithms.street2sat.confidence import WITHIN_M, reliability
+    from street2gis.algorithms.street2sat.report import plot_reliability
     summary = {}
     for name in args.variants:
         errs = np.concatenate([np.asarray(results[w][name]["errors_m"], float) for w in results])
         conf = np.concatenate([np.asarray([np.nan if v is None else v for v in results[w][name]["confidence"]],
                                           float) for w in results])
         pooled = figures(errs, conf)
+        if np.isfinite(conf).any():
+            ok = np.isfinite(conf) & np.isfinite(errs)
+            pooled["reliability"] = reliability(conf[ok], errs[ok] < WITHIN_M)
+            if args.set == "evaluation" and not args.out:
+                plot_reliability(ROOT / "docs" / f"street2sat_reliability_{name.replace(' + ', '_')}.png",
+                                 pooled["reliability"])
         per = {w: results[w][name] for w in results}
         key = "p95_m" if "smoothing" in name else "mean_m"
         bad = max(per, key=lambda w: per[w].get(key, np.inf))
@@ -246,6 +257,11 @@ def main():
         summary[name] = {"pooled": pooled, "worst": worst[name], "worlds_meeting_target": met}
         print(f"pooled {name}: " + " ".join(f"{k}={v:.3g}" for k, v in pooled.items()
                                              if isinstance(v, (int, float))), flush=True)
+        if "reliability" in pooled:
+            r = pooled["reliability"]
+            print("  reliability (bin: points, mean confidence, share within 10 m): " + "; ".join(
+                f"{a:.1f}-{a + 0.1:.1f}: {n}, {p:.2f}, {q:.2f}" for a, n, p, q in
+                zip(r["edges"], r["count"], r["mean_probability"], r["share_right"]) if n), flush=True)
         print(f"worst {name}: {bad} {key}={per[bad].get(key, float('nan')):.3g}; worlds meeting target {met}",
               flush=True)
     print(markdown(results, summary, args.variants))
