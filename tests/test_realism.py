@@ -183,3 +183,13 @@ def test_bad_realism_options_are_refused():
         SimulationOptions(traffic="rush hour").validate()
     with pytest.raises(UserError, match="ORTHOPHOTO_CHANGES"):
         SimulationOptions(orthophoto_changes=80).validate()
+
+
+def test_every_seeded_wide_lens_inverts():
+    """A seeded lens draw whose polynomial folds back in the corners is drawn
+    again: no seed makes simulate_recording(camera_effects=True) fail."""
+    import numpy as np
+    from street2gis.algorithms.simulation.camera_effects import LensDistortion
+    for seed in (12, 26, 27, 28, 36, 40, 43, 48):   # draws that did not invert before
+        lens = LensDistortion.wide(384, 288, 120.0, np.random.default_rng([seed, 41]))
+        assert lens.source_intrinsics().width > 384

@@ -34,12 +34,22 @@ class LensDistortion:
     coefficients: tuple                   # OpenCV k1, k2, p1, p2, k3
 
     @classmethod
-    def wide(cls, width, height, hfov_deg, rng=None):
+    def wide(cls, width, height, hfov_deg, rng=None, tries=20):
         """A lens whose distorted image spans ``hfov_deg`` across; the
-        coefficients vary a little per seeded camera."""
-        k = np.array(WIDE_LENS)
-        if rng is not None:
-            k = k * (1.0 + rng.uniform(-0.08, 0.08, 5))
+        coefficients vary a little per seeded camera. A draw whose model does
+        not invert over the whole image (the radial polynomial folds back in
+        the corners) is drawn again; the nominal lens after ``tries`` draws."""
+        for _ in range(tries if rng is not None else 0):
+            lens = cls._with(width, height, hfov_deg, np.array(WIDE_LENS) * (1.0 + rng.uniform(-0.08, 0.08, 5)))
+            try:
+                lens._maps()
+                return lens
+            except ValueError:
+                continue
+        return cls._with(width, height, hfov_deg, np.array(WIDE_LENS))
+
+    @classmethod
+    def _with(cls, width, height, hfov_deg, k):
         half = math.tan(math.radians(hfov_deg) / 2.0)
         r2 = half * half
         scale = 1.0 + k[0] * r2 + k[1] * r2 * r2 + k[4] * r2 ** 3      # radial factor at the edge
