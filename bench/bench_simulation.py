@@ -12,7 +12,7 @@ from street2gis.algorithms.simulation.render import CameraIntrinsics, render_cam
 from street2gis.algorithms.simulation.route import plan_route
 from street2gis.algorithms.simulation.world import choose_loop, generate_world, layout_world, read_layout
 
-from .common import Figure
+from .common import Figure, best_time
 
 HELSINKI = Path(__file__).resolve().parents[1] / "data" / "layouts" / "helsinki-centre.osm.pbf"
 
@@ -50,10 +50,8 @@ def render_rate(world, loop, k):
         a, b = loop[i], loop[(i + 1) % len(loop)]
         poses.append((a[0], a[1], np.degrees(np.arctan2(b[0] - a[0], b[1] - a[1]))))
     render_camera(world, albedo, poses[0][0], poses[0][1], 1.2, poses[0][2], k)
-    start = time.perf_counter()
-    for x, y, heading in poses:
-        render_camera(world, albedo, x, y, 1.2, heading, k)
-    return len(poses) / (time.perf_counter() - start)
+    return len(poses) / best_time(lambda: [render_camera(world, albedo, x, y, 1.2, heading, k)
+                                           for x, y, heading in poses])
 
 
 def helsinki(k):
@@ -71,18 +69,13 @@ def run():
     start = time.perf_counter()
     world = generate_world(1)
     procedural_build = time.perf_counter() - start
-    albedo = surface_albedo(world, "summer")
     k = CameraIntrinsics.from_fov(256, 256, 90.0)
     loop = choose_loop(world, 600)
     poses = []
     for i in range(0, len(loop), max(1, len(loop) // 40)):
         a, b = loop[i], loop[(i + 1) % len(loop)]
         poses.append((a[0], a[1], np.degrees(np.arctan2(b[0] - a[0], b[1] - a[1]))))
-    render_camera(world, albedo, poses[0][0], poses[0][1], 1.2, poses[0][2], k)  # build caches
-    start = time.perf_counter()
-    for x, y, heading in poses:
-        render_camera(world, albedo, x, y, 1.2, heading, k)
-    fps = len(poses) / (time.perf_counter() - start)
+    fps = render_rate(world, loop, k)   # best of three passes: the least disturbed by other load
     start = time.perf_counter()
     for x, y, heading in poses[:3]:
         naive_depth(world, x, y, 1.2, heading, k)
