@@ -29,6 +29,7 @@ from shapely.ops import polygonize, unary_union
 from ..classes import REFERENCE_CLASSES
 from ..geo import utm_epsg
 from .landmarks import LANDMARK_COLOURS
+from .layout_trees import TreePlanting
 from .layout import DEFAULT_BURN_ORDER, OTHER_SURFACE, LandmarkSite, Layout, LayoutFeature, Roof
 from .painter import CURB_HEIGHT
 from .shapes import circle, clean, polygon_parts
@@ -56,9 +57,6 @@ DETACHED_CLEARANCE = 6.0           # free-standing buildings in large courtyards
 PAVED_COURTYARD_PROBABILITY = 0.25
 N_LANDMARKS = 20
 STREET_TREE_SPACING = (7.0, 10.0)
-CROWN_RADIUS = (2.5, 4.0)
-CROWN_BOTTOM = (2.5, 3.5)
-CROWN_TOP = (6.0, 10.0)
 WALK_MARGIN = 4.0                  # walkable lines (and routes) stay this far inside the extent
 MAX_LOOP_FACES = 8                 # loops are unions of up to this many adjacent faces of the walkable network
 
@@ -175,7 +173,7 @@ def _lines(geom):
 
 
 # ----------------------------------------------------------------- generator
-class _IrregularCity:
+class _IrregularCity(TreePlanting):
     def __init__(self, rng, *, center_lat, center_lon):
         self.rng = rng
         self.epsg = utm_epsg(lat=center_lat, lon=center_lon)
@@ -618,18 +616,6 @@ class _IrregularCity:
         self._scatter_trees(green, int(rng.integers(12, 22)), avoid=avoid, margin=0.8, spacing=6.0)
 
     # --- trees ------------------------------------------------------------
-    def _new_tree(self, x, y):
-        rng = self.rng
-        r, b = rng.uniform(*CROWN_RADIUS), rng.uniform(*CROWN_BOTTOM)
-        t = max(rng.uniform(*CROWN_TOP), b + 2.5)
-        return Tree(x=float(x), y=float(y), crown_radius=float(r), crown_bottom=float(b), crown_top=float(t))
-
-    def _too_close(self, x, y, d):
-        if not self.trees:
-            return False
-        xy = np.array([(t.x, t.y) for t in self.trees])
-        return bool(np.min(np.hypot(xy[:, 0] - x, xy[:, 1] - y)) < d)
-
     def _street_trees(self, carve_all):
         rng = self.rng
         for lines, verge in self.verge_lines:
@@ -645,26 +631,6 @@ class _IrregularCity:
                     if carve_all is not None and carve_all.distance(p) < tree.crown_radius + 0.5:
                         continue
                     self.trees.append(tree)
-
-    def _scatter_trees(self, area, n, avoid=(), margin=1.0, spacing=5.0):
-        if n <= 0 or area is None:
-            return
-        rng = self.rng
-        minx, miny, maxx, maxy = area.bounds
-        cand = np.column_stack([rng.uniform(minx, maxx, 40 * n), rng.uniform(miny, maxy, 40 * n)])
-        inner = area.buffer(-margin)
-        blockers = unary_union([a for a in avoid if a is not None]) if avoid else None
-        placed = 0
-        for x, y in cand:
-            if placed >= n:
-                break
-            p = Point(x, y)
-            if not inner.contains(p) or (blockers is not None and blockers.distance(p) < 1.5):
-                continue
-            if self._too_close(x, y, spacing):
-                continue
-            self.trees.append(self._new_tree(x, y))
-            placed += 1
 
     # --- export -----------------------------------------------------------
     def to_world(self, layout):

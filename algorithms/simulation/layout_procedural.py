@@ -19,11 +19,11 @@ from shapely.ops import unary_union
 
 from ..classes import BURN_ORDER, REFERENCE_CLASSES
 from ..geo import utm_epsg
+from .layout_trees import TreePlanting
 from .layout import OTHER_SURFACE, LandmarkSite, Layout, LayoutFeature, Roof
 from .layout_irregular import irregular_layout
 from .painter import BUILDING_ID0, CURB_HEIGHT
 from .shapes import circle, clean, rect
-from .world_model import Tree
 
 # The procedural cities (Processing's CITY): the grid here, the irregular one in layout_irregular.py.
 CITIES = ("grid", "irregular")
@@ -42,9 +42,6 @@ LOT_WIDTH = (10.0, 24.0)
 N_PARKS = (1, 2)
 N_LANDMARKS = 24
 STREET_TREE_SPACING = (7.0, 10.0)
-CROWN_RADIUS = (2.5, 4.0)
-CROWN_BOTTOM = (2.5, 3.5)
-CROWN_TOP = (6.0, 10.0)
 LOOP_OFFSET = 1.5                  # route centreline distance from the curb
 
 STREET_NAMES = ("Kastani", "Pepleri", "Vanemuise", "Jakobi", "Tahe", "Riia",
@@ -74,7 +71,7 @@ SIDEWALKS_ON_TOP = (OTHER_SURFACE,) + tuple(c for c in BURN_ORDER if c != "sidew
 
 
 # ----------------------------------------------------------------- generator
-class _ProceduralCity:
+class _ProceduralCity(TreePlanting):
     def __init__(self, rng, *, center_lat, center_lon, cell):
         self.rng = rng
         self.cell = float(cell)
@@ -523,19 +520,6 @@ class _ProceduralCity:
         self._scatter_trees(green, n, avoid=avoid, margin=0.8, spacing=6.0)
 
     # --- trees ------------------------------------------------------------
-    def _new_tree(self, x, y):
-        rng = self.rng
-        r = rng.uniform(*CROWN_RADIUS)
-        b = rng.uniform(*CROWN_BOTTOM)
-        t = max(rng.uniform(*CROWN_TOP), b + 2.5)
-        return Tree(x=float(x), y=float(y), crown_radius=float(r), crown_bottom=float(b), crown_top=float(t))
-
-    def _too_close(self, x, y, d):
-        if not self.trees:
-            return False
-        xy = np.array([(t.x, t.y) for t in self.trees])
-        return bool(np.min(np.hypot(xy[:, 0] - x, xy[:, 1] - y)) < d)
-
     def _street_trees(self, blk, v, carve):
         rng = self.rng
         x0, y0, x1, y1 = self.block_rect(*blk)
@@ -559,28 +543,6 @@ class _ProceduralCity:
                 if ok:
                     self.trees.append(tree)
                 t += rng.uniform(*STREET_TREE_SPACING)
-
-    def _scatter_trees(self, area, n, avoid=(), margin=1.0, spacing=5.0):
-        if n <= 0 or area is None:
-            return
-        rng = self.rng
-        minx, miny, maxx, maxy = area.bounds
-        cand = np.column_stack([rng.uniform(minx, maxx, 40 * n), rng.uniform(miny, maxy, 40 * n)])
-        inner = area.buffer(-margin)
-        blockers = unary_union([a for a in avoid if a is not None]) if avoid else None
-        placed = 0
-        for x, y in cand:
-            if placed >= n:
-                break
-            p = Point(x, y)
-            if not inner.contains(p):
-                continue
-            if blockers is not None and blockers.distance(p) < 1.5:
-                continue
-            if self._too_close(x, y, spacing):
-                continue
-            self.trees.append(self._new_tree(x, y))
-            placed += 1
 
     # --- routes and sites -------------------------------------------------
     def loops(self):
