@@ -71,7 +71,8 @@ def _ubx_stream(epochs=20000):
     msgs = []
     for i in range(epochs):
         msgs.append(pyubx2.UBXMessage("NAV", "NAV-PVT", pyubx2.GET, iTOW=i * 100, year=2024, month=9, day=22,
-                                      hour=11, min=(i // 600) % 60, second=(i // 10) % 60, validDate=1,
+                                      hour=11 + i // 36000, min=(i // 600) % 60, second=(i // 10) % 60,
+                                      nano=(i % 10) * 100_000_000, validDate=1,
                                       validTime=1, fixType=3, gnssFixOk=1, lat=58.38 + i * 1e-7,
                                       lon=26.72, numSV=12, hAcc=1500, gSpeed=1200).serialize())
     return b"".join(msgs)
