@@ -5,6 +5,7 @@ from qgis.core import (QgsProcessingOutputNumber, QgsProcessingParameterBoolean,
                        QgsProcessingParameterNumber, QgsProcessingParameterString)
 
 from .base import Street2GisAlgorithm
+from .styled_outputs import load_on_completion
 
 METHODS = ["thesis", "improved"]
 
@@ -15,6 +16,7 @@ class LocalizeImagesAlgorithm(Street2GisAlgorithm):
     GROUP = "Localization"
     GROUP_ID = "localization"
     REQUIRES = (("onnxruntime", "onnxruntime"), ("cv2", "opencv-python-headless"))
+    ADVANCED = ("GENERATOR", "LANDMARKS", "USE_LANDMARKS", "USE_GROUND", "WORKERS", "SCHEDULER")
     HELP = (
         "Estimates where each street image was taken by matching its generated satellite view against a "
         "tile map.<br><b>METHOD</b> <i>thesis</i>: landmark tile set V, normalised cross-correlation over "
@@ -97,10 +99,13 @@ class LocalizeImagesAlgorithm(Street2GisAlgorithm):
                                   landmarks_path=self.parameterAsFile(parameters, "LANDMARKS", context) or None,
                                   progress=progress)
         e = run.evaluation
+        for warning in run.result.warnings:
+            feedback.pushWarning(warning)
 
         def metres(v):
             return "n/a" if v is None else f"{v:.1f} m"
         feedback.pushInfo(f"{e.queries} queries on {run.result.tiles} tiles, reference {run.reference}: "
                           f"mean {metres(e.mean_m)}, median {metres(e.median_m)}; flags {e.flags}")
+        load_on_completion(context, f"{output}|layername=localized", "localized", "OUTPUT")
         return {"OUTPUT": output, "REPORT": run.report_json or "", "MEAN_M": e.mean_m, "MEDIAN_M": e.median_m,
                 "P95_M": e.p95_m}
