@@ -2,10 +2,10 @@
 camera, the session's LiDAR (through its calibration) or stereo depth as the
 target (models/fine_tune_depth.py)."""
 from qgis.core import (QgsProcessingOutputFile, QgsProcessingOutputNumber, QgsProcessingParameterEnum,
-                       QgsProcessingParameterFile, QgsProcessingParameterFileDestination,
-                       QgsProcessingParameterNumber)
+                       QgsProcessingParameterFile, QgsProcessingParameterFileDestination)
 
 from .base import Street2GisAlgorithm
+from .training_parameters import add_hold_out_and_budget, hold_out_and_budget
 
 
 class TrainDepthAlgorithm(Street2GisAlgorithm):
@@ -33,15 +33,7 @@ class TrainDepthAlgorithm(Street2GisAlgorithm):
                                                      usesStaticStrings=True))
         self.addParameter(QgsProcessingParameterFile("BASE_MODEL", "Depth ONNX to start from (default: shipped)",
                                                      extension="onnx", optional=True))
-        self.addParameter(QgsProcessingParameterNumber("VALIDATION_FRACTION", "Share of the area held out",
-                                                       QgsProcessingParameterNumber.Double, 0.3,
-                                                       minValue=0.05, maxValue=0.9))
-        self.addParameter(QgsProcessingParameterNumber("BLOCK_SIZE", "Side of the hold-out blocks (m)",
-                                                       QgsProcessingParameterNumber.Double, 50.0, minValue=2.0))
-        self.addParameter(QgsProcessingParameterNumber("TIME_LIMIT", "Time limit (minutes)",
-                                                       QgsProcessingParameterNumber.Double, 15.0, minValue=0.1))
-        self.addParameter(QgsProcessingParameterNumber("SEED", "Seed", QgsProcessingParameterNumber.Integer, 0,
-                                                       minValue=0))
+        add_hold_out_and_budget(self)
         self.addParameter(QgsProcessingParameterFileDestination("OUTPUT", "Fine-tuned depth model", "ONNX (*.onnx)"))
         self.addParameter(QgsProcessingParameterFileDestination("REPORT", "Report", "HTML (*.html)"))
         self.addOutput(QgsProcessingOutputFile("REPORT_JSON", "Report figures (JSON)"))
@@ -55,10 +47,7 @@ class TrainDepthAlgorithm(Street2GisAlgorithm):
             sessions=session_paths(self.parameterAsFile(parameters, "INPUT", context)),
             target=self.parameterAsEnumString(parameters, "TARGET", context),
             base_model=self.parameterAsFile(parameters, "BASE_MODEL", context) or "",
-            validation_fraction=self.parameterAsDouble(parameters, "VALIDATION_FRACTION", context),
-            block_m=self.parameterAsDouble(parameters, "BLOCK_SIZE", context),
-            time_limit_min=self.parameterAsDouble(parameters, "TIME_LIMIT", context),
-            seed=self.parameterAsInt(parameters, "SEED", context),
+            **hold_out_and_budget(self, parameters, context),
             output=self.parameterAsFileOutput(parameters, "OUTPUT", context),
             report=self.parameterAsFileOutput(parameters, "REPORT", context))
         result = fine_tune_depth(options, progress=progress)

@@ -1,10 +1,10 @@
 """street2gis:train_street2sat — fine-tune the street-to-satellite generator on a
 user's mapped rides and orthophoto (models/fine_tune_street2sat.py)."""
 from qgis.core import (QgsProcessingOutputFile, QgsProcessingOutputNumber, QgsProcessingParameterFile,
-                       QgsProcessingParameterFileDestination, QgsProcessingParameterNumber,
-                       QgsProcessingParameterRasterLayer)
+                       QgsProcessingParameterFileDestination, QgsProcessingParameterRasterLayer)
 
 from .base import Street2GisAlgorithm
+from .training_parameters import add_hold_out_and_budget, hold_out_and_budget
 
 
 class TrainStreet2SatAlgorithm(Street2GisAlgorithm):
@@ -29,15 +29,7 @@ class TrainStreet2SatAlgorithm(Street2GisAlgorithm):
         self.addParameter(QgsProcessingParameterRasterLayer("ORTHOPHOTO", "Orthophoto"))
         self.addParameter(QgsProcessingParameterFile("BASE_MODEL", "Generator ONNX to start from (default: "
                                                      "shipped)", extension="onnx", optional=True))
-        self.addParameter(QgsProcessingParameterNumber("VALIDATION_FRACTION", "Share of the area held out",
-                                                       QgsProcessingParameterNumber.Double, 0.3,
-                                                       minValue=0.05, maxValue=0.9))
-        self.addParameter(QgsProcessingParameterNumber("BLOCK_SIZE", "Side of the hold-out blocks (m)",
-                                                       QgsProcessingParameterNumber.Double, 50.0, minValue=2.0))
-        self.addParameter(QgsProcessingParameterNumber("TIME_LIMIT", "Time limit (minutes)",
-                                                       QgsProcessingParameterNumber.Double, 15.0, minValue=0.05))
-        self.addParameter(QgsProcessingParameterNumber("SEED", "Seed", QgsProcessingParameterNumber.Integer, 0,
-                                                       minValue=0))
+        add_hold_out_and_budget(self)
         self.addParameter(QgsProcessingParameterFileDestination("OUTPUT", "Fine-tuned generator", "ONNX (*.onnx)"))
         self.addParameter(QgsProcessingParameterFileDestination("REPORT", "Report", "HTML (*.html)"))
         self.addOutput(QgsProcessingOutputFile("REPORT_JSON", "Report figures (JSON)"))
@@ -54,10 +46,7 @@ class TrainStreet2SatAlgorithm(Street2GisAlgorithm):
         options = Street2SatFineTuneOptions(
             sessions=session_paths(self.parameterAsFile(parameters, "INPUT", context)), orthophoto=layer.source(),
             base_model=self.parameterAsFile(parameters, "BASE_MODEL", context) or "",
-            validation_fraction=self.parameterAsDouble(parameters, "VALIDATION_FRACTION", context),
-            block_m=self.parameterAsDouble(parameters, "BLOCK_SIZE", context),
-            time_limit_min=self.parameterAsDouble(parameters, "TIME_LIMIT", context),
-            seed=self.parameterAsInt(parameters, "SEED", context),
+            **hold_out_and_budget(self, parameters, context),
             output=self.parameterAsFileOutput(parameters, "OUTPUT", context),
             report=self.parameterAsFileOutput(parameters, "REPORT", context))
         result = fine_tune_street2sat(options, progress=progress)

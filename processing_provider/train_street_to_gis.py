@@ -2,10 +2,11 @@
 a user's sessions, orthophoto and municipal reference (models/fine_tune.py)."""
 from qgis.core import (QgsProcessingOutputFile, QgsProcessingOutputNumber, QgsProcessingParameterEnum,
                        QgsProcessingParameterFile, QgsProcessingParameterFileDestination,
-                       QgsProcessingParameterNumber, QgsProcessingParameterRasterLayer, QgsProcessingParameterString,
+                       QgsProcessingParameterRasterLayer, QgsProcessingParameterString,
                        QgsProcessingParameterVectorDestination)
 
 from .base import Street2GisAlgorithm
+from .training_parameters import add_hold_out_and_budget, hold_out_and_budget
 
 
 class TrainStreetToGisAlgorithm(Street2GisAlgorithm):
@@ -46,15 +47,7 @@ class TrainStreetToGisAlgorithm(Street2GisAlgorithm):
                                                      "(default: shipped)", extension="onnx", optional=True))
         self.addParameter(QgsProcessingParameterEnum("DEPTH_SOURCE", "Street depth", list(DEPTH_SOURCES),
                                                      defaultValue="mono", usesStaticStrings=True))
-        self.addParameter(QgsProcessingParameterNumber("VALIDATION_FRACTION", "Share of the area held out",
-                                                       QgsProcessingParameterNumber.Double, 0.3,
-                                                       minValue=0.05, maxValue=0.9))
-        self.addParameter(QgsProcessingParameterNumber("BLOCK_SIZE", "Side of the hold-out blocks (m)",
-                                                       QgsProcessingParameterNumber.Double, 50.0, minValue=2.0))
-        self.addParameter(QgsProcessingParameterNumber("TIME_LIMIT", "Time limit (minutes)",
-                                                       QgsProcessingParameterNumber.Double, 15.0, minValue=0.1))
-        self.addParameter(QgsProcessingParameterNumber("SEED", "Seed", QgsProcessingParameterNumber.Integer, 0,
-                                                       minValue=0))
+        add_hold_out_and_budget(self)
         self.addParameter(QgsProcessingParameterFileDestination("OUTPUT", "Fine-tuned cross-view model",
                                                                 "ONNX (*.onnx)"))
         self.addParameter(QgsProcessingParameterFileDestination("OUTPUT_FEATURES", "Fine-tuned feature models "
@@ -82,10 +75,7 @@ class TrainStreetToGisAlgorithm(Street2GisAlgorithm):
             class_field=text["CLASS_FIELD"], class_map=text["CLASS_MAP"], base_model=files["BASE_MODEL"],
             base_features=files["BASE_FEATURES_MODEL"],
             depth_source=self.parameterAsEnumString(parameters, "DEPTH_SOURCE", context),
-            validation_fraction=self.parameterAsDouble(parameters, "VALIDATION_FRACTION", context),
-            block_m=self.parameterAsDouble(parameters, "BLOCK_SIZE", context),
-            time_limit_min=self.parameterAsDouble(parameters, "TIME_LIMIT", context),
-            seed=self.parameterAsInt(parameters, "SEED", context),
+            **hold_out_and_budget(self, parameters, context),
             output=self.parameterAsFileOutput(parameters, "OUTPUT", context),
             output_features=self.parameterAsFileOutput(parameters, "OUTPUT_FEATURES", context) or "",
             output_validation_area=self.parameterAsOutputLayer(parameters, "OUTPUT_VALIDATION_AREA", context),
