@@ -264,11 +264,7 @@ def fine_tune_street_to_gis(options: FineTuneOptions, progress=SILENT) -> FineTu
         place_output(ft_tmp, options.features_path())
         area = place_output(work / "validation.gpkg", options.output_validation_area) \
             if options.output_validation_area else None
-        report = {}
-        if options.report:
-            stem = os.path.splitext(options.report)[0]
-            for key, path in written.items():
-                report[key] = place_output(path, stem + Path(path).name[len("report"):])
+        report = place_report(written, options.report)
     return FineTuneResult(model=options.output, features=options.features_path(), validation_area=area, report=report,
                           before=figures["before"], after=figures["after"], steps=steps, seconds=seconds,
                           train_tiles=len(train_idx), validation_frames=len(split.validation_frames), device=device,
@@ -280,6 +276,15 @@ def evenly(indices, count):
     if len(indices) <= count:
         return list(indices)
     return [indices[int(i)] for i in np.linspace(0, len(indices) - 1, count).round()]
+
+
+def place_report(written, report_path):
+    """The scratch report files (report.html, report.json, report_*.png) moved
+    beside ``report_path`` under its stem; {} when no report was asked for."""
+    if not report_path:
+        return {}
+    stem = os.path.splitext(report_path)[0]
+    return {key: place_output(path, stem + Path(path).name[len("report"):]) for key, path in written.items()}
 
 
 def place_output(src, dst):

@@ -21,7 +21,7 @@ from ..algorithms.onnx_runner import shipped_model
 from ..algorithms.progress import SILENT, UserError
 from ..algorithms.training import holdout as ho
 from ..algorithms.training.report import write_report
-from .fine_tune import FINE_TUNE_LR, evenly, place_output, torch_setup
+from .fine_tune import FINE_TUNE_LR, evenly, place_output, place_report, torch_setup
 
 TARGETS = ("auto", "lidar", "stereo")
 
@@ -161,10 +161,7 @@ def fine_tune_depth(options: DepthFineTuneOptions, progress=SILENT) -> DepthFine
                                         f"before, {after:.3f} after ({after / before:.2f} x).")
         progress.check()
         place_output(staged, options.output)
-        report = {}
-        if options.report:
-            stem = str(Path(options.report).with_suffix(""))
-            report = {k: place_output(p, stem + Path(p).name[len("report"):]) for k, p in written.items()}
+        report = place_report(written, options.report)
     progress(1.0, "done")
     return DepthFineTuneResult(model=options.output, report=report, target=kind, absrel_before=before,
                                absrel_after=after, steps=steps, train_frames=len(train_idx),

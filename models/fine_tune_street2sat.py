@@ -21,7 +21,7 @@ from ..algorithms.progress import SILENT, UserError
 from ..algorithms.street2sat.views import VIEW_AHEAD_M, VIEW_SIDE_M, satellite_view, street_input
 from ..algorithms.training import holdout as ho
 from ..algorithms.training.report import write_report
-from .fine_tune import evenly, frames_on_orthophoto, place_output, torch_setup
+from .fine_tune import evenly, frames_on_orthophoto, place_output, place_report, torch_setup
 
 
 @dataclass
@@ -122,10 +122,7 @@ def fine_tune_street2sat(options: Street2SatFineTuneOptions, progress=SILENT) ->
                                headline=f"View L1 on the held-out frames: {before:.4f} before, {after:.4f} after.")
         progress.check()
         place_output(staged, options.output)
-        report = {}
-        if options.report:
-            stem = str(Path(options.report).with_suffix(""))
-            report = {k: place_output(p, stem + Path(p).name[len("report"):]) for k, p in written.items()}
+        report = place_report(written, options.report)
     progress(1.0, "done")
     return Street2SatFineTuneResult(model=options.output, report=report, l1_before=before, l1_after=after,
                                     train_pairs=len(train_idx), validation_pairs=len(val_idx), device=device,
