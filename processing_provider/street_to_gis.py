@@ -85,15 +85,18 @@ class StreetToGisAlgorithm(Street2GisAlgorithm):
         from ..algorithms.scaling.votes import run_street_to_gis
         from ..algorithms.street2gis import frames as fr
         from ..algorithms.street2gis.models import Models
-        # a path, a session's frames layer (file.gpkg|layername=frames_camera), a layer id or object
-        given = parameter_as_layer_source(self, parameters, "INPUT", context)
-        source = given.path if given else ""
+        # several sessions ('a.gpkg;b.gpkg', 'folder/*.gpkg', a folder) as given; else a path, a session's
+        # frames layer (file.gpkg|layername=frames_camera), a layer id or a layer object
+        text = self.parameterAsString(parameters, "INPUT", context)
+        several = ";" in text or "*" in text or os.path.isdir(text)
+        given = None if several else parameter_as_layer_source(self, parameters, "INPUT", context)
+        source = text if several else (given.path if given else "")
         layer = self.parameterAsRasterLayer(parameters, "ORTHOPHOTO", context)
         if layer is None:
             raise UserError("ORTHOPHOTO is not a raster layer.")
         depth_source = self.parameterAsEnumString(parameters, "DEPTH_SOURCE", context)
         if source.lower().endswith(".gpkg") or ";" in source or "*" in source or os.path.isdir(source):
-            stream = session_and_stream(given)[1] if given.layer_name else None
+            stream = session_and_stream(given)[1] if given is not None and given.layer_name else None
             frames = fr.frames_from_sessions(gpkgs=session_paths(source), depth_source=depth_source, stream=stream)
         else:
             value = {n: (self.parameterAsDouble(parameters, n, context)
