@@ -1,6 +1,5 @@
 """Write models/fine_tune_and_map.model3: train_street_to_gis -> street_to_gis -> raster_to_polygons
 (as scripts/pipeline_model.py writes the pipeline model): `.venv/bin/python scripts/fine_tune_model.py`."""
-import sys
 from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 MODEL = ROOT / "models" / "fine_tune_and_map.model3"
@@ -76,20 +75,6 @@ def build_model():
     return model
 
 
-def main():
-    from qgis.core import QgsApplication
-    sys.path.insert(0, str(ROOT / ".build" / "pkg"))
-    app = QgsApplication([], False)
-    app.initQgis()
-    from street2gis.processing_provider.provider import Street2GisProvider
-    provider = Street2GisProvider()
-    QgsApplication.processingRegistry().addProvider(provider)
-    model = build_model()
-    if not model.toFile(str(MODEL)):
-        sys.exit(f"could not write {MODEL}")
-    ok, problems = model.validate()
-    print(f"{MODEL}: {'valid' if ok else 'INVALID: ' + '; '.join(problems)}")
-
-
 if __name__ == "__main__":
-    main()
+    from pipeline_model import write_model  # scripts/, beside this file
+    write_model(build_model, MODEL)

@@ -84,7 +84,10 @@ def build_model():
     return model
 
 
-def main():
+def write_model(build, path):
+    """Start QGIS headless with the street2gis provider, build a model with
+    ``build()`` and write it to ``path`` (shared by the scripts that write the
+    shipped .model3 files)."""
     from qgis.core import QgsApplication
     sys.path.insert(0, str(ROOT / ".build" / "pkg"))
     app = QgsApplication([], False)
@@ -93,12 +96,12 @@ def main():
     provider = Street2GisProvider()
     QgsApplication.processingRegistry().addProvider(provider)
     print(f"{len(provider.algorithms())} street2gis algorithms")
-    model = build_model()
-    if not model.toFile(str(MODEL)):
-        sys.exit(f"could not write {MODEL}")
+    model = build()
+    if not model.toFile(str(path)):
+        sys.exit(f"could not write {path}")
     ok, problems = model.validate()
-    print(f"{MODEL}: {'valid' if ok else 'INVALID: ' + '; '.join(problems)}")
+    print(f"{path}: {'valid' if ok else 'INVALID: ' + '; '.join(problems)}")
 
 
 if __name__ == "__main__":
-    main()
+    write_model(build_model, MODEL)

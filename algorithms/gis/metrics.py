@@ -142,6 +142,37 @@ def _layer_code(layer, name):
     return None
 
 
+def polygon_layers(ds):
+    """(layer, {lower-case field name: field name}) of each polygon (or untyped)
+    layer of an open OGR dataset."""
+    from osgeo import ogr
+    for i in range(ds.GetLayerCount()):
+        lyr = ds.GetLayer(i)
+        if ogr.GT_Flatten(lyr.GetGeomType()) not in (ogr.wkbPolygon, ogr.wkbMultiPolygon, ogr.wkbUnknown):
+            continue
+        defn = lyr.GetLayerDefn()
+        yield lyr, {defn.GetFieldDefn(j).GetName().lower(): defn.GetFieldDefn(j).GetName()
+                    for j in range(defn.GetFieldCount())}
+
+
+def transform_to(layer, target_wkt):
+    """The OGR transformation from ``layer``'s CRS to ``target_wkt``; None when
+    no target is given or the CRS is the same. A layer without a CRS is refused."""
+    from osgeo import osr
+    if not target_wkt:
+        return None
+    srs = layer.GetSpatialRef()
+    if srs is None:
+        raise UserError(f"The reference layer '{layer.GetName()}' has no CRS; assign one "
+                        f"(e.g. ogr2ogr -a_srs EPSG:3301) so it can be compared.")
+    target = osr.SpatialReference()
+    target.ImportFromWkt(target_wkt)
+    target.SetAxisMappingStrategy(osr.OAMS_TRADITIONAL_GIS_ORDER)
+    srs = srs.Clone()
+    srs.SetAxisMappingStrategy(osr.OAMS_TRADITIONAL_GIS_ORDER)
+    return None if srs.IsSame(target) else osr.CoordinateTransformation(srs, target)
+
+
 def read_reference_features(vector_path, target_wkt=None):
     """[(code, ogr-geometry-WKB)] of the polygon layers of a reference file,
     reprojected to ``target_wkt`` when given and different.
@@ -150,36 +181,16 @@ def read_reference_features(vector_path, target_wkt=None):
     building, vegetation; plural or with a prefix such as ``ref_road``) or it
     has an integer ``code`` field or a text ``class`` field. Other layers
     (points, styles) are skipped."""
-    from osgeo import ogr, osr
+    from osgeo import ogr
     ds = ogr.Open(str(vector_path))
     if ds is None:
         raise UserError(f"Cannot open the reference vector file {vector_path}.")
-    target = None
-    if target_wkt:
-        target = osr.SpatialReference()
-        target.ImportFromWkt(target_wkt)
-        target.SetAxisMappingStrategy(osr.OAMS_TRADITIONAL_GIS_ORDER)
     out, used = [], []
-    for i in range(ds.GetLayerCount()):
-        lyr = ds.GetLayer(i)
-        if ogr.GT_Flatten(lyr.GetGeomType()) not in (ogr.wkbPolygon, ogr.wkbMultiPolygon, ogr.wkbUnknown):
-            continue
-        defn = lyr.GetLayerDefn()
-        fields = {defn.GetFieldDefn(j).GetName().lower(): defn.GetFieldDefn(j).GetName()
-                  for j in range(defn.GetFieldCount())}
+    for lyr, fields in polygon_layers(ds):
         layer_code = _layer_code(lyr, lyr.GetName())
         if layer_code is None and "code" not in fields and "class" not in fields:
             continue
-        srs = lyr.GetSpatialRef()
-        transform = None
-        if target is not None:
-            if srs is None:
-                raise UserError(f"The reference layer '{lyr.GetName()}' has no CRS; assign one "
-                                f"(e.g. ogr2ogr -a_srs EPSG:3301) so it can be compared.")
-            srs = srs.Clone()
-            srs.SetAxisMappingStrategy(osr.OAMS_TRADITIONAL_GIS_ORDER)
-            if not srs.IsSame(target):
-                transform = osr.CoordinateTransformation(srs, target)
+        transform = transform_to(lyr, target_wkt)
         used.append(lyr.GetName())
         for feat in lyr:
             code = layer_code

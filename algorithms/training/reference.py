@@ -17,7 +17,7 @@ import os
 import numpy as np
 
 from ..classes import CLASS_CODES, NODATA
-from ..gis.metrics import rasterize_reference, read_reference_features
+from ..gis.metrics import polygon_layers, rasterize_reference, read_reference_features, transform_to
 from ..progress import UserError
 
 RASTER_EXTENSIONS = (".tif", ".tiff", ".vrt", ".img", ".jp2")
@@ -65,23 +65,17 @@ def check_reference(path, class_field="", class_map=""):
 def field_features(path, class_field, mapping, target_wkt=None):
     """[(code, WKB)] of the polygon layer(s) of ``path`` classed by ``class_field``
     through ``mapping`` (value -> code; empty: the values are class names or codes)."""
-    from osgeo import ogr, osr
+    from osgeo import ogr
     ds = ogr.Open(str(path))
     if ds is None:
         raise UserError(f"Cannot open the reference vector file {path}.")
     out, layers, unmapped = [], [], set()
-    for i in range(ds.GetLayerCount()):
-        lyr = ds.GetLayer(i)
-        if ogr.GT_Flatten(lyr.GetGeomType()) not in (ogr.wkbPolygon, ogr.wkbMultiPolygon, ogr.wkbUnknown):
-            continue
-        defn = lyr.GetLayerDefn()
-        fields = {defn.GetFieldDefn(j).GetName().lower(): defn.GetFieldDefn(j).GetName()
-                  for j in range(defn.GetFieldCount())}
+    for lyr, fields in polygon_layers(ds):
         if class_field.lower() not in fields:
             raise UserError(f"The reference layer '{lyr.GetName()}' has no field '{class_field}' (CLASS_FIELD); "
                             f"its fields are {', '.join(fields.values()) or 'none'}.")
         layers.append(lyr.GetName())
-        transform = _transform_to(lyr.GetSpatialRef(), target_wkt, osr)
+        transform = transform_to(lyr, target_wkt)
         name = fields[class_field.lower()]
         for feat in lyr:
             geom = feat.GetGeometryRef()
@@ -111,19 +105,6 @@ def _code_of(value, mapping):
     if value.lower() in CLASS_CODES:
         return CLASS_CODES[value.lower()]
     return int(value) if value.isdigit() and int(value) in CLASS_CODES.values() else None
-
-
-def _transform_to(srs, target_wkt, osr):
-    if not target_wkt:
-        return None
-    if srs is None:
-        raise UserError("The reference layer has no CRS; assign one (e.g. ogr2ogr -a_srs EPSG:3301).")
-    target = osr.SpatialReference()
-    target.ImportFromWkt(target_wkt)
-    target.SetAxisMappingStrategy(osr.OAMS_TRADITIONAL_GIS_ORDER)
-    srs = srs.Clone()
-    srs.SetAxisMappingStrategy(osr.OAMS_TRADITIONAL_GIS_ORDER)
-    return None if srs.IsSame(target) else osr.CoordinateTransformation(srs, target)
 
 
 def reference_raster(path, *, grid, class_field="", class_map=""):
