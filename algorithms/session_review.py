@@ -23,8 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..algorithms import session as S
-from ..algorithms.progress import SILENT, UserError
+from . import session as S
+from .progress import SILENT, UserError
 
 CAMERA_CLOCK = "clock:camera"
 EXTRINSICS = "lidar_to_camera"
@@ -89,7 +89,7 @@ def sync_streams_of(gpkg, reference="stereo") -> SyncStreams:
 
 def matched_camera_frame(streams: SyncStreams, reference_index: int, offset_ns: int):
     """(camera frame index, gap ms) matched to one reference frame under an offset."""
-    from ..algorithms.sync import associate
+    from .sync import associate
     host = streams.camera_device_ns - int(offset_ns)
     a = associate(streams.reference_ns[[reference_index]], host)  # the gap is shown, not judged
     return int(a.index[0]), float(a.gap_ns[0]) / 1e6
@@ -98,7 +98,7 @@ def matched_camera_frame(streams: SyncStreams, reference_index: int, offset_ns: 
 def save_camera_offset(gpkg, offset_ns: int, reference="stereo", max_track_gap_s=5.0, progress=SILENT):
     """Re-time and re-geotag the camera frames with a reviewed offset, store it
     as ``clock:camera`` and rebuild the ``sync`` layer."""
-    from ..algorithms.sync import geotag, sync_streams
+    from .sync import geotag, sync_streams
     cam = S.read_layer(gpkg, S.frames_layer("camera"))
     traj = S.read_layer(gpkg, S.TRAJECTORY)
     host = np.asarray(cam["device_time_ns"], np.int64) - int(offset_ns)
@@ -171,9 +171,9 @@ def reprojection_rms(ex: Extrinsics) -> float | None:
 
 def overlay(ex: Extrinsics, image_path, pcd_path):
     """The scan projected into the image with this pose (RGB uint8), by the core's overlay."""
-    from ..algorithms.calibration import overlay_image
-    from ..algorithms.camera.images import read_rgb
-    from ..algorithms.sensors.pointcloud import read_scan
+    from .calibration import overlay_image
+    from .camera.images import read_rgb
+    from .sensors.pointcloud import read_scan
     scan = read_scan(pcd_path)
     return overlay_image(read_rgb(image_path), scan["xyz"], ex.R, ex.t, ex.K, ex.dist, radius=1)
 
@@ -207,7 +207,7 @@ class FrameView:
 def frame_view(gpkg, frame, reference="stereo") -> FrameView:
     """The stereo pair, the camera frame at the same host time and the LiDAR scan
     projected through the session's calibration, for frame number ``frame``."""
-    from ..algorithms.sync import associate
+    from .sync import associate
     streams = S.frame_streams(gpkg)
     ref = S.read_layer(gpkg, S.frames_layer(reference))
     index = int(np.flatnonzero(np.asarray(ref["frame"]) == int(frame))[0])

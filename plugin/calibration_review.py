@@ -3,14 +3,14 @@ the LiDAR-camera extrinsics, with sliders for rotation (about the camera's
 x, y, z axes) and translation, the overlay redrawn live and the reprojection
 RMS of the calibration's correspondences shown. Save stores the reviewed pose
 as the session's ``lidar_to_camera`` calibration row. All computing goes
-through processing_provider/session_review.py (the core's overlay and
+through algorithms/session_review.py (the core's overlay and
 projection).
 """
 from qgis.PyQt.QtCore import Qt
 from qgis.PyQt.QtWidgets import (QComboBox, QDialog, QDialogButtonBox, QGridLayout, QHBoxLayout, QLabel,
                                  QPushButton, QSlider, QVBoxLayout)
 
-from ..processing_provider import session_review as review
+from ..algorithms import session_review as review
 from .images import ImageView
 
 # slider name, unit, steps each side, value of one step

@@ -3,7 +3,7 @@ a frame viewer tied to the map — click near a frame point (or select one):
 its stereo pair, the camera frame at the same time and the LiDAR scan
 projected through the session's calibration. Buttons open the sync and
 calibration reviews. Display only: data come from
-processing_provider/session_layers.py and session_review.py.
+processing_provider/session_layers.py and algorithms/session_review.py.
 """
 from pathlib import Path
 
@@ -14,7 +14,8 @@ from qgis.PyQt.QtWidgets import (QDockWidget, QFileDialog, QGridLayout, QHBoxLay
                                  QPushButton, QVBoxLayout, QWidget)
 
 from ..algorithms.session import frames_layer
-from ..processing_provider import session_layers, session_review
+from ..algorithms import session_review
+from ..processing_provider import session_layers
 from .images import ImageView
 
 REFERENCE = "stereo"

@@ -5,12 +5,12 @@ Keys: Left/Right step through the stereo frames; Up/Down move the camera one
 frame later/earlier against them (the offset changes by one camera frame
 period); Shift+Up/Down by 10 ms. Save stores the offset in the session (the
 camera frames re-timed, ``clock:camera`` replaced, ``sync`` rebuilt) through
-processing_provider/session_review.py.
+algorithms/session_review.py.
 """
 from qgis.PyQt.QtCore import Qt
 from qgis.PyQt.QtWidgets import QDialog, QDialogButtonBox, QGridLayout, QLabel, QPushButton, QVBoxLayout
 
-from ..processing_provider import session_review as review
+from ..algorithms import session_review as review
 from .images import ImageView
 
 FINE_STEP_NS = 10_000_000

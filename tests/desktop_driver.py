@@ -86,7 +86,7 @@ def panel():
 
 
 def sync_review():
-    from street2gis.processing_provider import session_review
+    from street2gis.algorithms import session_review
     dock = RESULTS["panel"]
     dialog = dock.open_sync_review()
     dialog.resize(900, 520)
@@ -105,7 +105,7 @@ def sync_review():
 
 
 def calibration_review():
-    from street2gis.processing_provider import session_review
+    from street2gis.algorithms import session_review
     dock = RESULTS["panel"]
     dialog = dock.open_calibration_review(extrinsics_json=CONFIG["extrinsics"])
     dialog.resize(720, 760)
