@@ -28,6 +28,11 @@ if [ ! -x .venv/bin/python ]; then
   say "creating .venv (system site packages)"
   /usr/bin/python3 -m venv --system-site-packages .venv
 fi
+# Debian's pyproj looks for PROJ's data under sys.prefix, which in a venv is
+# .venv: without this link every import warns "PROJ data directory not found".
+if [ -d /usr/share/proj ] && [ ! -e .venv/share/proj ]; then
+  mkdir -p .venv/share && ln -s /usr/share/proj .venv/share/proj
+fi
 stamp=.venv/.street2gis-requirements
 want=$(cat requirements.txt constraints.txt | sha256sum | cut -d' ' -f1)
 if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
