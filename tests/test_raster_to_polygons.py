@@ -32,7 +32,7 @@ def test_polygons_rasterise_back_to_the_class_raster(world_dir, tmp_path, ext):
     assert ds.GetDriver().GetName() == ("ESRI Shapefile" if ext == "shp" else "GPKG")
     defn = lyr.GetLayerDefn()
     names = [defn.GetFieldDefn(i).GetName() for i in range(defn.GetFieldCount())]
-    assert names == ["class", "code"]
+    assert names == ["class", "code", "area_m2", "confidence"]
     srs = lyr.GetSpatialRef()
     srs.AutoIdentifyEPSG()
     assert srs.GetAuthorityCode(None) == "32635"
@@ -40,6 +40,8 @@ def test_polygons_rasterise_back_to_the_class_raster(world_dir, tmp_path, ext):
     for f in lyr:
         from street2gis.algorithms.classes import CLASS_NAMES
         assert f.GetField("class") == CLASS_NAMES[f.GetField("code")]
+        assert f.GetField("area_m2") == pytest.approx(f.GetGeometryRef().GetArea(), abs=0.01)
+        assert f.IsFieldNull("confidence")          # no confidence raster beside classes.tif
     ds = None
     truth, _ = read_band(classes)
     back = rasterize_reference(str(out), str(classes))
@@ -66,6 +68,49 @@ def test_min_area_and_class_filters(world_dir, tmp_path):
     assert set(only.classes) == {"building"}
     _, lyr = _layer(tmp_path / "buildings.gpkg")
     assert {f.GetField("code") for f in lyr} == {3}
+
+
+@pytest.mark.parametrize("ext", ["gpkg", "shp"])
+def test_confidence_is_the_mean_vote_share_of_the_cells(world_dir, tmp_path, ext):
+    """A confidence raster beside the class raster (as street_to_gis writes it):
+    each polygon's confidence is the mean of its cells' vote shares, nodata left out."""
+    import shutil
+    from rasterio.features import geometry_mask
+    from street2gis.algorithms.gis.raster_to_polygons import raster_to_polygons
+    truth, prof = read_band(world_dir / "classes.tif")
+    classes = tmp_path / "classes.tif"
+    shutil.copyfile(world_dir / "classes.tif", classes)
+    rng = np.random.default_rng(3)
+    share = np.where(truth == 3, 90, rng.integers(40, 80, truth.shape)).astype(np.uint8)   # buildings sure
+    share[:20, :20] = 255                                                                  # nodata: skipped
+    write_like(tmp_path / "classes_confidence.tif", share, prof)
+    out = tmp_path / f"p.{ext}"
+    raster_to_polygons(classes, out, smooth_sigma_px=0, closing_px=0, opening_px=0, simplify_m=0,
+                       min_area_m2=0)
+    ds, lyr = _layer(out)
+    import rasterio
+    with rasterio.open(classes) as src:
+        transform = src.transform
+    checked = 0
+    for f in lyr:
+        conf = f.GetField("confidence")
+        assert conf is not None and 0 <= conf <= 100
+        if f.GetField("code") == 3:
+            assert conf == pytest.approx(90.0)
+        elif checked < 30 and f.GetField("area_m2") > 5:
+            import json
+            inside = ~geometry_mask([json.loads(f.GetGeometryRef().ExportToJson())], truth.shape, transform)
+            inside &= share != 255
+            assert conf == pytest.approx(share[inside].mean(), abs=0.05)
+            assert set(np.unique(truth[inside])) == {f.GetField("code")}
+            checked += 1
+    assert checked >= 10
+    del lyr, ds
+    # an explicit raster off the grid: a warning and empty confidence, not a failure
+    off = write_like(tmp_path / "off.tif", share[:-8, :-8], prof, height=share.shape[0] - 8,
+                     width=share.shape[1] - 8)
+    r = raster_to_polygons(classes, tmp_path / "off.gpkg", confidence_raster_path=off)
+    assert any("not on the class raster's grid" in w for w in r.warnings)
 
 
 def test_soft_raster_is_stretched_blurred_and_thresholded(world_dir, tmp_path):

@@ -32,8 +32,11 @@ Steps 2–4 run over strips of rows with a halo, under ``memory_mb``; the
 filtered label raster goes to an in-memory GDAL dataset when it fits the
 budget, else to a temporary GeoTIFF, and GDAL traces it line by line.
 
-Output: one polygon layer, fields ``class`` (text) and ``code`` (int), in the
-raster's CRS; GeoPackage unless the path ends in ``.shp`` (ESRI Shapefile).
+Output: one polygon layer, fields ``class`` (text), ``code`` (int),
+``area_m2`` (real, the simplified polygon's area) and ``confidence`` (real, the
+mean vote share in % of the polygon's cells, read from the confidence raster
+``<classes>_confidence.tif`` that street_to_gis writes beside its class raster,
+or the one given; NULL without one), in the raster's CRS; GeoPackage unless the path ends in ``.shp`` (ESRI Shapefile).
 Written under a temporary name in the target folder and renamed into place,
 with a QML style beside it (``<output>.qml``; also stored as the default style
 inside a GeoPackage). An empty result (no polygon of the asked classes) is an
@@ -98,6 +101,7 @@ class _Options:
     opening_px: int
     threshold: float
     memory_mb: float
+    confidence: str | None = None   # confidence raster (band 1: vote share %, nodata 255), or None
 
 
 # ------------------------------------------------------------ raster input
@@ -530,7 +534,13 @@ def _write_polygons(ods, traced, target: _Target, grid: _Grid, opts: _Options, w
     fd.SetWidth(16)
     olyr.CreateField(fd)
     olyr.CreateField(ogr.FieldDefn("code", ogr.OFTInteger))
+    for name in ("area_m2", "confidence"):
+        fd = ogr.FieldDefn(name, ogr.OFTReal)
+        fd.SetWidth(14)
+        fd.SetPrecision(2 if name == "area_m2" else 1)
+        olyr.CreateField(fd)
     defn = olyr.GetLayerDefn()
+    zonal = _ZonalMean.open(opts.confidence, grid, warnings)
     mx, my = grid.mx, grid.my
     tol = opts.simplify_m / ((mx + my) / 2.0)
     px_size = (abs(grid.geotransform[1]) + abs(grid.geotransform[5])) / 2.0
@@ -547,6 +557,7 @@ def _write_polygons(ods, traced, target: _Target, grid: _Grid, opts: _Options, w
             progress(i / total, "simplifying and writing")
         code = feat.GetField(0)
         g = feat.GetGeometryRef()
+        traced_g = g
         if tol > 0:
             g = _simplified(g, tol)
         area = g.GetArea() if g is not None else 0.0
@@ -557,14 +568,81 @@ def _write_polygons(ods, traced, target: _Target, grid: _Grid, opts: _Options, w
         name = CLASS_NAMES.get(code, str(code))
         of.SetField(0, name)
         of.SetField(1, int(code))
+        of.SetField(2, round(area * mx * my, 2))
+        mean = zonal.mean(traced_g) if zonal is not None else None
+        if mean is None:
+            of.SetFieldNull(3)
+        else:
+            of.SetField(3, round(mean, 1))
         of.SetGeometryDirectly(ogr.ForceToMultiPolygon(g))
         olyr.CreateFeature(of)
         pc = kept.classes.setdefault(name, ClassPolygons(code=int(code)))
         pc.polygons += 1
         pc.area_m2 += area * mx * my
     olyr.CommitTransaction()
+    if zonal is not None:
+        zonal.close()
     kept.n_out = olyr.GetFeatureCount()
     return kept
+
+
+def confidence_beside(class_raster_path):
+    """The confidence raster street_to_gis writes beside a class raster
+    (``<stem>_confidence.tif``), or None when there is none."""
+    path = os.path.splitext(os.path.abspath(str(class_raster_path)))[0] + "_confidence.tif"
+    return path if os.path.isfile(path) else None
+
+
+class _ZonalMean:
+    """Mean of band 1 of a raster on the class raster's grid over the cells of
+    a traced polygon (cell centres inside it: the traced polygons follow cell
+    edges, so this is exactly the polygon's cells), nodata left out. Reads only
+    the polygon's envelope."""
+
+    def __init__(self, ds):
+        self.ds = ds
+        self.nodata = ds.nodata
+
+    @classmethod
+    def open(cls, path, grid: _Grid, warnings):
+        if not path:
+            return None
+        import rasterio
+        try:
+            ds = rasterio.open(str(path))
+        except Exception as err:  # rasterio.errors.RasterioIOError
+            warnings.append(f"The confidence raster {path} cannot be read ({err}): the polygons' "
+                            "confidence is left empty.")
+            return None
+        if (ds.height, ds.width) != (grid.rows, grid.cols) or \
+                not np.allclose(ds.transform.to_gdal(), grid.geotransform, rtol=0, atol=1e-6):
+            ds.close()
+            warnings.append(f"The confidence raster {path} is not on the class raster's grid: the "
+                            "polygons' confidence is left empty.")
+            return None
+        return cls(ds)
+
+    def mean(self, g):
+        from rasterio.features import geometry_mask
+        from rasterio.windows import Window, from_bounds
+        import json
+        minx, maxx, miny, maxy = g.GetEnvelope()
+        win = from_bounds(minx, miny, maxx, maxy, transform=self.ds.transform)
+        c0, r0 = max(int(math.floor(win.col_off + 1e-6)), 0), max(int(math.floor(win.row_off + 1e-6)), 0)
+        c1 = min(int(math.ceil(win.col_off + win.width - 1e-6)), self.ds.width)
+        r1 = min(int(math.ceil(win.row_off + win.height - 1e-6)), self.ds.height)
+        if c1 <= c0 or r1 <= r0:
+            return None
+        win = Window(c0, r0, c1 - c0, r1 - r0)
+        values = self.ds.read(1, window=win)
+        inside = ~geometry_mask([json.loads(g.ExportToJson())], out_shape=values.shape,
+                                transform=self.ds.window_transform(win))
+        if self.nodata is not None:
+            inside &= values != self.nodata
+        return float(values[inside].mean()) if inside.any() else None
+
+    def close(self):
+        self.ds.close()
 
 
 def _write_output(path, traced, target: _Target, grid: _Grid, found, opts: _Options, warnings, progress):
@@ -591,7 +669,8 @@ def _write_output(path, traced, target: _Target, grid: _Grid, found, opts: _Opti
 # ------------------------------------------------------------------ entry
 def raster_to_polygons(class_raster_path, output_path, classes=None, smooth_sigma_px=1.0,
                        min_area_m2=2.0, simplify_m=0.2, closing_px=1, opening_px=1,
-                       threshold=0.5, memory_mb=256, progress: Progress = SILENT) -> PolygonsResult:
+                       threshold=0.5, memory_mb=256, confidence_raster_path="auto",
+                       progress: Progress = SILENT) -> PolygonsResult:
     """Convert a class raster (contract 4) to one polygon layer.
 
     ``class_raster_path``: a hard class raster (one integer band of codes,
@@ -602,10 +681,17 @@ def raster_to_polygons(class_raster_path, output_path, classes=None, smooth_sigm
     ``simplify_m``: simplification tolerance, metres (0: none).
     ``closing_px``/``opening_px``: morphology radii in pixels (0: none).
     ``threshold``: smallest score a soft raster's pixel needs (ignored for
-    hard rasters). ``memory_mb``: budget for the filtering strips."""
+    hard rasters). ``memory_mb``: budget for the filtering strips.
+    ``confidence_raster_path``: the raster whose band 1 (vote share %, on the
+    class raster's grid) gives each polygon's ``confidence`` (mean over its
+    cells); "auto" (default) takes ``<stem>_confidence.tif`` beside the class
+    raster when there is one, None leaves the field empty."""
+    if confidence_raster_path == "auto":
+        confidence_raster_path = confidence_beside(class_raster_path)
     opts = _Options(classes=[int(c) for c in classes] if classes else None,
                     smooth_sigma_px=smooth_sigma_px, min_area_m2=min_area_m2, simplify_m=simplify_m,
-                    closing_px=closing_px, opening_px=opening_px, threshold=threshold, memory_mb=memory_mb)
+                    closing_px=closing_px, opening_px=opening_px, threshold=threshold, memory_mb=memory_mb,
+                    confidence=str(confidence_raster_path) if confidence_raster_path else None)
     if smooth_sigma_px < 0 or min_area_m2 < 0 or simplify_m < 0 or closing_px < 0 or opening_px < 0:
         raise UserError("smooth_sigma_px, min_area_m2, simplify_m, closing_px and opening_px "
                         "must not be negative.")
