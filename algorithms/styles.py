@@ -182,3 +182,37 @@ def polygons_qml(codes=None) -> str:
   <layerGeometryType>2</layerGeometryType>
 </qgis>
 """
+
+
+def sidewalk_network_qml() -> str:
+    """The sidewalk network's lines: categorised on ``f_type``, sidewalk and
+    crosswalk in their class colours, 0.8 mm wide."""
+    symbols, cats = [], []
+    for i, (kind, code) in enumerate((("sidewalk", 2), ("crosswalk", 5))):
+        r, g, b = class_color(code)
+        props = {"line_color": f"{r},{g},{b},255", "line_style": "solid", "line_width": "0.8",
+                 "line_width_unit": "MM", "capstyle": "round", "joinstyle": "round"}
+        symbols.append(f"""      <symbol type="line" name="{i}" alpha="1" clip_to_extent="1" force_rhr="0">
+        <layer class="SimpleLine" enabled="1" pass="0" locked="0">
+{_options(props)}
+        </layer>
+      </symbol>""")
+        cats.append(f'      <category render="true" symbol="{i}" value="{kind}" label="{kind}"/>')
+    cats_s, syms_s = "\n".join(cats), "\n".join(symbols)
+    return f"""<!DOCTYPE qgis PUBLIC 'http://mrcc.com/qgis.dtd' 'SYSTEM'>
+<qgis version="{QGIS_STYLE_VERSION}" styleCategories="Symbology|Labeling">
+  <renderer-v2 type="categorizedSymbol" attr="f_type" symbollevels="0" enableorderby="0" forceraster="0">
+    <categories>
+{cats_s}
+    </categories>
+    <symbols>
+{syms_s}
+    </symbols>
+    <rotation/>
+    <sizescale/>
+  </renderer-v2>
+  <blendMode>0</blendMode>
+  <featureBlendMode>0</featureBlendMode>
+  <layerGeometryType>1</layerGeometryType>
+</qgis>
+"""

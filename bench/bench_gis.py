@@ -86,6 +86,158 @@ def time_polygonize(repeat=2):
         shutil.rmtree(tmp, ignore_errors=True)
 
 
+# Sidewalk network worlds (issue 13): never used in training (seeds >= 1000) or tuning (the network's
+# settings were set on grid seed 21's truth raster only). Helsinki: a 400 m window of the OSM extract.
+HELSINKI = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "data", "layouts",
+                        "helsinki-centre.osm.pbf")
+NETWORK_WORLDS = (("grid-s25", "grid", 25, None), ("grid-s26", "grid", 26, None),
+                  ("irregular-s35", "irregular", 35, None),
+                  ("helsinki-s47", "layout", 47, (385700.0, 6672150.0, 386100.0, 6672550.0, "EPSG:32635")))
+
+
+def network_world(kind, seed, extent, loop_m=400.0):
+    """(world, loop) of one network world."""
+    from street2gis.algorithms.simulation.world import choose_loop, generate_world, layout_world, read_layout
+    if kind == "layout":
+        from street2gis.algorithms.simulation.route import plan_route
+        layout = read_layout(HELSINKI, extent=extent, seed=seed)
+        world = layout_world(layout, seed=seed)
+        loop = plan_route(world=world, walkways=layout.walkways, route_path="", length_m=loop_m,
+                          direction="clockwise")
+        return world, np.asarray(loop)[:, :2]
+    world = generate_world(seed, irregular=kind == "irregular")
+    return world, choose_loop(world, loop_m)
+
+
+def frames_on_loop(world, loop, folder, season="summer", spacing_m=4.0, hfov=90.0, size=256):
+    """Street frames every ``spacing_m`` along ``loop`` in both directions, as PNGs in ``folder``
+    (as street2gis_evaluation.simulated_frames does for a grid-city seed)."""
+    import cv2
+    from pyproj import Transformer
+    from street2gis.algorithms.camera.projection import intrinsics_from_fov
+    from street2gis.algorithms.simulation.orthophoto import surface_albedo
+    from street2gis.algorithms.simulation.render import CameraIntrinsics, render_camera
+    from street2gis.algorithms.street2gis.frames import Frame
+    albedo = surface_albedo(world, season)
+    closed = np.vstack([loop, loop[:1]])
+    seg = np.diff(closed, axis=0)
+    lengths = np.hypot(seg[:, 0], seg[:, 1])
+    keep = lengths > 1e-6
+    closed = np.vstack([closed[:-1][keep], closed[-1:]])
+    seg, lengths = seg[keep], lengths[keep]
+    cum = np.concatenate([[0], np.cumsum(lengths)])
+    k = CameraIntrinsics.from_fov(size, size, hfov)
+    to_wgs = Transformer.from_crs(world.crs_epsg, 4326, always_xy=True)
+    os.makedirs(folder, exist_ok=True)
+    frames = []
+    for direction in (1, -1):
+        for s in np.arange(spacing_m / 2 if direction < 0 else 0, cum[-1], spacing_m):
+            i = min(int(np.searchsorted(cum, s, side="right")) - 1, len(seg) - 1)
+            p = closed[i] + (s - cum[i]) / lengths[i] * seg[i]
+            d = direction * seg[i] / lengths[i]
+            heading = float(np.degrees(np.arctan2(d[0], d[1])) % 360)
+            f = render_camera(world, albedo, p[0], p[1], 1.2, heading, k)
+            name = os.path.join(folder, f"{len(frames):05d}.png")
+            cv2.imwrite(name, f.rgb[:, :, ::-1])
+            lon, lat = to_wgs.transform(p[0], p[1])
+            frames.append(Frame(name, lon, lat, heading, intrinsics_from_fov(size, size, hfov),
+                                name=os.path.basename(name)))
+    return frames
+
+
+def _inside(mask, transform, margin_m):
+    """A points -> bool function: on a True cell of ``mask`` eroded by ``margin_m``."""
+    from scipy.ndimage import binary_erosion
+    px = max(1, int(round(margin_m / abs(transform.a))))
+    inner = binary_erosion(mask, iterations=px, border_value=0)
+
+    def within(points):
+        c = np.floor((points[:, 0] - transform.c) / transform.a).astype(int)
+        r = np.floor((points[:, 1] - transform.f) / transform.e).astype(int)
+        ok = (r >= 0) & (r < inner.shape[0]) & (c >= 0) & (c < inner.shape[1])
+        out = np.zeros(len(points), bool)
+        out[ok] = inner[r[ok], c[ok]]
+        return out
+    return within
+
+
+def score_network_world(name, kind, seed, extent, with_street_to_gis=True, margin_m=3.0):
+    """The network of the truth raster on the output grid (the method's ceiling) and of
+    street_to_gis's class raster, each against the reference centrelines of the world's truth."""
+    import rasterio
+    from rasterio.enums import Resampling
+    from rasterio.transform import Affine
+    from rasterio.warp import reproject
+    from street2gis.algorithms.gis import sidewalk_network as sn
+    from street2gis.algorithms.simulation.world_files import write_world
+    from street2gis.algorithms.street2gis.pipeline import street_to_gis
+    tmp = tempfile.mkdtemp(prefix=f"s2g-network-{name}-")
+    try:
+        world, loop = network_world(kind, seed, extent)
+        fine = Affine.from_gdal(*world.transform)
+        crs = f"EPSG:{world.crs_epsg}"
+        t = time.perf_counter()
+        polys, cross = sn.polygons_of_classes(world.ground_class, fine)
+        ref = sn.reference_network(polys, cross)
+        ref_s = time.perf_counter() - t
+        out = {"world": name, "reference_length_m": ref.length_m(), "reference_s": ref_s}
+        # the truth on a 0.5 m grid (street_to_gis's cell), by mode: what the method can do at best
+        cell = 0.5
+        grid = Affine(cell, 0, fine.c, 0, -cell, fine.f)
+        shape = (int(world.shape[0] * world.cell / cell), int(world.shape[1] * world.cell / cell))
+        truth = np.full(shape, 255, np.uint8)
+        reproject(world.ground_class, truth, src_transform=fine, src_crs=crs, dst_transform=grid, dst_crs=crs,
+                  resampling=Resampling.mode, src_nodata=255, dst_nodata=255)
+        t = time.perf_counter()
+        net = sn.network_from_classes(truth, grid)
+        out["truth_network_s"] = time.perf_counter() - t
+        out["truth"] = sn.score_network(net, ref, 1.0, _inside(truth != 255, grid, margin_m))
+        out["truth"]["crosswalks_joined"] = sn.crosswalks_joined(net)
+        if with_street_to_gis:
+            paths = write_world(world, os.path.join(tmp, "world"), "summer")
+            frames = frames_on_loop(world, loop, os.path.join(tmp, "frames"))
+            r = street_to_gis(frames=frames, orthophoto=paths["orthophoto"],
+                              output_classes=os.path.join(tmp, "out", "classes.tif"),
+                              output_sidewalk_network=os.path.join(tmp, "out", "network.gpkg"))
+            with rasterio.open(r.classes) as ds:
+                mapped = ds.read(1) != 255
+                transform = ds.transform
+            got = sn.read_network(r.sidewalk_network)
+            out["street_to_gis"] = sn.score_network(got, ref, 1.0, _inside(mapped, transform, margin_m))
+            out["street_to_gis"]["crosswalks_joined"] = sn.crosswalks_joined(got)
+            out["street_to_gis"]["frames"] = r.frames_mapped
+            # the truth network over the same mapped area, for comparison
+            out["truth_mapped_area"] = sn.score_network(net, ref, 1.0, _inside(mapped, transform, margin_m))
+        return out
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def network_figures(worlds=NETWORK_WORLDS, with_street_to_gis=True):
+    from bench.common import Figure
+    results = [score_network_world(*w, with_street_to_gis=with_street_to_gis) for w in worlds]
+    figs = []
+    for source in ("truth", "street_to_gis") if with_street_to_gis else ("truth",):
+        label = "truth raster (ceiling)" if source == "truth" else "street_to_gis output"
+        for r in results:
+            s = r[source]
+            figs.append(Figure(f"sidewalk network {r['world']}, {label}: length recall within 1 m "
+                               f"(precision {s['precision']:.3f}, median width error {s['width_error_median_m']:.2f} m, "
+                               f"{s['network_length_m']:.0f} m of lines vs {s['reference_length_m']:.0f} m reference, "
+                               f"{s['parts']} part(s), crosswalks joined {s['crosswalks_joined']})",
+                               s["recall"], "", target=">= 0.90 recall and precision, width error <= 0.3 m",
+                               lower_is_better=False))
+        worst = min(results, key=lambda r: min(r[source]["recall"], r[source]["precision"]))
+        ws = worst[source]
+        figs.append(Figure(f"sidewalk network, {label}, worst world {worst['world']}: min(recall, precision)",
+                           min(ws["recall"], ws["precision"]), "", target=">= 0.90", lower_is_better=False))
+        figs.append(Figure(f"sidewalk network, {label}, worst median width error "
+                           f"({max(results, key=lambda r: r[source]['width_error_median_m'])['world']})",
+                           max(r[source]["width_error_median_m"] for r in results), "m", target="<= 0.3 m"))
+    network_figures.results = results
+    return figs
+
+
 def run():
     from bench.common import Figure
     r = time_polygonize()
@@ -99,7 +251,7 @@ def run():
                r["bare"], "s", "gdal_polygonize.py", r["gdal"], target="<= 1.2x gdal_polygonize.py"),
         Figure("raster_to_polygons 4096x4096, tracing step alone (smoothed labels, to memory)",
                r["trace"], "s", "gdal_polygonize.py", r["gdal"]),
-    ]
+    ] + network_figures()
 
 
 if __name__ == "__main__":
@@ -108,5 +260,11 @@ if __name__ == "__main__":
     root = Path(__file__).resolve().parents[1]
     sys.path.insert(0, str(root / ".build" / "pkg"))
     sys.path.insert(0, str(root))
-    for fig in run():
-        print(fig.line())
+    if sys.argv[1:] == ["network"]:
+        import json
+        for fig in network_figures():
+            print(fig.line())
+        print(json.dumps(network_figures.results, indent=1, default=str))
+    else:
+        for fig in run():
+            print(fig.line())

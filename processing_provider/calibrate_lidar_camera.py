@@ -25,12 +25,16 @@ class CalibrateLidarCameraAlgorithm(Street2GisAlgorithm):
         "image to sub-pixel) and solved with OpenCV solvePnPRansac, solvePnPRefineLM and a "
         "plane/border refinement. <b>CORRESPONDENCES</b>: a CSV of x,y,z,u,v rows (the "
         "thesis's manual way). Outputs: extrinsics JSON (R, t, reprojection RMS in px) and an "
-        "overlay PNG of the cloud projected into the image, coloured by range.")
+        "overlay PNG of the cloud projected into the image, coloured by range.<br>"
+        "<b>SESSION</b> (optional): a session GeoPackage; the result is also stored as its "
+        "<i>lidar_to_camera</i> calibration row (replacing an older one), which street_to_gis's "
+        "DEPTH_SOURCE lidar reads. With a session, INPUT may be left empty: the session's recording "
+        "folder is used.")
 
     def initAlgorithm(self, config=None):  # noqa: N802
         self.addParameter(QgsProcessingParameterFile(
-            "INPUT", "LiDAR scan (PCD) or recording / calibration folder",
-            behavior=QgsProcessingParameterFile.Folder))  # a folder, or a .pcd path typed in
+            "INPUT", "LiDAR scan (PCD) or recording / calibration folder (empty: the session's recording)",
+            behavior=QgsProcessingParameterFile.Folder, optional=True))  # a folder, or a .pcd path typed in
         self.addParameter(QgsProcessingParameterFile(
             "IMAGE", "Camera image of the target (with a single scan)", optional=True))
         self.addParameter(QgsProcessingParameterString(
@@ -42,6 +46,9 @@ class CalibrateLidarCameraAlgorithm(Street2GisAlgorithm):
         self.addParameter(QgsProcessingParameterFile(
             "CORRESPONDENCES", "Correspondences CSV (x,y,z,u,v), optional", extension="csv",
             optional=True))
+        self.addParameter(QgsProcessingParameterFile(
+            "SESSION", "Session GeoPackage to store the calibration in (optional)", extension="gpkg",
+            optional=True))
         self.addParameter(QgsProcessingParameterFileDestination(
             "OUTPUT", "Extrinsics JSON", fileFilter="JSON (*.json)"))
         self.addParameter(QgsProcessingParameterFileDestination(
@@ -52,8 +59,10 @@ class CalibrateLidarCameraAlgorithm(Street2GisAlgorithm):
         from ..algorithms.calibration import calibrate_lidar_camera
         overlay = self.parameterAsFileOutput(parameters, "OVERLAY", context) or None
         output = self.parameterAsFileOutput(parameters, "OUTPUT", context)
+        session_gpkg = self.parameterAsFile(parameters, "SESSION", context) or None
         result = calibrate_lidar_camera(
-            input_path=self.parameterAsString(parameters, "INPUT", context), output_json=output,
+            input_path=self.parameterAsString(parameters, "INPUT", context) or None, output_json=output,
+            session_gpkg=session_gpkg,
             image=self.parameterAsString(parameters, "IMAGE", context) or None,
             intrinsics=self.parameterAsString(parameters, "INTRINSICS", context) or None,
             side_m=self.parameterAsDouble(parameters, "SIDE", context) or None,
@@ -62,6 +71,8 @@ class CalibrateLidarCameraAlgorithm(Street2GisAlgorithm):
         feedback.pushInfo(f"R = {result.R.round(6).tolist()}, t = {result.t.round(4).tolist()} m")
         feedback.pushInfo(f"reprojection RMS {result.rms_px:.3f} px over {int(result.inliers.sum())}/"
                           f"{len(result.inliers)} correspondences ({result.method})")
+        if session_gpkg:
+            feedback.pushInfo(f"stored as the lidar_to_camera calibration of {session_gpkg}")
         out = {"OUTPUT": output, "RMS_PX": result.rms_px}
         if overlay:
             out["OVERLAY"] = overlay

@@ -32,7 +32,11 @@ class RasterToPolygonsAlgorithm(Street2GisAlgorithm):
         "<b>OUTPUT</b>: GeoPackage, or ESRI Shapefile when the name ends in .shp; a QML style "
         "is written beside it (and stored in the GeoPackage). An empty result gives an empty "
         "layer and a warning. The raster must have a CRS; it is processed in strips under a "
-        "memory budget.")
+        "memory budget. Each polygon carries <i>area_m2</i> and <i>confidence</i> (the mean vote share, %, "
+        "of its cells, from the <i>_confidence.tif</i> street_to_gis writes beside its class raster; empty "
+        "without one).<br><b>OUTPUT_SIDEWALK_NETWORK</b> (optional): the sidewalk and crosswalk "
+        "centrelines of the class raster as lines with <i>f_type</i>, <i>width_m</i>, <i>length_m</i>, "
+        "<i>from_node</i>, <i>to_node</i>, joined where they meet (docs/gis-outputs.md).")
 
     def initAlgorithm(self, config=None):  # noqa: N802
         self.addParameter(QgsProcessingParameterRasterLayer("INPUT", "Class raster"))
@@ -49,6 +53,9 @@ class RasterToPolygonsAlgorithm(Street2GisAlgorithm):
                                                            minValue=0))
         self.addParameter(QgsProcessingParameterVectorDestination(
             "OUTPUT", "Polygons", QgsProcessing.TypeVectorPolygon))
+        self.addParameter(QgsProcessingParameterVectorDestination(
+            "OUTPUT_SIDEWALK_NETWORK", "Sidewalk network", QgsProcessing.TypeVectorLine, optional=True,
+            createByDefault=False))
         self.addOutput(QgsProcessingOutputNumber("POLYGONS", "Number of polygons"))
 
     def execute(self, parameters, context, progress, feedback):
@@ -76,4 +83,18 @@ class RasterToPolygonsAlgorithm(Street2GisAlgorithm):
         for name, c in result.classes.items():
             feedback.pushInfo(f"{name}: {c.polygons} polygons, {c.area_m2:.1f} m²")
         style_on_completion(context, self.parameterAsOutputLayer(parameters, "OUTPUT", context))
-        return {"OUTPUT": out, "POLYGONS": result.n_polygons}
+        out_dict = {"OUTPUT": out, "POLYGONS": result.n_polygons}
+        network = (self.parameterAsOutputLayer(parameters, "OUTPUT_SIDEWALK_NETWORK", context) or "").split("|")[0]
+        if network:
+            from ..algorithms.gis.sidewalk_network import sidewalk_network
+            if not network.lower().endswith((".gpkg", ".shp")):
+                raise QgsProcessingException("OUTPUT_SIDEWALK_NETWORK must be a GeoPackage (.gpkg) or an "
+                                             "ESRI Shapefile (.shp).")
+            net = sidewalk_network(layer.source().split("|")[0], network, progress=progress)
+            for w in net.warnings:
+                feedback.pushWarning(w)
+            feedback.pushInfo(f"sidewalk network: {net.n_lines} lines, {net.length_m:.0f} m "
+                              f"({net.crosswalk_length_m:.0f} m crosswalk), {net.parts} connected part(s)")
+            style_on_completion(context, network)
+            out_dict["OUTPUT_SIDEWALK_NETWORK"] = net.output
+        return out_dict

@@ -2,7 +2,7 @@
 orthophoto -> class GeoTIFF, elevation GeoTIFF and polygons (contract 4)."""
 import os
 
-from qgis.core import (QgsProcessingOutputNumber, QgsProcessingOutputRasterLayer, QgsProcessingParameterBoolean,
+from qgis.core import (QgsProcessing, QgsProcessingOutputNumber, QgsProcessingOutputRasterLayer, QgsProcessingParameterBoolean,
                        QgsProcessingParameterEnum, QgsProcessingParameterFile,
                        QgsProcessingParameterNumber, QgsProcessingParameterRasterDestination,
                        QgsProcessingParameterRasterLayer, QgsProcessingParameterString,
@@ -34,7 +34,10 @@ class StreetToGisAlgorithm(Street2GisAlgorithm):
         "degrees is reprojected to its UTM zone). Outputs: class GeoTIFF (uint8 codes 0 other, "
         "1 road, 2 sidewalk, 3 building, 4 vegetation, 5 crosswalk, nodata 255) with a "
         "<i>_confidence.tif</i> band beside it (vote share, %), elevation GeoTIFF (m above street "
-        "level) and polygons (GeoPackage, or Shapefile by the .shp extension), each with a QML style. "
+        "level) and polygons (GeoPackage, or Shapefile by the .shp extension; fields class, code, area_m2 "
+        "and confidence, the mean vote share of the polygon's cells in %), each with a QML style. "
+        "<b>OUTPUT_SIDEWALK_NETWORK</b> (optional): sidewalk and crosswalk centrelines as lines (f_type, "
+        "width_m, length_m, from_node, to_node), joined where they meet (docs/gis-outputs.md). "
         "Models default to those shipped in models/; your own ONNX models are accepted when they carry "
         "the contract (docs/models.md). <b>WORKERS</b> > 1 maps the frames on that many local Dask worker "
         "processes, <b>SCHEDULER</b> (tcp://host:8786) on an existing Dask cluster; the outputs are the "
@@ -70,6 +73,9 @@ class StreetToGisAlgorithm(Street2GisAlgorithm):
         self.addParameter(QgsProcessingParameterRasterDestination("OUTPUT_CLASSES", "Classes"))
         self.addParameter(QgsProcessingParameterRasterDestination("OUTPUT_ELEVATION", "Elevation"))
         self.addParameter(QgsProcessingParameterVectorDestination("OUTPUT_POLYGONS", "Polygons"))
+        self.addParameter(QgsProcessingParameterVectorDestination(
+            "OUTPUT_SIDEWALK_NETWORK", "Sidewalk network", QgsProcessing.TypeVectorLine, optional=True,
+            createByDefault=False))
         self.addParameter(QgsProcessingParameterNumber("WORKERS", "Worker processes (1 = in this process)",
                                                        QgsProcessingParameterNumber.Integer, 1, minValue=1))
         self.addParameter(QgsProcessingParameterString("SCHEDULER", "Dask scheduler address (optional)",
@@ -110,12 +116,16 @@ class StreetToGisAlgorithm(Street2GisAlgorithm):
                         features=self.parameterAsFile(parameters, "FEATURES_MODEL", context) or None)
         outputs = {k: self.parameterAsOutputLayer(parameters, k, context)
                    for k in ("OUTPUT_CLASSES", "OUTPUT_ELEVATION", "OUTPUT_POLYGONS")}
+        network = (self.parameterAsOutputLayer(parameters, "OUTPUT_SIDEWALK_NETWORK", context) or "").split("|")[0]
+        if network and not network.lower().endswith((".gpkg", ".shp")):
+            raise UserError("OUTPUT_SIDEWALK_NETWORK must be a GeoPackage (.gpkg) or an ESRI Shapefile (.shp).")
         settings = DaskSettings(workers=self.parameterAsInt(parameters, "WORKERS", context),
                                 scheduler=self.parameterAsString(parameters, "SCHEDULER", context).strip() or None)
         result = run_street_to_gis(frames=frames, settings=settings, orthophoto=layer.source(),
                                    output_classes=outputs["OUTPUT_CLASSES"],
                                    output_elevation=outputs["OUTPUT_ELEVATION"],
                                    output_polygons=outputs["OUTPUT_POLYGONS"],
+                                   output_sidewalk_network=network or None,
                                    radius_m=self.parameterAsDouble(parameters, "RADIUS", context),
                                    depth_source=depth_source, models=models,
                                    use_street=self.parameterAsBool(parameters, "STREET_VIEW", context),
@@ -126,10 +136,11 @@ class StreetToGisAlgorithm(Street2GisAlgorithm):
         times = result.seconds_per_frame
         feedback.pushInfo(f"{result.frames_mapped} of {result.frames} frames mapped; "
                           f"per frame: " + ", ".join(f"{k} {v:.3f} s" for k, v in times.items()))
-        for path in outputs.values():
+        for path in list(outputs.values()) + ([network] if network else []):
             style_on_completion(context, path)
         load_on_completion(context, result.confidence, "Confidence", "OUTPUT_CONFIDENCE", vector=False)
         return {"OUTPUT_CLASSES": result.classes, "OUTPUT_ELEVATION": result.elevation,
                 "OUTPUT_POLYGONS": result.polygons or outputs["OUTPUT_POLYGONS"],
                 "OUTPUT_CONFIDENCE": result.confidence, "FRAMES": result.frames_mapped,
+                "OUTPUT_SIDEWALK_NETWORK": result.sidewalk_network,
                 "SECONDS_PER_FRAME": sum(times.values())}

@@ -207,3 +207,47 @@ def test_a_frames_layer_uri_picks_its_stream(app, session, tmp_path):
     assert run("frames_camera")["FRAMES"] > 0
     with pytest.raises(QgsProcessingException, match="frames_nothing"):   # the URI's layer reaches the core
         run("frames_nothing")
+
+
+def test_stereo_and_lidar_depth_on_a_calibrated_session(app, session, tmp_path):
+    """calibrate_lidar_camera stores its result in the session's calibration layer;
+    street_to_gis then maps the same session with LiDAR depth (through that
+    calibration) and with stereo depth, both close to the world's classes."""
+    import shutil
+    from street2gis.algorithms import session as S
+    from street2gis.algorithms.calibration import rotation_error_deg
+    from street2gis.algorithms.gis.metrics import class_scores
+    from street2gis.algorithms.simulation.street2gis_evaluation import reference_on_grid
+    root, session_gpkg = session
+    gpkg = tmp_path / "calibrated.gpkg"
+    shutil.copyfile(session_gpkg, gpkg)
+    assert not [r for r in S.read_calibration(gpkg) if r["name"] == "lidar_to_camera"]
+    cal = run_processing("street2gis:calibrate_lidar_camera", {"SESSION": str(gpkg),
+                                                               "OUTPUT": str(tmp_path / "ext.json")})
+    assert cal["RMS_PX"] <= 0.5
+    rows = [r for r in S.read_calibration(gpkg) if r["name"] == "lidar_to_camera"]
+    assert len(rows) == 1 and rows[0]["kind"] == "extrinsics"
+    truth = json.loads((root / "world" / "truth.json").read_text())["extrinsics"]["lidar_to_camera"]
+    assert rotation_error_deg(np.array(rows[0]["value"]["R"]), np.array(truth["R"])) <= 0.2
+    assert np.linalg.norm(np.array(rows[0]["value"]["t"]) - np.array(truth["t"])) <= 0.01
+    ortho = str(root / "world" / "orthophoto.tif")
+    macro = {}
+    for source in ("lidar", "stereo"):
+        out = tmp_path / source
+        res = run_processing("street2gis:street_to_gis", {
+            "INPUT": str(gpkg), "ORTHOPHOTO": ortho, "DEPTH_SOURCE": source, "FRAME_SPACING": 8.0,
+            "RADIUS": 40, "OUTPUT_CLASSES": str(out / "c.tif"), "OUTPUT_ELEVATION": str(out / "e.tif"),
+            "OUTPUT_POLYGONS": str(out / "p.gpkg"), "OUTPUT_SIDEWALK_NETWORK": str(out / "network.gpkg")})
+        assert res["FRAMES"] >= 3
+        _check_outputs(res["OUTPUT_CLASSES"], res["OUTPUT_ELEVATION"], res["OUTPUT_POLYGONS"], ortho)
+        pred, ref, _ = reference_on_grid(str(root / "world" / "classes.tif"), res["OUTPUT_CLASSES"])
+        macro[source] = class_scores(pred, ref, (1, 2, 3, 4))["macro_f1"]
+        from osgeo import ogr
+        ds = ogr.Open(res["OUTPUT_SIDEWALK_NETWORK"])
+        assert ds.GetLayer(0).GetFeatureCount() > 0
+        ds = None
+    assert macro["lidar"] > 0.8 and macro["stereo"] > 0.8, macro
+    # a session without the calibration: the message says what to run
+    with pytest.raises(Exception, match="Calibrate LiDAR to camera"):
+        from street2gis.algorithms.street2gis.frames import frames_from_session
+        frames_from_session(str(session_gpkg), depth_source="lidar")

@@ -12,7 +12,9 @@ reprojection RMS in pixels. Correspondences can also be given by hand (the
 thesis's way) as a CSV of x,y,z,u,v (``inputs``). ``report`` writes the
 extrinsics JSON and the overlay PNG.
 
-``calibrate_lidar_camera`` is the core of street2gis:calibrate_lidar_camera.
+``calibrate_lidar_camera`` is the core of street2gis:calibrate_lidar_camera;
+given a session it also stores the result as the session's ``lidar_to_camera``
+calibration row (what street_to_gis's ``DEPTH_SOURCE=lidar`` reads).
 """
 from __future__ import annotations
 
@@ -26,13 +28,51 @@ from .result import CalibrationResult, rotation_error_deg
 from .solve import calibrate_from_scenes, solve_pnp
 
 HAND_METHOD = "hand correspondences + solvePnPRansac + solvePnPRefineLM"
+SESSION_ROW = "lidar_to_camera"    # the calibration row's name (frames.py and session_review read it)
+
+
+def session_calibration_row(result: CalibrationResult, extra: dict | None = None, stream="lidar",
+                            reference="stereo") -> dict:
+    """The session's ``lidar_to_camera`` calibration row of a result: value_json
+    holds what the extrinsics JSON holds (R, t, K, RMS, correspondences)."""
+    from datetime import datetime, timezone
+    value = result.as_dict()
+    value.update(extra or {})
+    n = max(len(result.inliers), 1)
+    return {"name": SESSION_ROW, "kind": "extrinsics", "stream": stream, "reference": reference,
+            "offset_ns": 0, "confidence": float(result.inliers.sum()) / n, "method": result.method,
+            "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"), "value": value}
+
+
+def recording_of_session(gpkg) -> str:
+    """The recording folder a session was imported from (its calibration scenes are there)."""
+    from pathlib import Path
+    from .. import session
+    from ..progress import UserError
+    rec = (session.read_info(gpkg) or {}).get("recording") or ""
+    if not rec or not Path(rec).is_dir():
+        raise UserError(f"The session {gpkg} does not name a recording folder that exists ({rec or 'none'}): "
+                        "give the calibration folder as INPUT.")
+    return rec
 
 
 def calibrate_lidar_camera(input_path, output_json, image=None, intrinsics=None, side_m=None,
-                           correspondences=None, overlay_png=None, dist=None,
+                           correspondences=None, overlay_png=None, dist=None, session_gpkg=None,
                            progress=SILENT) -> CalibrationResult:
     """Read the scenes, solve (by detection, or from hand correspondences),
-    write the extrinsics JSON and the optional overlay PNG."""
+    write the extrinsics JSON and the optional overlay PNG; with
+    ``session_gpkg`` also store the result as the session's ``lidar_to_camera``
+    calibration row (replacing an older one). ``input_path`` None: the
+    session's recording folder."""
+    from ..progress import UserError
+    if not input_path:
+        if not session_gpkg:
+            raise UserError("Give the LiDAR scan or calibration folder (INPUT), or a session whose "
+                            "recording holds the calibration scenes.")
+        input_path = recording_of_session(session_gpkg)
+    if session_gpkg:
+        from .. import session
+        session.open_session(session_gpkg)   # a bad session is refused before the solve
     inputs = load_inputs(input_path, image=image, intrinsics=intrinsics, side_m=side_m,
                          need_reflectivity=correspondences is None)
     if correspondences:
@@ -42,10 +82,14 @@ def calibrate_lidar_camera(input_path, output_json, image=None, intrinsics=None,
     else:
         scenes = [(s["xyz"], s["reflectivity"], im) for s, im in zip(inputs.scans, inputs.images)]
         result = calibrate_from_scenes(scenes, inputs.K, dist, inputs.side_m, progress=progress.sub(0, 0.9))
-    write_extrinsics(output_json, result, {"side_m": inputs.side_m,
-                                           "scenes_files": [[str(a), str(b)] for a, b in inputs.pairs]})
+    extra = {"side_m": inputs.side_m, "scenes_files": [[str(a), str(b)] for a, b in inputs.pairs]}
+    write_extrinsics(output_json, result, extra)
     if overlay_png:
         write_overlay(overlay_png, inputs.images[0], inputs.scans[0]["xyz"], result)
+    if session_gpkg:
+        from .. import session
+        progress(0.95, "storing the calibration in the session")
+        session.update_session(session_gpkg, calibration=[session_calibration_row(result, extra)])
     progress(1.0, "done")
     return result
 
@@ -53,4 +97,5 @@ def calibrate_lidar_camera(input_path, output_json, image=None, intrinsics=None,
 __all__ = ["CalibrationResult", "ImageTarget", "LidarTarget", "PlaneModel", "calibrate_from_scenes",
            "calibrate_lidar_camera", "detect_target_image", "detect_target_lidar", "load_inputs",
            "order_corners_lidar", "overlay_image", "parse_intrinsics", "read_correspondences",
-           "refine_with_planes", "rotation_error_deg", "solve_pnp", "write_extrinsics", "write_overlay"]
+           "recording_of_session", "refine_with_planes", "rotation_error_deg", "session_calibration_row",
+           "solve_pnp", "write_extrinsics", "write_overlay"]

@@ -61,6 +61,7 @@ class StreetToGisResult:
     use_street: bool
     mapped_memory: bool           # vote accumulators memory-mapped (over the budget)
     warnings: list = field(default_factory=list)
+    sidewalk_network: str | None = None   # sidewalk network lines, when asked
 
 
 def frame_depth(frame, rgb, source, models):
@@ -283,7 +284,8 @@ def _write_rasters(mosaic, transform, crs, paths, progress, block_rows=512):
 
 def street_to_gis(frames, orthophoto, output_classes, output_elevation=None, output_polygons=None,
                   radius_m=70.0, depth_source="mono", models=None, use_street=True, memory_mb=512,
-                  polygon_options=None, frame_spacing_m=0.0, accumulate=None, progress=SILENT):
+                  polygon_options=None, frame_spacing_m=0.0, accumulate=None, output_sidewalk_network=None,
+                  progress=SILENT):
     """Map ``frames`` (list of frames.Frame) on ``orthophoto`` (path).
 
     Writes ``output_classes`` (uint8 codes, nodata 255, + .qml), its
@@ -295,6 +297,8 @@ def street_to_gis(frames, orthophoto, output_classes, output_elevation=None, out
     mapped one of the same session (a walk at 2 fps gives frames 0.7 m apart).
     ``accumulate`` maps the frames into the mosaic (default
     ``accumulate_in_process``; algorithms/scaling runs them on Dask).
+    ``output_sidewalk_network``: sidewalk and crosswalk centrelines with
+    width_m (algorithms.gis.sidewalk_network), from the class raster.
     Returns a StreetToGisResult: paths, counts, timings (s per frame: depth,
     cross_view, features, other) and warnings."""
     from pyproj import Transformer
@@ -364,7 +368,7 @@ def street_to_gis(frames, orthophoto, output_classes, output_elevation=None, out
         paths = {"classes": os.path.abspath(output_classes), "confidence": stem + "_confidence.tif"}
         if output_elevation:
             paths["elevation"] = os.path.abspath(output_elevation)
-        polygons = n_polygons = None
+        polygons = n_polygons = sidewalk_net = None
         # every raster under a temporary name until the polygons are made from the classes too
         with contextlib.ExitStack() as outputs:
             tmps = {k: str(outputs.enter_context(atomic_path(v))) for k, v in paths.items()}
@@ -372,9 +376,15 @@ def street_to_gis(frames, orthophoto, output_classes, output_elevation=None, out
             if output_polygons:
                 from ..gis.raster_to_polygons import raster_to_polygons
                 stats = raster_to_polygons(class_raster_path=tmps["classes"], output_path=output_polygons,
-                                           progress=progress.sub(0.9, 1.0), **dict(polygon_options or {}))
+                                           confidence_raster_path=tmps["confidence"],
+                                           progress=progress.sub(0.9, 0.97), **dict(polygon_options or {}))
                 polygons, n_polygons = stats.output, stats.n_polygons
                 warnings.extend(stats.warnings)
+            if output_sidewalk_network:
+                from ..gis.sidewalk_network import sidewalk_network
+                net = sidewalk_network(tmps["classes"], output_sidewalk_network, progress=progress.sub(0.97, 1.0))
+                sidewalk_net = net.output
+                warnings.extend(net.warnings)
     finally:
         ortho.close()
     atomic_write_text(stem + ".qml", classes_qml())
@@ -387,7 +397,7 @@ def street_to_gis(frames, orthophoto, output_classes, output_elevation=None, out
         crs=ortho.crs.to_string(), cell_m=cell, shape=(rows, cols), bounds=(gx0, gy0, gx1, gy1),
         class_pixels={int(c): int(counts[c]) for c in range(N_CLASSES) if counts[c]},
         seconds_per_frame=per_frame, depth_source=depth_source, use_street=use_street,
-        mapped_memory=mosaic.mapped, warnings=warnings)
+        mapped_memory=mosaic.mapped, warnings=warnings, sidewalk_network=sidewalk_net)
 
 
 def _spaced(indices, positions, spacing_m, sessions):
