@@ -23,6 +23,7 @@ ALGORITHMS = [
     ("build_tilemap", "BuildTilemapAlgorithm"),
     ("localize_images", "LocalizeImagesAlgorithm"),
     ("detect_audio_events", "DetectAudioEventsAlgorithm"),
+    ("segment_sidewalks", "SegmentSidewalksAlgorithm"),
     ("train_street_to_gis", "TrainStreetToGisAlgorithm"),
     ("train_depth", "TrainDepthAlgorithm"),
     ("train_street2sat", "TrainStreet2SatAlgorithm"),

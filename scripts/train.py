@@ -17,6 +17,7 @@ TRAINERS = [
     ("street2sat_generator", "models.train_street2sat_generator"),
     ("landmark_segmentation", "models.train_landmarks"),
     ("audio_events", "models.train_audio_events"),
+    ("sidewalks", "models.train_sidewalks"),
 ]
 
 

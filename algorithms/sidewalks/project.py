@@ -1,0 +1,148 @@
+"""Sidewalk masks into the map, and their fusion.
+
+A camera mask is projected with a z-depth image (algorithms/camera/
+projection.py camera_points): ``ground`` (the flat ground under the level
+camera: z = h·fy / (v - cy) below the horizon; walkable surfaces are ground),
+``mono``, ``stereo`` or ``lidar`` (algorithms/camera/depth.py), keeping the
+points on the ground (below GROUND_MAX_Z) within GROUND_RANGE_M. A LiDAR mask
+uses the scan's own points (sensor frame to map by the frame's position and
+heading, through the LiDAR-camera calibration when the session has one).
+
+``Fusion`` counts, per map cell, the frames that saw it (``seen``) and sums
+their walkable probability (the mean over the frame's points in the cell);
+a cell is walkable where the mean over the frames that saw it is at least
+one half."""
+from __future__ import annotations
+
+import numpy as np
+
+from ..camera.projection import GROUND_MAX_Z, camera_points
+
+GROUND_RANGE_M = 20.0       # m: farther ground points are too few and too uncertain per cell
+CELL_M = 0.25
+LIDAR_GROUND_TOLERANCE_M = 0.35
+
+
+def ground_depth(shape, intrinsics, height_m, max_range=GROUND_RANGE_M):
+    """z-depth (h, w) of the flat ground seen by a level pinhole camera ``height_m`` above it (0 above the horizon)."""
+    h, w = shape
+    fx, fy, cx, cy = intrinsics
+    dv = np.arange(h, dtype=np.float32)[:, None] - np.float32(cy)
+    z = np.where(dv > 0.5, height_m * fy / np.maximum(dv, 0.5), 0.0).astype(np.float32)
+    z[z > max_range] = 0.0
+    return np.broadcast_to(z, (h, w)).copy()
+
+
+def camera_ground(prob, depth, intrinsics, x, y, height_m, heading_deg):
+    """Map points (E, N) of the ground pixels of one camera frame and their walkable probability."""
+    pts, keep = camera_points(depth, *intrinsics, x, y, height_m, heading_deg)
+    rng = np.hypot(pts[:, 0] - x, pts[:, 1] - y)
+    ok = (pts[:, 2] < GROUND_MAX_Z) & (rng < GROUND_RANGE_M)
+    return pts[ok, 0], pts[ok, 1], prob.ravel()[keep[ok]]
+
+
+def lidar_ground(xyz, prob, x, y, heading_deg, lidar_to_camera=None):
+    """Map points of the ground returns of one scan ((beams, columns, 3) sensor frame) and their
+    walkable probability. ``lidar_to_camera`` (R, t): X_cam = R X_lidar + t, the camera heading
+    ``heading_deg``; without it the LiDAR's x axis is taken to point along ``heading_deg``."""
+    p = np.asarray(xyz, np.float64).reshape(-1, 3)
+    pr = np.asarray(prob, np.float32).ravel()
+    ok = np.isfinite(p).all(1) & (np.abs(p).sum(1) > 0)
+    p, pr = p[ok], pr[ok]
+    if lidar_to_camera is not None:
+        R, t = lidar_to_camera
+        c = p @ np.asarray(R, np.float64).T + np.asarray(t, np.float64).reshape(1, 3)
+        fwd_x, left, up = c[:, 2], -c[:, 0], -c[:, 1]
+    else:
+        fwd_x, left, up = p[:, 0], p[:, 1], p[:, 2]
+    horizontal = np.hypot(fwd_x, left)
+    near = (horizontal > 1.5) & (horizontal < 10.0)
+    if not near.any():
+        return np.zeros(0), np.zeros(0), np.zeros(0, np.float32)
+    ground_z = float(np.percentile(up[near], 10))
+    keep = (up < ground_z + LIDAR_GROUND_TOLERANCE_M) & (horizontal < GROUND_RANGE_M)
+    hd = np.radians(heading_deg)
+    east = x + fwd_x[keep] * np.sin(hd) - left[keep] * np.cos(hd)
+    north = y + fwd_x[keep] * np.cos(hd) + left[keep] * np.sin(hd)
+    return east, north, pr[keep]
+
+
+def track_headings(track_ns, east, north, query_ns, chord_m=4.0):
+    """Compass heading of travel at ``query_ns`` from the track's positions: the bearing of the
+    shortest chord centred on the time that spans ``chord_m`` (so standing still at the start or
+    the end takes the heading of leaving or arriving, and GNSS jitter does not turn the frame).
+    NaN where the whole track never moves that far."""
+    t = np.asarray(track_ns, np.float64)
+    ok = np.isfinite(east) & np.isfinite(north)
+    t, e, n = t[ok], np.asarray(east, float)[ok], np.asarray(north, float)[ok]
+    q = np.asarray(query_ns, np.float64)
+    out = np.full(q.shape, np.nan)
+    todo = np.ones(q.shape, bool)
+    for half_s in (0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0, 24.0, 32.0):
+        a, b = q - half_s * 1e9, q + half_s * 1e9
+        de = np.interp(b, t, e) - np.interp(a, t, e)
+        dn = np.interp(b, t, n) - np.interp(a, t, n)
+        hit = todo & (np.hypot(de, dn) >= chord_m)
+        out[hit] = np.degrees(np.arctan2(de[hit], dn[hit])) % 360.0
+        todo &= ~hit
+    return out
+
+
+class Fusion:
+    """Per-cell frame counts and walkable votes over a north-up grid (upper-left corner x0, y0)."""
+
+    def __init__(self, x0, y0, rows, cols, cell=CELL_M):
+        self.x0, self.y0, self.rows, self.cols, self.cell = x0, y0, rows, cols, cell
+        self.seen = np.zeros((rows, cols), np.uint16)
+        self.votes = np.zeros((rows, cols), np.float32)
+
+    @classmethod
+    def around(cls, east, north, margin_m=GROUND_RANGE_M + 5.0, cell=CELL_M):
+        x0 = np.floor((np.min(east) - margin_m) / cell) * cell
+        y1 = np.ceil((np.max(north) + margin_m) / cell) * cell
+        cols = int(np.ceil((np.max(east) + margin_m - x0) / cell))
+        rows = int(np.ceil((y1 - (np.min(north) - margin_m)) / cell))
+        return cls(float(x0), float(y1), rows, cols, cell)
+
+    def add(self, east, north, prob):
+        """One frame's points: each cell it reached counts once, with the frame's mean probability there."""
+        c = np.floor((np.asarray(east) - self.x0) / self.cell).astype(np.int64)
+        r = np.floor((self.y0 - np.asarray(north)) / self.cell).astype(np.int64)
+        ok = (r >= 0) & (r < self.rows) & (c >= 0) & (c < self.cols)
+        if not ok.any():
+            return 0
+        flat = r[ok] * self.cols + c[ok]
+        cells, inverse, counts = np.unique(flat, return_inverse=True, return_counts=True)
+        mean = np.bincount(inverse, weights=np.asarray(prob, np.float64)[ok]) / counts
+        self.seen.ravel()[cells] += 1
+        self.votes.ravel()[cells] += mean.astype(np.float32)
+        return len(cells)
+
+    def share(self):
+        """Mean walkable probability over the frames that saw each cell (NaN where none did)."""
+        return np.where(self.seen > 0, self.votes / np.maximum(self.seen, 1), np.nan)
+
+    def walkable(self):
+        s = self.share()
+        return np.nan_to_num(s, nan=0.0) >= 0.5
+
+    def empty_like(self):
+        return Fusion(self.x0, self.y0, self.rows, self.cols, self.cell)
+
+    @staticmethod
+    def combined(fusions):
+        """One fusion of several sensors' (same grid, most exact geometry first): a cell takes the
+        share of the first sensor that saw it; ``seen`` counts every sensor's frames."""
+        out = fusions[0].empty_like()
+        share = np.full((out.rows, out.cols), np.nan, np.float32)
+        for f in fusions:
+            s = f.share()
+            fill = np.isnan(share) & ~np.isnan(s)
+            share[fill] = s[fill]
+            out.seen += f.seen
+        out.votes = np.nan_to_num(share, nan=0.0) * out.seen
+        return out
+
+    def transform(self):
+        """GDAL geotransform of the grid."""
+        return (self.x0, self.cell, 0.0, self.y0, 0.0, -self.cell)

@@ -1,0 +1,121 @@
+"""Sidewalk segmentation figures (issue 18): time per frame of
+segment_sidewalks' core (masks of one sensor, then projection and fusion)
+against the mask model alone, on a simulated session; and the evaluation on
+simulated rides whose worlds no training used (``--evaluate``: seeds 11-15,
+traffic and camera effects, written to docs/sidewalks_eval.json and quoted
+in docs/sidewalks.md). Training uses seeds 1000 and up (models/train_sidewalks.py)."""
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .common import Figure, best_time
+
+ROOT = Path(__file__).resolve().parents[1]
+CACHE = ROOT / ".build" / "sidewalk_eval"
+# (seed, traffic, season, irregular city): every one with camera effects
+EVAL_WORLDS = ((11, "light", "summer", False), (12, "busy", "summer", False), (13, "busy", "winter", False),
+               (14, "light", "summer", True), (15, "busy", "winter", True))
+EVAL_ROUTE_M = 300.0
+SENSORS = ("camera", "stereo", "lidar")
+
+
+def evaluation_session(seed, traffic, season, irregular, folder, fps=0.5, route_m=EVAL_ROUTE_M):
+    """A simulated ride (traffic, camera effects) imported and synchronised: the session GeoPackage."""
+    from street2gis.algorithms.io.recording_reader import import_recording
+    from street2gis.algorithms.simulation.recording import SimulationOptions, simulate_recording
+    from street2gis.algorithms.sync import sync_streams
+    folder = Path(folder)
+    gpkg = folder / "session.gpkg"
+    if gpkg.is_file():
+        return gpkg
+    simulate_recording(folder, SimulationOptions(
+        seed=seed, route_length_m=route_m, direction="clockwise", season=season, traffic=traffic,
+        camera_effects=True, irregular=irregular, stereo_fps=fps, camera_fps=fps, lidar_hz=fps))
+    tmp = folder / "session.tmp.gpkg"
+    import_recording(folder / "recording", tmp)
+    sync_streams(tmp)
+    tmp.replace(gpkg)
+    return gpkg
+
+
+def world_name(seed, traffic, season, irregular):
+    return f"{'irregular' if irregular else 'grid'}-s{seed}-{traffic}-{season}"
+
+
+def make_sessions():
+    out = []
+    for spec in EVAL_WORLDS:
+        start = time.time()
+        out.append((world_name(*spec), evaluation_session(*spec, CACHE / world_name(*spec))))
+        print(f"   {out[-1][0]}: {out[-1][1]} ({time.time() - start:.0f} s)", flush=True)
+    return out
+
+
+def run():
+    """Time per frame of each sensor (masks, then projection and fusion) against its mask model alone."""
+    import tempfile
+
+    from street2gis.algorithms.sidewalks.pipeline import segment_sidewalks
+    figures = []
+    with tempfile.TemporaryDirectory() as tmp:
+        gpkg = evaluation_session(16, "light", "summer", False, Path(tmp) / "ride", fps=1.0, route_m=60.0)
+        for sensor in SENSORS:
+            result = segment_sidewalks(gpkg, sensor, "ground", output=Path(tmp) / f"{sensor}.gpkg",
+                                       masks=Path(tmp) / "masks", update_session=False)
+            s = result.runs[0].summary()["seconds_per_frame"]
+            figures.append(Figure(f"segment_sidewalks {sensor} ({len(result.runs[0].frames)} frames), per frame",
+                                  sum(s.values()), "s", "the mask model alone", s["mask"],
+                                  target="well under the frame interval (0.5 s at 2 fps)"))
+    return figures
+
+
+def evaluate(sessions, output=ROOT / "docs" / "sidewalks_eval.json"):
+    """Every sensor and the fusion of all on each evaluation world; the worst world per figure."""
+    from street2gis.algorithms.atomic import atomic_write_text
+    from street2gis.algorithms.sidewalks.pipeline import segment_sidewalks
+    from street2gis.algorithms.simulation.sidewalk_truth import SimulatedTruth
+    worlds = []
+    for name, gpkg in sessions:
+        truth = SimulatedTruth.of(gpkg)
+        start = time.time()
+        result = segment_sidewalks(gpkg, "all", "ground", output=gpkg.parent / "sidewalks.gpkg",
+                                   coverage=gpkg.parent / "sidewalks_coverage.tif",
+                                   report=gpkg.parent / "sidewalks_report.html", truth=truth)
+        entry = {"world": name, "truth": result.truth, "polygon_iou": result.polygon_iou,
+                 "sensors": {r.sensor: {k: v for k, v in r.summary().items() if k != "model"} for r in result.runs},
+                 "seconds": round(time.time() - start, 1)}
+        worlds.append(entry)
+        print(f"   {name}: " + ", ".join(f"{s} Dice {v['pooled']['dice']:.4f} (per frame {v['mean_per_frame']['dice']:.4f})"
+                                        for s, v in entry["sensors"].items())
+              + f"; polygons IoU {result.polygon_iou['iou']:.3f}", flush=True)
+    summary = {}
+    for sensor in SENSORS:
+        pooled = [w["sensors"][sensor]["pooled"]["dice"] for w in worlds]
+        per_frame = [w["sensors"][sensor]["mean_per_frame"]["dice"] for w in worlds]
+        worst = int(np.argmin(pooled))
+        summary[sensor] = {"mean_of_worlds_dice": float(np.mean(pooled)),
+                           "mean_of_worlds_dice_per_frame": float(np.mean(per_frame)),
+                           "worst_world": worlds[worst]["world"], "worst_dice": pooled[worst]}
+    ious = [w["polygon_iou"]["iou"] for w in worlds]
+    summary["polygons"] = {"mean_iou": float(np.mean(ious)), "worst_world": worlds[int(np.argmin(ious))]["world"],
+                           "worst_iou": float(np.min(ious))}
+    data = {"eval_worlds": [w["world"] for w in worlds], "training_seeds": "1000-1006 (validation 1900)",
+            "summary": summary, "worlds": worlds}
+    atomic_write_text(output, json.dumps(data, indent=1))
+    return data
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--sessions", action="store_true", help="only make the evaluation sessions")
+    parser.add_argument("--evaluate", action="store_true", help="score the evaluation worlds (docs/sidewalks_eval.json)")
+    args = parser.parse_args()
+    sys.path.insert(0, str(ROOT / ".build" / "pkg"))
+    if args.sessions:
+        make_sessions()
+    if args.evaluate:
+        evaluate(make_sessions())

@@ -1,0 +1,158 @@
+"""Train the three sidewalk mask models (wide camera, stereo left camera,
+LiDAR reflectivity + range image) on simulated rides with traffic, street
+furniture and camera effects (models/sidewalk_data.py; seeds 1000 and up,
+validation on seed 1900) and export models/sidewalk_<sensor>.onnx with the
+contract (algorithms/sidewalks/masks.py). A small U-Net per sensor
+(models/street2gis_nets.py), BCE + soft Dice loss on random crops, one torch
+thread, a wall-clock budget per model (BUDGET_MINUTES; STREET2GIS_SIDEWALK_MINUTES
+sets one for all). STREET2GIS_SIDEWALK_CACHE: an .npz of the rendered samples, made once
+and reused; STREET2GIS_SIDEWALK_SENSORS: a comma list of the sensors to train."""
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..algorithms.model_contract import ModelContract
+from ..algorithms.sidewalks.masks import MASK_CLASSES, SENSORS, TASK, WALKABLE_CLASSES, shipped_name
+from .export import export_onnx
+from .street2gis_train_common import Curve, WallClockSchedule, torch_single_thread
+
+TRAIN_SEEDS = range(1000, 1007)
+VAL_SEEDS = (1900,)
+FRAMES_PER_WORLD = 32
+MEAN, STD = [0.5, 0.5, 0.5], [0.25, 0.25, 0.25]
+CROPS = {"camera": (144, 192), "stereo": (128, 160), "lidar": (64, 256)}    # (h, w) training crops
+WIDTHS = {"camera": (8, 16, 32, 48, 64), "stereo": (8, 16, 32, 48, 64), "lidar": (12, 24, 32, 48, 64)}
+BATCH = 8
+BUDGET_MINUTES = {"camera": 10.0, "stereo": 8.0, "lidar": 6.0}   # after the data (about 5 min alone)
+
+
+def contract(sensor, norm, info):
+    lidar = sensor == "lidar"
+    return ModelContract(
+        task=TASK,
+        inputs=[{"name": "lidar" if lidar else "image", "shape": [-1, 2 if lidar else 3, -1, -1],
+                 "channels": ["reflectivity", "range_m"] if lidar else ["red", "green", "blue"],
+                 "normalisation": norm, "sensor": sensor, "walkable_classes": list(WALKABLE_CLASSES)}],
+        outputs=[{"name": "walkable_logit", "shape": [-1, 1, -1, -1], "role": "walkable_logit",
+                  "activation": "sigmoid",
+                  "meaning": "logit that the pixel is walkable (sidewalk or crosswalk) in the sensor's own view"}],
+        classes=dict(MASK_CLASSES), training_data=info, version="1")
+
+
+def normalisation(sensor, x):
+    if sensor != "lidar":
+        return {"scale": 1 / 255, "mean": MEAN, "std": STD}
+    return {"scale": 1.0, "mean": [float(x[:, c].mean()) for c in range(2)],
+            "std": [float(x[:, c].std() or 1.0) for c in range(2)]}
+
+
+def to_input(sensor, x, norm):
+    """Samples -> normalised float32 NCHW (as OnnxModel.normalise does)."""
+    x = np.asarray(x, np.float32)
+    if sensor != "lidar":
+        x = np.moveaxis(x, -1, 1)
+    x = x * norm["scale"]
+    return ((x - np.array(norm["mean"], np.float32)[None, :, None, None])
+            / np.array(norm["std"], np.float32)[None, :, None, None]).astype(np.float32)
+
+
+def dice(prob, truth):
+    p, t = prob > 0.5, truth.astype(bool)
+    return float(2 * (p & t).sum() / max(p.sum() + t.sum(), 1))
+
+
+def load_data(seeds, val_seeds, frames, cache):
+    from .sidewalk_data import dataset
+    if cache and Path(cache).is_file():
+        with np.load(cache, allow_pickle=True) as z:
+            return ({k: (z[f"{k}_x"], z[f"{k}_y"]) for k in SENSORS},
+                    {k: (z[f"val_{k}_x"], z[f"val_{k}_y"]) for k in SENSORS}, list(z["rides"]))
+    train, rides = dataset(seeds, frames)
+    val, _ = dataset(val_seeds, max(frames // 4, 4))
+    if cache:
+        arrays = {f"{k}_{j}": train[k][i] for k in SENSORS for i, j in enumerate("xy")}
+        arrays.update({f"val_{k}_{j}": val[k][i] for k in SENSORS for i, j in enumerate("xy")})
+        np.savez(cache, rides=np.array(rides, dtype=object), **arrays)
+    return train, val, rides
+
+
+def train_one(sensor, train, val, budget_s, quick, rng):
+    torch = torch_single_thread(0)
+    from .street2gis_nets import UNet
+    x, y = train
+    norm = normalisation(sensor, x)
+    xt = torch.from_numpy(to_input(sensor, x, norm))
+    yt = torch.from_numpy(y.astype(np.float32))[:, None]
+    xv = torch.from_numpy(to_input(sensor, val[0], norm))
+    model = UNet(xt.shape[1], 1, WIDTHS[sensor])
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    sched = WallClockSchedule(opt, 3e-3, budget_s, 20 if quick else 100000)
+    curve = Curve(f"sidewalk_{sensor}")
+    ch, cw = CROPS[sensor]
+    n, _, h, w = xt.shape
+    step, running = 0, []
+    log_every = 5 if quick else 100
+    while not sched.done():
+        step += 1
+        model.train()
+        idx = rng.integers(0, n, BATCH)
+        r0 = rng.integers(0, h - ch + 1, BATCH)
+        c0 = rng.integers(0, w - cw + 1, BATCH)
+        xb = torch.stack([xt[i, :, r:r + ch, c:c + cw] for i, r, c in zip(idx, r0, c0)])
+        yb = torch.stack([yt[i, :, r:r + ch, c:c + cw] for i, r, c in zip(idx, r0, c0)])
+        if rng.random() < 0.5:
+            xb, yb = xb.flip(-1), yb.flip(-1)
+        logit = model(xb)
+        prob = torch.sigmoid(logit)
+        bce = torch.nn.functional.binary_cross_entropy_with_logits(logit, yb)
+        soft_dice = 1 - (2 * (prob * yb).sum() + 1) / (prob.sum() + yb.sum() + 1)
+        loss = bce + soft_dice
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        sched.step()
+        running.append(loss.item())
+        if step % log_every == 0 or sched.done():
+            model.eval()
+            with torch.no_grad():
+                pv = torch.sigmoid(torch.cat([model(xv[i:i + 4]) for i in range(0, len(xv), 4)])).numpy()[:, 0]
+            curve.add(step, train_loss=np.mean(running), val_dice=dice(pv, val[1]))
+            running = []
+    curve.save(quick)
+    return model, norm, step, curve
+
+
+def main(output_dir: Path, quick: bool = False) -> Path:
+    torch_single_thread(0)
+    rng = np.random.default_rng(0)
+    start = time.time()
+    seeds = TRAIN_SEEDS[:1] if quick else TRAIN_SEEDS
+    frames = 3 if quick else FRAMES_PER_WORLD
+    cache = None if quick else os.environ.get("STREET2GIS_SIDEWALK_CACHE")
+    train, val, rides = load_data(seeds, VAL_SEEDS, frames, cache)
+    print(f"   data: {len(train['stereo'][0])} frames per sensor from worlds {seeds.start}-{seeds.stop - 1}, "
+          f"validation {len(val['stereo'][0])} (seed {VAL_SEEDS[0]}), {time.time() - start:.0f} s", flush=True)
+    minutes = os.environ.get("STREET2GIS_SIDEWALK_MINUTES")
+    wanted = os.environ.get("STREET2GIS_SIDEWALK_SENSORS", ",".join(SENSORS)).split(",")
+    output_dir = Path(output_dir)
+    output_dir.mkdir(parents=True, exist_ok=True)
+    path = None
+    import torch
+    for sensor in [s for s in SENSORS if s in wanted]:
+        model, norm, steps, curve = train_one(sensor, train[sensor], val[sensor], 10.0 if quick else
+                                              float(minutes or BUDGET_MINUTES[sensor]) * 60, quick, rng)
+        traffic = sorted({r["traffic"] for r in rides})
+        info = (f"simulated rides, worlds {seeds.start}-{seeds.stop - 1} (grid and irregular cities, "
+                f"traffic {'/'.join(traffic)}, furniture on some, camera effects), {len(train[sensor][0])} "
+                f"{sensor} frames; {steps} steps Adam batch {BATCH} on {CROPS[sensor][0]}x{CROPS[sensor][1]} crops; "
+                f"validation Dice {curve.rows[-1]['val_dice']:.4f} (seed {VAL_SEEDS[0]})")
+        c = 2 if sensor == "lidar" else 3
+        example = torch.zeros(1, c, *train[sensor][1].shape[1:])
+        path = export_onnx(model, example_inputs=[example], path=output_dir / shipped_name(sensor),
+                           contract=contract(sensor, norm, info), dynamic_hw=True)
+        print(f"   {sensor}: {path} ({steps} steps, validation Dice {curve.rows[-1]['val_dice']:.4f})", flush=True)
+    return path

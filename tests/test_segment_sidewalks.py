@@ -1,0 +1,158 @@
+"""Sidewalk segmentation (issue 18) without QGIS: the shipped mask models on a
+tiny simulated ride with traffic and camera effects (seed 16: neither a
+training world, 1000 and up, nor an evaluation world, 11-15) against the
+thesis's Dice, the session layer and PNG masks, the geometry of the
+projection and fusion, the scores, and the refusals of bad input."""
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from street2gis.algorithms.onnx_runner import SHIPPED
+from street2gis.algorithms.progress import UserError
+from street2gis.algorithms.sidewalks import evaluate as E
+from street2gis.algorithms.sidewalks.masks import SENSORS, SidewalkModel, shipped_name, walkable
+from street2gis.algorithms.sidewalks.project import Fusion, camera_ground, ground_depth, track_headings
+
+# the thesis's Dice (METHOD.md §4): wide camera, ZED stereo, LiDAR reflectivity
+DICE_MIN = {"camera": 0.9676, "stereo": 0.9384, "lidar": 0.8452}
+SEED = 16
+shipped = pytest.mark.skipif(not all((SHIPPED / shipped_name(s)).is_file() for s in SENSORS),
+                             reason="models/sidewalk_*.onnx not built (make train)")
+
+
+_RIDE = {}
+
+
+def tiny_session(root):
+    """A 40 m ride (light traffic, camera effects, 1 frame/s), imported and synchronised; made once
+    per test run (under the first ``root`` asked for)."""
+    from street2gis.bench.bench_sidewalks import evaluation_session
+    if "path" not in _RIDE:
+        _RIDE["path"] = evaluation_session(SEED, "light", "summer", False, Path(root) / "ride", fps=1.0,
+                                           route_m=40.0)
+    return _RIDE["path"]
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory):
+    return tiny_session(str(tmp_path_factory.mktemp("sidewalks")))
+
+
+@pytest.fixture(scope="module")
+def run(session, tmp_path_factory):
+    from street2gis.algorithms.sidewalks.pipeline import segment_sidewalks
+    from street2gis.algorithms.simulation.sidewalk_truth import SimulatedTruth
+    out = tmp_path_factory.mktemp("sidewalks_out")
+    return out, segment_sidewalks(session, "all", "ground", output=out / "sidewalks.gpkg",
+                                  coverage=out / "coverage.tif", report=out / "report.html",
+                                  truth=SimulatedTruth.of(session), max_frames=8)
+
+
+@shipped
+def test_dice_of_each_sensor_against_the_thesis(run):
+    _, result = run
+    for r in result.runs:
+        s = r.summary()
+        print(r.sensor, s["pooled"], s["mean_per_frame"])
+        assert s["frames_scored"] >= 6
+        assert s["pooled"]["dice"] >= DICE_MIN[r.sensor], r.sensor
+        assert 0 < s["pooled"]["mean_iou"] <= 1 and 0 < s["pooled"]["fw_accuracy"] <= 1
+
+
+@shipped
+def test_outputs_masks_layer_and_report(run, session):
+    import cv2
+    import rasterio
+    from street2gis.algorithms import session as S
+    out, result = run
+    assert result.n_polygons > 0 and result.area_m2 > 20
+    assert 0 <= result.polygon_iou["iou"] <= 1 and result.polygon_iou["intersection_m2"] > 0
+    with rasterio.open(out / "coverage.tif") as ds:
+        seen, share = ds.read(1), ds.read(2)
+        assert ds.count == 2 and ds.crs.to_epsg() == int(result.crs.split(":")[1])
+    assert seen.max() >= 2 and share[seen > 0].max() == 100
+    for s in SENSORS:
+        layer = S.read_layer(session, f"sidewalk_masks_{s}")
+        assert len(layer["frame"]) == len(result.runs[[r.sensor for r in result.runs].index(s)].frames)
+        png = cv2.imread(str(Path(session).parent / layer["file"][0]), cv2.IMREAD_UNCHANGED)
+        assert png.dtype == np.uint8 and set(np.unique(png)) <= {0, 255}
+        assert np.isfinite(layer["dice"]).all()
+    report = json.loads((out / "report.json").read_text())
+    assert {s["sensor"] for s in report["sensors"]} == set(SENSORS)
+    assert "Dice" in (out / "report.html").read_text()
+
+
+def test_scores_of_a_known_confusion():
+    truth = np.zeros((10, 10), bool)
+    truth[:5] = True                       # 50 walkable
+    pred = truth.copy()
+    pred[4] = False                        # 10 missed
+    pred[9, :5] = True                     # 5 false
+    tp, fp, fn, tn = E.confusion(pred, truth)
+    assert (tp, fp, fn, tn) == (40, 5, 10, 45)
+    s = E.scores(tp, fp, fn, tn)
+    assert s["dice"] == pytest.approx(80 / 95)
+    iou_w, iou_o = 40 / 55, 45 / 60
+    assert s["mean_iou"] == pytest.approx((iou_w + iou_o) / 2)
+    assert s["fw_accuracy"] == pytest.approx(0.5 * iou_w + 0.5 * iou_o)
+    assert E.scores(0, 0, 0, 100)["dice"] == 1.0           # nothing walkable, nothing found
+    assert list(walkable(np.array([0, 1, 2, 3, 4, 5, 255]))) == [False, False, True, False, False, True, False]
+
+
+def test_ground_projection_lands_where_the_ground_is():
+    """A level camera 1.2 m up looking east: the pixel below the centre at row v lies at
+    z = h fy / (v - cy) metres east of it; the grid cell it falls in is walkable."""
+    intr = (100.0, 100.0, 63.5, 63.5)
+    depth = ground_depth((128, 128), intr, 1.2)
+    assert (depth[:64] == 0).all()
+    assert depth[100, 64] == pytest.approx(1.2 * 100 / (100 - 63.5))
+    prob = np.zeros((128, 128), np.float32)
+    prob[100, 63] = 1.0
+    e, n, p = camera_ground(prob, depth, intr, 500.0, 1000.0, 1.2, 90.0)
+    k = np.argmax(p)
+    assert e[k] == pytest.approx(500.0 + depth[100, 63], abs=1e-3) and n[k] == pytest.approx(1000.0 + 0.005, abs=0.01)
+    f = Fusion(480.0, 1020.0, 160, 160)
+    f.add(e, n, p)
+    f.add(e, n, np.zeros_like(p))            # a second frame that saw it as not walkable: 1/2 still walkable
+    r, c = int((1020.0 - n[k]) // 0.25), int((e[k] - 480.0) // 0.25)
+    assert f.seen[r, c] == 2 and f.walkable()[r, c]
+
+
+def test_track_heading_standing_still_takes_the_heading_of_leaving():
+    t = np.arange(0, 20, 0.1) * 1e9
+    moving = np.clip(np.arange(0, 20, 0.1) - 3.0, 0, None) * 4.0      # still for 3 s, then 4 m/s north-east
+    rng = np.random.default_rng(0)
+    east = moving / np.sqrt(2) + rng.normal(0, 0.2, t.size)
+    north = moving / np.sqrt(2) + rng.normal(0, 0.2, t.size)
+    h = track_headings(t, east, north, [0.5e9, 2.0e9, 10e9])
+    np.testing.assert_allclose(h, 45.0, atol=8.0)
+
+
+def test_bad_input_is_refused_with_a_message(session, tmp_path):
+    from street2gis.algorithms.sidewalks.pipeline import segment_sidewalks
+    out = tmp_path / "s.gpkg"
+    with pytest.raises(UserError, match="does not exist"):
+        segment_sidewalks(tmp_path / "none.gpkg", output=out)
+    with pytest.raises(UserError, match="SENSOR must be one of"):
+        segment_sidewalks(session, "radar", output=out)
+    with pytest.raises(UserError, match="DEPTH_SOURCE must be one of"):
+        segment_sidewalks(session, "stereo", "sonar", output=out)
+    with pytest.raises(UserError, match="OUTPUT must be a GeoPackage"):
+        segment_sidewalks(session, "stereo", output=tmp_path / "s.shp")
+    with pytest.raises(UserError, match="the wide camera has neither"):
+        segment_sidewalks(session, "camera", "stereo", output=out)
+    with pytest.raises(UserError, match="OUTPUT_COVERAGE must be a GeoTIFF"):
+        segment_sidewalks(session, "stereo", output=out, coverage=tmp_path / "c.png")
+    assert not out.exists()
+
+
+@shipped
+def test_a_model_for_another_sensor_or_task_is_refused(tmp_path):
+    with pytest.raises(UserError, match="trained for the|channels"):
+        SidewalkModel("camera", SHIPPED / shipped_name("lidar"))
+    with pytest.raises(UserError, match="'street_depth' model"):
+        SidewalkModel("stereo", SHIPPED / "street_depth.onnx")
+    with pytest.raises(UserError, match="trained for the stereo sensor"):
+        SidewalkModel("camera", SHIPPED / shipped_name("stereo"))
