@@ -86,7 +86,8 @@ def test_two_workers_give_the_in_process_map(rides, in_process, tmp_path):
     from street2gis.algorithms.scaling.cluster import DaskSettings
     root, _, paths = rides
     assert len({f.session for f in _frames(paths)}) == RIDES and in_process.frames_mapped >= 8
-    two = _map(root, _frames(paths), tmp_path, DaskSettings(workers=2, tile_cells=SMALL_TILES))
+    # three frames to a task: a tile's frames come from several tasks, and a task's frames reach several tiles
+    two = _map(root, _frames(paths), tmp_path, DaskSettings(workers=2, tile_cells=SMALL_TILES, frames_per_task=3))
     _assert_same_outputs(in_process, two)
     assert not two.warnings
 
@@ -190,6 +191,20 @@ def test_session_inputs(rides, tmp_path):
     assert session_paths(str(folder / "ride*.gpkg")) == paths
     with pytest.raises(UserError, match="do not exist"):
         session_paths(f"{paths[0]};{tmp_path / 'nowhere.gpkg'}")
+
+
+def test_local_workers_keep_glibcs_malloc_settings():
+    """Dask's MALLOC_TRIM_THRESHOLD_ on its workers costs a frame 1.5x the CPU (docs/scaling.md): local workers go without."""
+    from street2gis.algorithms.scaling.cluster import DaskSettings, dask_client
+    with dask_client(DaskSettings(workers=2)) as client:
+        env = client.run(lambda: os.environ.get("MALLOC_TRIM_THRESHOLD_"))
+    assert len(env) == 2 and set(env.values()) == {os.environ.get("MALLOC_TRIM_THRESHOLD_")}, env
+
+
+def test_frames_per_task_grows_with_the_run():
+    from street2gis.algorithms.scaling.votes import MAX_FRAMES_PER_TASK, frames_per_task
+    assert frames_per_task(10, 2) == 1 and frames_per_task(91, 2) == 2
+    assert frames_per_task(250_000, 64) == MAX_FRAMES_PER_TASK
 
 
 def test_map_tiles_take_every_frame_whose_footprint_reaches_them():

@@ -19,6 +19,11 @@ from ..progress import UserError
 # What a worker imports to run the tasks: the project's core (tasks.py) and the libraries it calls.
 POLL_S = 0.25   # how long a runner waits for tasks before it looks at cancel again
 WORKER_MODULES = (__name__.rsplit(".", 1)[0] + ".tasks", "numpy", "onnxruntime", "cv2", "rasterio", "pyproj")
+# Dask starts a nanny's worker with MALLOC_TRIM_THRESHOLD_=65536 (distributed.nanny.pre-spawn-environ). Setting it
+# turns off glibc's adaptive mmap threshold: every array over 128 kB becomes a fresh mmap, zeroed page by page, and
+# a frame costs 1.5x the CPU (0.176 -> 0.262 CPU s per frame, 23x the page faults; docs/scaling.md). Local workers
+# start with glibc's defaults, as the in-process run has; for a cluster's workers see docs/scaling.md.
+LOCAL_WORKER_CONFIG = {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}
 
 
 @dataclass(frozen=True)
@@ -26,6 +31,7 @@ class DaskSettings:
     workers: int = 1                 # 1 = in-process (no Dask); more = a LocalCluster of that many processes
     scheduler: str | None = None     # address of an existing scheduler, e.g. tcp://host:8786
     tile_cells: int = 512            # map tile side (cells) of street_to_gis's per-tile merge
+    frames_per_task: int | None = None   # street_to_gis's frames to a task (None: votes.frames_per_task)
     connect_timeout_s: float = 10.0
 
     @property
@@ -65,7 +71,7 @@ def dask_client(settings):
         else:
             _python_for_workers()
             # a frame whose worker died twice is given up (and named), not retried forever
-            stack.enter_context(dask.config.set({"distributed.scheduler.allowed-failures": 1}))
+            stack.enter_context(dask.config.set({"distributed.scheduler.allowed-failures": 1, **LOCAL_WORKER_CONFIG}))
             cluster = stack.enter_context(LocalCluster(n_workers=settings.workers, threads_per_worker=1,
                                                        processes=True, dashboard_address=None))
             client = Client(cluster)

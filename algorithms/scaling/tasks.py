@@ -3,13 +3,13 @@ process opens an orthophoto and loads a model set once and keeps them for the
 tasks that follow."""
 from __future__ import annotations
 
+from ..progress import UserError
 from ..street2gis.models import Models
 from ..street2gis.ortho import Orthophoto
 from ..street2gis.pipeline import Mosaic, add_votes, map_frame
-from ..street2sat.frames import generate_views
-from ..street2sat.models import Generator, LandmarkModel
 
 _OPEN = {}   # per worker process: (kind, settings) -> an open orthophoto or loaded models
+SECONDS = ("depth", "cross_view", "features")
 
 
 def _kept(key, make):
@@ -18,30 +18,57 @@ def _kept(key, make):
     return _OPEN[key]
 
 
-def frame_votes(job, *, grid, orthophoto, models):
-    """One frame's votes (pipeline.FrameVotes); ``models``: Models' settings as (name, value) pairs."""
+def frame_votes(jobs, *, grid, orthophoto, models):
+    """The votes of a batch of frames (pipeline.FrameJob each), one pipeline.FrameVotes per frame in
+    their order; a frame that raised twice has its error text in its place (a UserError, bad input,
+    stops the run). ``models``: Models' settings as (name, value) pairs."""
     ortho = _kept(("orthophoto", orthophoto), lambda: Orthophoto(orthophoto))
     loaded = _kept(("street2gis models", models), lambda: Models(**dict(models)))
-    return map_frame(job, grid=grid, ortho=ortho, models=loaded)
+    out = []
+    for job in jobs:
+        for attempt in (1, 2):
+            try:
+                out.append(map_frame(job, grid=grid, ortho=ortho, models=loaded))
+                break
+            except UserError:
+                raise
+            except Exception as err:  # noqa: BLE001 - the frame is retried once, then named and left out
+                if attempt == 2:
+                    out.append(f"{type(err).__name__}: {err}")
+    return out
 
 
-def merge_tile(window, votes, timed):
-    """The accumulators of one map tile (rows r0:r1, cols c0:c1 of the output grid) from the
-    votes of every frame whose tile reaches it, added in the frames' order, as the single-process
-    mosaic adds them. ``timed``: which of ``votes`` this tile reports the seconds of."""
+def merge_tile(window, start, batches, picks):
+    """The running sums of one map tile (rows r0:r1, cols c0:c1 of the output grid) with more
+    frames' votes added, in the frames' order, as the single-process mosaic adds them.
+    ``start``: the sums so far (a merge_tile result; None: zeros); ``batches``: frame_votes
+    results; ``picks``: per frame to add, in order, (batch, place in it, frame index, whether
+    this tile reports the frame's seconds). A frame whose place holds an error is left out,
+    its error kept under "failed"."""
     r0, r1, c0, c1 = window
     tile = Mosaic(r1 - r0, c1 - c0, memory_mb=float("inf"), workdir=None)
-    seconds = {"depth": 0.0, "cross_view": 0.0, "features": 0.0}
-    for one, report in zip(votes, timed):
+    seconds, failed = dict.fromkeys(SECONDS, 0.0), {}
+    if start is not None:   # copied: a retry of this merge must find its start unchanged
+        tile.votes, tile.elev, tile.weight, tile.seen = (start[k].copy() for k in ("votes", "elev", "weight", "seen"))
+        seconds.update(start["seconds"])
+        failed.update(start["failed"])
+    for batch, place, index, timed in picks:
+        one = batches[batch][place]
+        if isinstance(one, str):
+            failed[index] = one
+            continue
         add_votes(tile, one, row_offset=r0, col_offset=c0)
-        if report:
+        if timed:
             for key, value in one.seconds.items():
                 seconds[key] += value
-    return {"votes": tile.votes, "elev": tile.elev, "weight": tile.weight, "seen": tile.seen, "seconds": seconds}
+    return {"votes": tile.votes, "elev": tile.elev, "weight": tile.weight, "seen": tile.seen, "seconds": seconds,
+            "failed": failed}
 
 
 def generated_views(paths, *, generator, landmarks):
     """street2sat's generated views of one batch of images (frames.GeneratedViews)."""
+    from ..street2sat.frames import generate_views      # imported here: street_to_gis's workers do without
+    from ..street2sat.models import Generator, LandmarkModel
     gen = _kept(("generator", generator), lambda: Generator(generator))
     lm = _kept(("landmarks", landmarks), lambda: LandmarkModel(landmarks))
     return generate_views(paths, generator=gen, landmarks=lm, batch=max(len(paths), 1))

@@ -12,15 +12,18 @@ from ..street2sat.build import build_tilemap
 from ..street2sat.localize import run_localization
 from ..street2sat.frames import GeneratedViews
 from . import tasks
-from .cluster import dask_client, wait_a_little
+from .cluster import check_workers, dask_client, wait_a_little
 
 BATCH = 32   # frames.generate_views's default batch
+# what tasks.generated_views imports besides the worker's usual modules (asked for before any batch)
+VIEW_MODULES = (__name__.rsplit(".", 2)[0] + ".street2sat.frames", __name__.rsplit(".", 2)[0] + ".street2sat.models")
 
 
 class DaskViews:
     """A ``generate`` for street2sat.build.build_tilemap that makes the views on ``client``."""
     def __init__(self, client):
         self.client = client
+        check_workers(client, VIEW_MODULES)
 
     def __call__(self, paths, *, generator, landmarks, progress):
         n = len(paths)

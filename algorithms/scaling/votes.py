@@ -1,18 +1,26 @@
-"""street_to_gis on Dask: one task per frame, one merge task per map tile.
+"""street_to_gis on Dask: tasks of a few frames each, and per map tile a chain
+of merges that add the frames' votes as they come.
 
-The output grid is cut into tiles of ``tile_cells``. A tile's merge takes the
-votes of every frame whose tile (side x side cells around it) reaches the
-tile: the frames whose position lies in the tile grown by a halo of half a
-frame tile, so no frame's footprint is split between merges. The merge adds
-them in the frames' order, the order the single-process loop adds them in, so
-each cell is the same sum of the same float32 terms and the mosaic equals
-the in-process one bit for bit. Frames are submitted in tile order, and a
-frame's votes are released once every tile that needs them has merged.
+The output grid is cut into tiles of ``tile_cells``. A tile takes the votes of
+every frame whose tile (side x side cells around it) reaches it: the frames
+whose position lies in the tile grown by a halo of half a frame tile, so no
+frame's footprint is split between tiles. Each tile's sums are made on the
+workers by a chain of merges, each adding the next frames of the tile (at
+least FOLD_FRAMES, or the last ones) to the sums of the merge before, in the
+frames' order: the order the single-process loop adds them in, so each cell
+is the same sum of the same float32 terms and the mosaic equals the
+in-process one bit for bit. Only a tile's finished sums come back to this
+process; a frame's votes stay on the workers and are dropped once every tile
+that needs them has merged them.
 
-A task that raises is retried once; a worker that dies has its tasks run
-again elsewhere. A frame that fails twice is named in the log and left out;
-a UserError (bad input) stops the run as it does in-process. Cancel stops the
-tasks; nothing is written before every tile is merged."""
+Frames go to the workers in tile order, ``frames_per_task`` to a task (by
+default as many as keep 16 tasks per worker thread, at most
+MAX_FRAMES_PER_TASK). A frame that raises is mapped again once, then named in
+the log and left out; a worker that dies has its tasks run again elsewhere
+(the merges that its sums fed are recomputed from their inputs), and a task
+whose worker died twice leaves its frames out, named. A UserError (bad input)
+stops the run as it does in-process. Cancel stops the tasks; nothing is
+written before every tile is merged."""
 from __future__ import annotations
 
 import math
@@ -23,7 +31,10 @@ from ..street2gis.pipeline import Accumulated, street_to_gis
 from . import tasks
 from .cluster import dask_client, onnx_threads, wait_a_little
 
-FRAMES_PER_WORKER = 8   # frame tasks queued per worker thread ahead of the results
+FRAMES_AHEAD = 8            # frames queued per worker thread ahead of the results
+FOLD_FRAMES = 8             # frames one merge adds to a tile's sums (fewer for the tile's last)
+TASKS_PER_THREAD = 16       # frames_per_task by default: the frames cut into this many tasks per worker thread ...
+MAX_FRAMES_PER_TASK = 8     # ... but no more frames than this to a task
 
 
 def run_street_to_gis(*, frames, settings, **options):
@@ -34,20 +45,29 @@ def run_street_to_gis(*, frames, settings, **options):
         return street_to_gis(frames=frames, accumulate=accumulate, **options)
 
 
+def frames_per_task(n_frames, threads):
+    """Frames to a task: few for a short run (every worker busy to the end), up to MAX_FRAMES_PER_TASK
+    for a long one (the per-task cost spread over more frames)."""
+    return max(1, min(MAX_FRAMES_PER_TASK, n_frames // max(TASKS_PER_THREAD * threads, 1)))
+
+
 @dataclass
 class _Tile:
     window: tuple                     # r0, r1, c0, c1 on the output grid
     frames: list                      # indices into the jobs, in vote order
-    future: object = None
+    folded: int = 0                   # how many of ``frames`` the merges submitted so far add
+    last: object = None               # future of the last merge submitted (the tile's sums)
     done: bool = False
 
 
 @dataclass
 class _Run:
-    frame_futures: dict = field(default_factory=dict)   # job index -> future (until its last tile merged)
-    finished: set = field(default_factory=set)           # job indices whose task ended
-    failed: dict = field(default_factory=dict)           # job index -> error text
-    users_of: dict = field(default_factory=dict)         # job index -> tiles still to merge it
+    batches: list = field(default_factory=list)         # per task, its job indices (in tile order)
+    futures: dict = field(default_factory=dict)         # task -> future (until every merge that needs it is submitted)
+    finished: set = field(default_factory=set)          # tasks that ended
+    failed: dict = field(default_factory=dict)          # job index -> error text
+    users: dict = field(default_factory=dict)           # task -> (frame, tile) pairs still to be merged
+    frames_done: int = 0
 
 
 def map_tiles(rows, cols, tile_cells, footprints):
@@ -74,43 +94,44 @@ class DaskVotes:
                 ("threads", onnx_threads(self.settings)))
         footprints = [grid.tile_corner(job.x, job.y) + (grid.side,) for job in jobs]
         tiles = map_tiles(mosaic.rows, mosaic.cols, self.settings.tile_cells, footprints)
-        run = _Run()
         order = list(dict.fromkeys(j for tile in tiles for j in tile.frames))   # frames in tile order
-        for tile in tiles:
-            for j in tile.frames:
-                run.users_of[j] = run.users_of.get(j, 0) + 1
-        home = {}                                                             # the tile that reports a frame's seconds
+        threads = sum(w.get("nthreads", 1) for w in client.scheduler_info(n_workers=-1)["workers"].values())
+        per_task = self.settings.frames_per_task or frames_per_task(len(order), threads)
+        run = _Run(batches=[order[s:s + per_task] for s in range(0, len(order), per_task)])
+        where = {j: (b, p) for b, batch in enumerate(run.batches) for p, j in enumerate(batch)}
+        home = {}                                                              # the tile that reports a frame's seconds
         for k, tile in enumerate(tiles):
             for j in tile.frames:
                 home.setdefault(j, k)
-        threads = sum(w.get("nthreads", 1) for w in client.scheduler_info(n_workers=-1)["workers"].values())
-        ahead = max(FRAMES_PER_WORKER * threads, 1)
-        seconds = {"depth": 0.0, "cross_view": 0.0, "features": 0.0}
-        next_frame, merged = 0, 0
+                run.users[where[j][0]] = run.users.get(where[j][0], 0) + 1
+        ahead = max(math.ceil(FRAMES_AHEAD * threads / per_task), 2 * threads)
+        seconds = dict.fromkeys(tasks.SECONDS, 0.0)
+        submitted, merged = 0, 0
         try:
             while merged < len(tiles):
                 progress.check()
-                while next_frame < len(order) and next_frame - len(run.finished) < ahead:
-                    j = order[next_frame]
-                    run.frame_futures[j] = client.submit(tasks.frame_votes, jobs[j], grid=grid,
-                                                         orthophoto=ortho.path, models=spec, retries=1, pure=False)
-                    next_frame += 1
-                self._collect_frames(run, jobs, progress)
+                while submitted < len(run.batches) and submitted - len(run.finished) < ahead:
+                    run.futures[submitted] = client.submit(
+                        tasks.frame_votes, [jobs[j] for j in run.batches[submitted]], grid=grid,
+                        orthophoto=ortho.path, models=spec, retries=1, pure=False)
+                    submitted += 1
+                changed = self._collect_batches(run, jobs, progress)
                 for k, tile in enumerate(tiles):
-                    if not tile.done and tile.future is None and all(j in run.finished for j in tile.frames):
-                        ok = [j for j in tile.frames if j not in run.failed]
-                        tile.future = client.submit(tasks.merge_tile, tile.window,
-                                                    [run.frame_futures[j] for j in ok],
-                                                    [home[j] == k for j in ok], retries=1, pure=False)
+                    if not tile.done:
+                        self._fold(run, tile, k, where, home)
                 for tile in tiles:
-                    if tile.future is not None and not tile.done and tile.future.done():
-                        self._paste(mosaic, tile, run, seconds)
+                    if not tile.done and tile.folded == len(tile.frames) and (tile.last is None or tile.last.done()):
+                        self._paste(mosaic, tile, run, jobs, seconds, progress)
                         merged += 1
-                        progress((len(run.finished) + merged) / (len(jobs) + len(tiles)),
-                                 f"frame {len(run.finished)}/{len(jobs)}, map tile {merged}/{len(tiles)}")
-                self._wait(run, tiles)
+                        changed = True
+                if changed:
+                    progress((run.frames_done + merged) / (len(jobs) + len(tiles)),
+                             f"frame {run.frames_done}/{len(jobs)}, map tile {merged}/{len(tiles)}")
+                pending = [f for b, f in run.futures.items() if b not in run.finished]
+                wait_a_little(pending + [t.last for t in tiles if not t.done and t.folded == len(t.frames)
+                                         and t.last is not None])
         except BaseException:
-            client.cancel(list(run.frame_futures.values()) + [t.future for t in tiles if t.future is not None])
+            client.cancel(list(run.futures.values()) + [t.last for t in tiles if t.last is not None])
             raise
         mapped = len(jobs) - len(run.failed)
         if not mapped:
@@ -119,23 +140,50 @@ class DaskVotes:
                     f"Dask workers and was left out: {error}" for j, error in sorted(run.failed.items())]
         return Accumulated(frames_mapped=mapped, seconds=seconds, warnings=warnings)
 
-    @staticmethod
-    def _collect_frames(run, jobs, progress):
-        for j, future in run.frame_futures.items():
-            if j in run.finished or not future.done():
+    def _collect_batches(self, run, jobs, progress):
+        """Note the tasks that ended; True when one did."""
+        changed = False
+        for b, future in run.futures.items():
+            if b in run.finished or not future.done():
                 continue
-            run.finished.add(j)
-            if future.status == "error":
+            run.finished.add(b)
+            run.frames_done += len(run.batches[b])
+            changed = True
+            if future.status == "error":       # its worker died twice under it, or it could not even start
                 error = future.exception()
                 if isinstance(error, UserError):
                     raise error
-                run.failed[j] = f"{type(error).__name__}: {error}"
-                progress.log(f"Frame {jobs[j].frame.name} ({jobs[j].frame.session}) failed twice on the Dask "
-                             f"workers and is left out: {run.failed[j]}")
+                for j in run.batches[b]:
+                    self._failed(run, jobs, j, f"{type(error).__name__}: {error}", progress)
+        return changed
 
-    @staticmethod
-    def _paste(mosaic, tile, run, seconds):
-        part = tile.future.result()     # a merge that failed twice raises here: the run cannot be whole
+    def _fold(self, run, tile, k, where, home):
+        """Submit the merge of the tile's next frames once FOLD_FRAMES of them (or its last) have been mapped."""
+        n = tile.folded
+        while n < len(tile.frames) and where[tile.frames[n]][0] in run.finished:
+            n += 1
+        if n == tile.folded or (n - tile.folded < FOLD_FRAMES and n < len(tile.frames)):
+            return
+        new, tile.folded = tile.frames[tile.folded:n], n
+        ok = [j for j in new if j not in run.failed]
+        used = list(dict.fromkeys(where[j][0] for j in ok))
+        if ok:
+            picks = [(used.index(where[j][0]), where[j][1], j, home[j] == k) for j in ok]
+            tile.last = self.client.submit(tasks.merge_tile, tile.window, tile.last,
+                                           [run.futures[b] for b in used], picks,
+                                           retries=1, pure=False, priority=1)
+        for j in new:
+            b = where[j][0]
+            run.users[b] -= 1
+            if run.users[b] == 0:
+                run.futures.pop(b, None)    # the merges hold what they need; the workers may drop the rest
+
+    def _paste(self, mosaic, tile, run, jobs, seconds, progress):
+        tile.done = True
+        if tile.last is None:            # every frame of the tile failed
+            return
+        part = tile.last.result()        # a merge that failed twice raises here: the run cannot be whole
+        tile.last = None
         r0, r1, c0, c1 = tile.window
         mosaic.votes[:, r0:r1, c0:c1] = part["votes"]
         mosaic.elev[r0:r1, c0:c1] = part["elev"]
@@ -143,13 +191,12 @@ class DaskVotes:
         mosaic.seen[r0:r1, c0:c1] = part["seen"]
         for key, value in part["seconds"].items():
             seconds[key] += value
-        tile.done, tile.future = True, None
-        for j in tile.frames:
-            run.users_of[j] -= 1
-            if run.users_of[j] == 0:
-                run.frame_futures.pop(j, None)    # the workers may drop these votes now
+        for j, error in part["failed"].items():
+            if j not in run.failed:
+                self._failed(run, jobs, j, error, progress)
 
     @staticmethod
-    def _wait(run, tiles):
-        pending = [f for j, f in run.frame_futures.items() if j not in run.finished]
-        wait_a_little(pending + [t.future for t in tiles if t.future is not None])
+    def _failed(run, jobs, j, error, progress):
+        run.failed[j] = error
+        progress.log(f"Frame {jobs[j].frame.name} ({jobs[j].frame.session}) failed twice on the Dask "
+                     f"workers and is left out: {error}")
