@@ -24,10 +24,13 @@ TRAIN_SEEDS = range(1000, 1007)
 VAL_SEEDS = (1900,)
 FRAMES_PER_WORLD = 32
 MEAN, STD = [0.5, 0.5, 0.5], [0.25, 0.25, 0.25]
-CROPS = {"camera": (144, 192), "stereo": (128, 160), "lidar": (64, 256)}    # (h, w) training crops
+CROPS = {"camera": (160, 224), "stereo": (160, 160), "lidar": (64, 256)}    # (h, w) training crops
+# The cameras' nets see the frame at half its size (the input pooled 2x2, the logits upsampled back in the
+# graph): four times less work per step on the shared CPU; the LiDAR's 64 rows are kept.
+HALF = {"camera": True, "stereo": True, "lidar": False}
 WIDTHS = {"camera": (8, 16, 32, 48, 64), "stereo": (8, 16, 32, 48, 64), "lidar": (12, 24, 32, 48, 64)}
 BATCH = 8
-BUDGET_MINUTES = {"camera": 10.0, "stereo": 8.0, "lidar": 6.0}   # after the data (about 5 min alone)
+BUDGET_MINUTES = {"camera": 12.0, "stereo": 8.0, "lidar": 6.0}   # after the data (about 5 min alone)
 
 
 def contract(sensor, norm, info):
@@ -82,13 +85,13 @@ def load_data(seeds, val_seeds, frames, cache):
 
 def train_one(sensor, train, val, budget_s, quick, rng):
     torch = torch_single_thread(0)
-    from .street2gis_nets import UNet
+    from .sidewalk_nets import SidewalkNet
     x, y = train
     norm = normalisation(sensor, x)
     xt = torch.from_numpy(to_input(sensor, x, norm))
     yt = torch.from_numpy(y.astype(np.float32))[:, None]
     xv = torch.from_numpy(to_input(sensor, val[0], norm))
-    model = UNet(xt.shape[1], 1, WIDTHS[sensor])
+    model = SidewalkNet(xt.shape[1], WIDTHS[sensor], half=HALF[sensor])
     opt = torch.optim.Adam(model.parameters(), lr=3e-3)
     sched = WallClockSchedule(opt, 3e-3, budget_s, 20 if quick else 100000)
     curve = Curve(f"sidewalk_{sensor}")

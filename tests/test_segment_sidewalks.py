@@ -112,7 +112,11 @@ def test_ground_projection_lands_where_the_ground_is():
     prob[100, 63] = 1.0
     e, n, p = camera_ground(prob, depth, intr, 500.0, 1000.0, 1.2, 90.0)
     k = np.argmax(p)
-    assert e[k] == pytest.approx(500.0 + depth[100, 63], abs=1e-3) and n[k] == pytest.approx(1000.0 + 0.005, abs=0.01)
+    # half a pixel left of the centre: to the north of a camera looking east
+    assert e[k] == pytest.approx(500.0 + depth[100, 63], abs=1e-3)
+    assert n[k] == pytest.approx(1000.0 + 0.5 / 100 * depth[100, 63], abs=1e-4)
+    prob[96:105, 56:72] = 1.0                 # a walkable patch around it: its cell is all walkable
+    e, n, p = camera_ground(prob, depth, intr, 500.0, 1000.0, 1.2, 90.0)
     f = Fusion(480.0, 1020.0, 160, 160)
     f.add(e, n, p)
     f.add(e, n, np.zeros_like(p))            # a second frame that saw it as not walkable: 1/2 still walkable

@@ -8,6 +8,7 @@ the world's truth when the session is simulated (evaluate.py)."""
 from __future__ import annotations
 
 import json
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -146,14 +147,7 @@ def segment_sidewalks(session, sensor="all", depth_source="ground", output=None,
     shipped ones); ``masks``: the folder of the PNG masks (default ``<session>_sidewalks`` beside it);
     ``max_frames``: at most this many frames per sensor, evenly spaced (None: all); ``truth``: a
     simulated session's truth (algorithms/simulation/sidewalk_truth.py SimulatedTruth) to score against."""
-    from pyproj import Transformer
-
     from .. import session as S
-    from ..camera.depth import MonoDepth, lidar_depth, stereo_depth
-    from ..camera.images import read_rgb
-    from ..geo import utm_epsg
-    from ..io.camera_images import Undistorter
-    from ..sensors.pointcloud import read_scan
 
     if not session or not Path(session).is_file():
         raise UserError(f"INPUT: the session GeoPackage {session} does not exist.")
@@ -167,14 +161,38 @@ def segment_sidewalks(session, sensor="all", depth_source="ground", output=None,
         if not str(coverage).lower().endswith((".tif", ".tiff")):
             raise UserError(f"OUTPUT_COVERAGE must be a GeoTIFF (.tif), not {Path(coverage).name}.")
         coverage = check_output_path(coverage, parameter="OUTPUT_COVERAGE")
-    masks = Path(masks) if masks else Path(session).with_name(Path(session).stem + "_sidewalks")
-    check_output_path(masks, parameter="OUTPUT_MASKS", folder=True)
     sensors = _sensors(session, sensor)
     models = dict(models or {})
     if depth_source in ("stereo", "lidar") and sensor == "camera":
         raise UserError(f"DEPTH_SOURCE {depth_source} is the stereo camera's (its pair, or the LiDAR through the "
                         "LiDAR-camera calibration); the wide camera has neither. Use ground or mono.")
     nets = {s: SidewalkModel(s, models.get(s)) for s in sensors}     # a bad model is refused before any work
+    masks = Path(masks) if masks else Path(session).with_name(Path(session).stem + "_sidewalks")
+    check_output_path(masks, parameter="OUTPUT_MASKS", folder=True)
+    with scratch_dir(masks, "street2gis-masks") as stage:
+        result, layers = _segment(session, sensors, depth_source, output, coverage, masks, Path(stage), nets,
+                                  truth, max_frames, progress)
+        for s in sensors:        # the masks go into place once everything else is written
+            (masks / s).mkdir(exist_ok=True)
+            for png in sorted((Path(stage) / s).glob("*.png")):
+                os.replace(png, masks / s / png.name)
+    if update_session:
+        S.update_session(session, replace_layers=layers)
+    if report:
+        result.report = write_report(report, result)
+    progress(1.0, "sidewalks done")
+    return result
+
+
+def _segment(session, sensors, depth_source, output, coverage, masks, stage, nets, truth, max_frames, progress):
+    from pyproj import Transformer
+
+    from .. import session as S
+    from ..camera.depth import MonoDepth, lidar_depth, stereo_depth
+    from ..camera.images import read_rgb
+    from ..geo import utm_epsg
+    from ..io.camera_images import Undistorter
+    from ..sensors.pointcloud import read_scan
     info = S.read_info(session)
     manifest_sensors = (info.get("manifest") or {}).get("sensors", {})
     traj = S.read_layer(session, S.TRAJECTORY)
@@ -197,7 +215,7 @@ def segment_sidewalks(session, sensor="all", depth_source="ground", output=None,
         sub = progress.sub(si / len(sensors), (si + 1) / len(sensors))
         run = SensorRun(s, nets[s].name)
         fusion = fusions[s] = grid.empty_like()
-        folder = masks / s
+        folder = stage / s
         folder.mkdir(parents=True, exist_ok=True)
         depth = depth_source if s == "stereo" or depth_source in ("ground", "mono") else "ground"
         if s == "lidar":
@@ -259,7 +277,7 @@ def segment_sidewalks(session, sensor="all", depth_source="ground", output=None,
             run.seconds["read"] += t1 - t0
             run.seconds["mask"] += t2 - t1
             run.seconds["projection"] += t3 - t2
-            entry = {"frame": fid, "file": str(folder / name), "walkable_percent": float(100 * mask.mean())}
+            entry = {"frame": fid, "file": str(masks / s / name), "walkable_percent": float(100 * mask.mean())}
             if truth is not None:
                 true = truth.lidar_labels(fid) if s == "lidar" else truth.camera_labels(s, path)
                 if true is not None and true.shape == mask.shape:
@@ -269,7 +287,7 @@ def segment_sidewalks(session, sensor="all", depth_source="ground", output=None,
             run.frames.append(entry)
             rows["frame"].append(fid)
             rows["host_time_ns"].append(host)
-            rows["file"].append(_relative(folder / name, Path(session).parent))
+            rows["file"].append(_relative(masks / s / name, Path(session).parent))
             rows["walkable_percent"].append(entry["walkable_percent"])
             rows["dice"].append(entry.get("dice", np.nan))
             lonlat[0].append(lon)
@@ -297,12 +315,7 @@ def segment_sidewalks(session, sensor="all", depth_source="ground", output=None,
         result.polygon_iou = truth.polygon_iou(output)
         log.append(f"polygons: IoU {result.polygon_iou['iou']:.3f} with the world's sidewalks and crosswalks "
                    f"within {result.polygon_iou['corridor_m']:.0f} m of the route")
-    if update_session:
-        S.update_session(session, replace_layers=layers)
-    if report:
-        result.report = write_report(report, result)
-    progress(1.0, "sidewalks done")
-    return result
+    return result, layers
 
 
 def _relative(path, base):
