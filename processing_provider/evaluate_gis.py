@@ -31,6 +31,9 @@ class EvaluateGisAlgorithm(Street2GisAlgorithm):
         "threshold 1–5 px for the best SSIM, then ECC refinement; scores are reported both as "
         "georeferenced and after alignment. SSIM (Gaussian window, K1 0.01, K2 0.03) comes with "
         "an SSIM-map GeoTIFF. <b>TOLERANCE</b>: boundary-F1 tolerance in metres.<br>"
+        "<b>SIDEWALK_NETWORK</b> (optional): a sidewalk network line layer (street_to_gis's "
+        "OUTPUT_SIDEWALK_NETWORK), scored against the reference's sidewalk and crosswalk centrelines "
+        "(their medial axis): length recall and precision within <b>TOLERANCE</b>, median width error.<br>"
         "<b>OUTPUT_FOLDER</b> receives report.json, report.html (tables and images), "
         "compare.png, errors.png, ssim.png and ssim_map.tif (+ style).")
 
@@ -42,6 +45,8 @@ class EvaluateGisAlgorithm(Street2GisAlgorithm):
             defaultValue=1.0, minValue=0.0))
         self.addParameter(QgsProcessingParameterBoolean("ALIGN", "Align (ORB + RANSAC + ECC)",
                                                         defaultValue=True))
+        self.addParameter(QgsProcessingParameterFile("SIDEWALK_NETWORK", "Sidewalk network lines (optional)",
+                                                     optional=True))
         self.addParameter(QgsProcessingParameterFolderDestination("OUTPUT_FOLDER", "Report folder"))
         self.addOutput(QgsProcessingOutputHtml("OUTPUT_HTML", "Report"))
         self.addOutput(QgsProcessingOutputFile("OUTPUT_JSON", "Report (JSON)"))
@@ -49,6 +54,8 @@ class EvaluateGisAlgorithm(Street2GisAlgorithm):
         self.addOutput(QgsProcessingOutputNumber("MACRO_F1", "Macro F1"))
         self.addOutput(QgsProcessingOutputNumber("MACRO_IOU", "Macro IoU"))
         self.addOutput(QgsProcessingOutputNumber("SSIM", "SSIM"))
+        self.addOutput(QgsProcessingOutputNumber("NETWORK_RECALL", "Sidewalk network length recall"))
+        self.addOutput(QgsProcessingOutputNumber("NETWORK_PRECISION", "Sidewalk network length precision"))
 
     def execute(self, parameters, context, progress, feedback):
         from ..algorithms.gis.evaluate import evaluate_gis
@@ -57,13 +64,19 @@ class EvaluateGisAlgorithm(Street2GisAlgorithm):
             generated=parameter_as_layer_source(self, parameters, "GENERATED", context).path,
             reference=parameter_as_layer_source(self, parameters, "REFERENCE", context).path, output_folder=folder,
             tolerance_m=self.parameterAsDouble(parameters, "TOLERANCE", context),
-            align=self.parameterAsBool(parameters, "ALIGN", context), progress=progress)
+            align=self.parameterAsBool(parameters, "ALIGN", context),
+            network=self.parameterAsFile(parameters, "SIDEWALK_NETWORK", context) or None, progress=progress)
         s = report.scores
         for name, c in s["classes"].items():
             if c["f1"] is not None:
                 feedback.pushInfo(f"{name}: IoU {100 * c['iou']:.1f} %, F1 {100 * c['f1']:.1f} %")
         feedback.pushInfo(f"macro F1 {100 * (s['macro_f1'] or 0):.1f} %, SSIM {report.ssim:.3f}")
+        n = report.network
+        if n:
+            feedback.pushInfo(f"sidewalk network: length recall {n['recall']}, precision {n['precision']} within "
+                              f"{n['tolerance_m']} m; median width error {n['width_error_median_m']} m")
         load_on_completion(context, report.files.ssim_map, "SSIM map", "OUTPUT_SSIM", vector=False)
         return {"OUTPUT_FOLDER": folder, "OUTPUT_HTML": report.files.html,
                 "OUTPUT_JSON": report.files.json, "OUTPUT_SSIM": report.files.ssim_map,
-                "MACRO_F1": s["macro_f1"], "MACRO_IOU": s["macro_iou"], "SSIM": report.ssim}
+                "MACRO_F1": s["macro_f1"], "MACRO_IOU": s["macro_iou"], "SSIM": report.ssim,
+                "NETWORK_RECALL": n["recall"] if n else None, "NETWORK_PRECISION": n["precision"] if n else None}

@@ -153,3 +153,40 @@ def test_evaluate_through_processing(qgis_app, world_dir, tmp_path):
                           "OUTPUT_FOLDER": str(tmp_path / "out")})
     assert res["MACRO_F1"] > 0.97
     assert (tmp_path / "out" / "report.html").exists()
+
+
+def test_sidewalk_network_scores(qgis_app, world_dir, tmp_path):
+    """A network from the world's classes against the reference polygons'
+    centrelines (vector layers, then the class raster through Processing);
+    the same network moved 3 m scores low."""
+    from osgeo import ogr
+    from street2gis.algorithms.gis.evaluate import evaluate_gis
+    from street2gis.algorithms.gis.sidewalk_network import sidewalk_network
+    net = sidewalk_network(world_dir / "classes.tif", tmp_path / "network.gpkg")
+    rep = evaluate_gis(world_dir / "classes.tif", world_dir / "reference.gpkg", tmp_path / "r", align=False,
+                       network=net.output)
+    n = rep.network
+    assert n["recall"] >= 0.95 and n["precision"] >= 0.95 and n["width_error_median_m"] <= 0.3, n
+    assert json.loads(open(rep.files.json).read())["network"]["recall"] == pytest.approx(n["recall"])
+    assert "Sidewalk network" in open(rep.files.html).read()
+    moved = tmp_path / "moved.gpkg"
+    from osgeo import gdal
+    ds = gdal.VectorTranslate(str(moved), net.output, format="GPKG")
+    ds = None
+    ds = ogr.Open(str(moved), 1)
+    lyr = ds.GetLayer(0)
+    for f in lyr:
+        g = f.GetGeometryRef()
+        for i in range(g.GetPointCount()):
+            x, y = g.GetPoint_2D(i)
+            g.SetPoint_2D(i, x + 3.0, y - 3.0)
+        f.SetGeometry(g)
+        lyr.SetFeature(f)
+    ds = None
+    far = evaluate_gis(world_dir / "classes.tif", world_dir / "reference.gpkg", tmp_path / "m", align=False,
+                       network=str(moved))
+    assert far.network["recall"] < 0.5 and far.network["precision"] < 0.5
+    res = run_processing("street2gis:evaluate_gis", {
+        "GENERATED": str(world_dir / "classes.tif"), "REFERENCE": str(world_dir / "classes.tif"), "ALIGN": False,
+        "SIDEWALK_NETWORK": net.output, "OUTPUT_FOLDER": str(tmp_path / "p")})
+    assert res["NETWORK_RECALL"] >= 0.95 and res["NETWORK_PRECISION"] >= 0.95

@@ -11,6 +11,11 @@ would (issue 5, METHOD.md §6 items 7–8 and §7):
   homography grid search, ECC) and SSIM with an SSIM-map GeoTIFF;
 * per-class IoU, precision, recall, F1, boundary F1 at ``tolerance_m``, both
   as georeferenced ("scores") and after alignment ("scores_aligned");
+* with a sidewalk network (``network``, lines from
+  ``sidewalk_network``): length recall and precision within ``tolerance_m`` of
+  the reference's sidewalk and crosswalk centrelines (their vector medial axis,
+  ``sidewalk_network.reference_network``) and the width error, over the cells
+  both maps cover (``"network"`` in the report);
 * ``report.json``, ``report.html`` with PNG images beside it
   (``compare.png``, ``errors.png``, ``ssim.png``) and ``ssim_map.tif``.
 
@@ -94,10 +99,11 @@ class Evaluation:
     ssim: float
     files: ReportFiles
     seconds: float
+    network: dict | None = None          # sidewalk_network.score_network of the given network
 
     def as_json(self) -> dict:
         report = dataclasses.asdict(self)
-        for key in ("alignment", "scores_aligned", "boundary_f1_aligned"):
+        for key in ("alignment", "scores_aligned", "boundary_f1_aligned", "network"):
             if report[key] is None:
                 del report[key]
         return report
@@ -301,6 +307,13 @@ def _html(report: Evaluation):
                   f"ratio-test matches; shift {a.shift_px[0]:.2f}, {a.shift_px[1]:.2f} px "
                   f"(x, y) at the centre.</p>",
                   "<h2>Scores after alignment</h2>", table(report.scores_aligned, report.boundary_f1_aligned)]
+    n = report.network
+    if n:
+        parts += ["<h2>Sidewalk network</h2>",
+                  f"<p><code>{html.escape(n['path'])}</code>: length recall {_fmt(n['recall'])} %, precision "
+                  f"{_fmt(n['precision'])} % within {n['tolerance_m']} m of the reference centrelines; median "
+                  f"width error {_fmt(n['width_error_median_m'], pct=False)} m; {n['network_length_m']:.0f} m of "
+                  f"lines against {n['reference_length_m']:.0f} m, {n['parts']} connected part(s).</p>"]
     parts += ["<h2>Images</h2><p>generated | reference</p><img src='compare.png'>",
               "<p>errors (red: classes differ; grey: agree; white: no data)</p><img src='errors.png'>",
               "<p>SSIM map (viridis, 0 dark … 1 yellow)</p><img src='ssim.png'>"]
@@ -361,15 +374,55 @@ def _aligned(gen, moving, mmask, fixed, fmask, pixel_m, progress):
 
 
 # -------------------------------------------------------------------- entry
+def _network_scores(network, reference, crs, transform, covered, tolerance_m, margin_m=3.0):
+    """A sidewalk network layer against the reference's centrelines (vector
+    medial axis of its sidewalk and crosswalk polygons, or of those cells of a
+    reference raster at its own resolution), over ``covered`` (cells of the
+    generated grid both maps cover) less ``margin_m``."""
+    from scipy.ndimage import binary_erosion
+    from shapely import wkb
+    from . import sidewalk_network as sn
+    if _is_raster(reference):
+        data, rcrs, rtr = _read_raster(reference, "reference raster")
+        if rcrs != crs:
+            raise UserError("Scoring a sidewalk network needs the reference raster in the generated map's CRS "
+                            f"({crs.to_string()}); it is in {rcrs.to_string()}: reproject it first.")
+        polys, cross = sn.polygons_of_classes(data, rtr)
+    else:
+        items = read_reference_features(reference, crs.to_wkt())
+        polys = [wkb.loads(g) for c, g in items if c in sn.NETWORK_CODES]
+        cross = [wkb.loads(g) for c, g in items if c == sn.CROSSWALK]
+    if not polys:
+        raise UserError(f"The reference {reference} has no sidewalk or crosswalk to score a network against.")
+    ref = sn.reference_network(polys, cross)
+    net = sn.read_network(network, crs.to_wkt())
+    px = max(1, int(round(margin_m / abs(transform.a))))
+    inner = binary_erosion(covered, iterations=px, border_value=0)
+
+    def within(points):
+        c = np.floor((points[:, 0] - transform.c) / transform.a).astype(int)
+        r = np.floor((points[:, 1] - transform.f) / transform.e).astype(int)
+        ok = (r >= 0) & (r < inner.shape[0]) & (c >= 0) & (c < inner.shape[1])
+        out = np.zeros(len(points), bool)
+        out[ok] = inner[r[ok], c[ok]]
+        return out
+    scores = sn.score_network(net, ref, tolerance_m, within)
+    scores["path"] = str(network)
+    scores["crosswalks_joined"] = sn.crosswalks_joined(net)
+    return scores
+
+
 def evaluate_gis(generated, reference, output_folder, tolerance_m=1.0, align=True,
-                 codes=DEFAULT_CODES, cell_m=0.25, progress: Progress = SILENT) -> Evaluation:
+                 codes=DEFAULT_CODES, cell_m=0.25, network=None, progress: Progress = SILENT) -> Evaluation:
     """Compare ``generated`` (class raster or polygons) with ``reference``
     (class raster or municipal vector layers, any CRS) and write the report.
 
     ``tolerance_m``: boundary-F1 tolerance in metres. ``align``: run the
     thesis's alignment (ORB/RANSAC grid search + ECC) and report scores after
     it too. ``codes``: classes scored. ``cell_m``: grid cell when both inputs
-    are vectors. Returns the ``Evaluation`` (also ``report.json``)."""
+    are vectors. ``network``: a sidewalk network line layer (street_to_gis's
+    OUTPUT_SIDEWALK_NETWORK) scored against the reference's centrelines with
+    ``tolerance_m``. Returns the ``Evaluation`` (also ``report.json``)."""
     t0 = time.perf_counter()
     os.makedirs(str(output_folder), exist_ok=True)
     generated, reference = str(generated), str(reference)
@@ -399,6 +452,10 @@ def evaluate_gis(generated, reference, output_folder, tolerance_m=1.0, align=Tru
         aligned, moving, mmask, alignment = _aligned(gen, moving, mmask, fixed, fmask, pixel_m,
                                                      progress.sub(0.2, 0.8))
         scores_aligned, bf_aligned = class_scores(aligned, ref, codes), boundary_scores(aligned)
+    network_scores = None
+    if network:
+        progress(0.8, "sidewalk network")
+        network_scores = _jsonable(_network_scores(network, reference, crs, transform, both, tolerance_m))
     progress(0.85, "SSIM map")
     valid = mmask & fmask
     score, smap = al.ssim(fixed, np.where(mmask, moving, 0).astype(np.float32), valid)
@@ -416,7 +473,8 @@ def evaluate_gis(generated, reference, output_folder, tolerance_m=1.0, align=Tru
                         tolerance_m=_jsonable(tolerance_m), tolerance_px=_jsonable(tol_px), grid=grid,
                         scores=_jsonable(scores), boundary_f1=_jsonable(bf), alignment=alignment,
                         scores_aligned=_jsonable(scores_aligned), boundary_f1_aligned=_jsonable(bf_aligned),
-                        ssim=_jsonable(score), files=files, seconds=time.perf_counter() - t0)
+                        ssim=_jsonable(score), files=files, seconds=time.perf_counter() - t0,
+                        network=network_scores)
     atomic_write_bytes(files.html, _html(report).encode("utf-8"))
     atomic_write_bytes(files.json, json.dumps(report.as_json(), indent=1).encode("utf-8"))
     progress(1.0, "done")

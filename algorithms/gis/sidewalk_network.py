@@ -137,25 +137,33 @@ def _join(e1: Edge, e2: Edge, node):
 
 
 def merge_degree_two(net: Network):
-    """Nodes with exactly two edges (not a loop on itself) are dissolved."""
-    changed = True
-    while changed:
-        changed = False
-        at = {}
-        for i, e in enumerate(net.edges):
-            at.setdefault(e.a, []).append(i)
-            if e.b != e.a:
-                at.setdefault(e.b, []).append(i)
-            else:
-                at[e.a].append(i)
-        for node, idx in at.items():
-            if len(idx) == 2 and idx[0] != idx[1]:
-                e1, e2 = net.edges[idx[0]], net.edges[idx[1]]
-                joined = _join(e1, e2, node)
-                net.edges = [e for k, e in enumerate(net.edges) if k not in idx] + [joined]
-                net.nodes.pop(node, None)
-                changed = True
-                break
+    """Nodes with exactly two edges (neither a loop) are dissolved: their two
+    edges become one. One pass: a merge leaves the other nodes' degrees as they were."""
+    edges = dict(enumerate(net.edges))
+    at = {}
+    for i, e in edges.items():
+        at.setdefault(e.a, []).append(i)
+        at.setdefault(e.b, []).append(i)
+    nxt = len(edges)
+    for node in list(at):
+        ids = at.get(node)
+        if not ids or len(ids) != 2 or ids[0] == ids[1]:
+            continue
+        e1, e2 = edges[ids[0]], edges[ids[1]]
+        if e1.a == e1.b or e2.a == e2.b:
+            continue
+        joined = _join(e1, e2, node)
+        for i, e in ((ids[0], e1), (ids[1], e2)):
+            del edges[i]
+            other = e.b if e.a == node else e.a
+            at[other].remove(i)
+        edges[nxt] = joined
+        at[joined.a].append(nxt)
+        at[joined.b].append(nxt)
+        nxt += 1
+        del at[node]
+        net.nodes.pop(node, None)
+    net.edges = list(edges.values())
     used = {e.a for e in net.edges} | {e.b for e in net.edges}
     net.nodes = {n: p for n, p in net.nodes.items() if n in used}
     return net
@@ -416,17 +424,84 @@ def _ring_points(poly, step):
     return np.vstack(pts)
 
 
+def _fine_mask(geoms, bounds, res):
+    """``geoms`` burnt on a grid of ``res`` over ``bounds``: (mask, transform)."""
+    from rasterio.features import rasterize
+    from rasterio.transform import from_origin
+    x0, y0, x1, y1 = bounds
+    transform = from_origin(x0 - 2 * res, y1 + 2 * res, res, res)
+    shape = (int(math.ceil((y1 - y0) / res)) + 4, int(math.ceil((x1 - x0) / res)) + 4)
+    if not geoms:
+        return np.zeros(shape, bool), transform
+    return rasterize([(g, 1) for g in geoms], out_shape=shape, transform=transform, fill=0,
+                     dtype="uint8").astype(bool), transform
+
+
+def _sample(mask, transform, xy):
+    c = np.floor((xy[:, 0] - transform.c) / transform.a).astype(int)
+    r = np.floor((xy[:, 1] - transform.f) / transform.e).astype(int)
+    ok = (r >= 0) & (r < mask.shape[0]) & (c >= 0) & (c < mask.shape[1])
+    out = np.zeros(len(xy), bool)
+    out[ok] = mask[r[ok], c[ok]]
+    return out
+
+
+def _chains(n_vertices, pairs):
+    """Vertex-index paths between vertices of degree != 2 of the graph ``pairs``
+    (k, 2), and the closed cycles."""
+    adj = [[] for _ in range(n_vertices)]
+    for a, b in pairs:
+        adj[a].append(b)
+        adj[b].append(a)
+    deg = np.array([len(x) for x in adj])
+    used = set()
+    paths = []
+    for start in np.nonzero((deg > 0) & (deg != 2))[0]:
+        for nb in adj[start]:
+            key = (min(start, nb), max(start, nb))
+            if key in used:
+                continue
+            used.add(key)
+            path, prev, cur = [start, nb], start, nb
+            while deg[cur] == 2:
+                nxt = adj[cur][0] if adj[cur][0] != prev else adj[cur][1]
+                key = (min(cur, nxt), max(cur, nxt))
+                if key in used:
+                    break
+                used.add(key)
+                path.append(nxt)
+                prev, cur = cur, nxt
+            paths.append(path)
+    for start in np.nonzero(deg == 2)[0]:       # cycles without a junction
+        nb = adj[start][0]
+        key = (min(start, nb), max(start, nb))
+        if key in used:
+            continue
+        used.add(key)
+        path, prev, cur = [start, nb], start, nb
+        while cur != start:
+            nxt = adj[cur][0] if adj[cur][0] != prev else adj[cur][1]
+            key = (min(cur, nxt), max(cur, nxt))
+            if key in used:
+                break
+            used.add(key)
+            path.append(nxt)
+            prev, cur = cur, nxt
+        paths.append(path)
+    return paths
+
+
 def reference_network(polygons, crosswalks=None, spacing_m=0.4, hole_m2=4.0, scale=1.0,
                       spur_factor=1.0, spur_m=2.0, min_length_m=5.0) -> Network:
     """Reference centrelines of ``polygons`` (shapely, sidewalk and crosswalk
     together) by the vector medial axis: the Voronoi diagram (scipy, Qhull) of
-    the boundary sampled every ``spacing_m``, its edges inside the polygon;
-    widths twice the distance to the boundary; ``crosswalks`` (shapely) marks
-    the crosswalk part. Pruned like the network (``prune``)."""
+    the boundary sampled every ``spacing_m``, its edges inside the polygon
+    (tested on a grid of spacing_m / 4); widths twice the distance to the
+    boundary; ``crosswalks`` (shapely) marks the crosswalk part. Pruned like
+    the network (``prune``)."""
     from scipy.spatial import Voronoi, cKDTree
-    from shapely.geometry import LineString, Point, Polygon
-    from shapely.ops import linemerge, unary_union
-    from shapely.prepared import prep
+    from shapely.geometry import Polygon
+    from shapely.ops import unary_union
     geom = unary_union(polygons)
     parts = list(geom.geoms) if hasattr(geom, "geoms") else [geom]
     cleaned = []
@@ -435,16 +510,13 @@ def reference_network(polygons, crosswalks=None, spacing_m=0.4, hole_m2=4.0, sca
             continue
         holes = [h for h in p.interiors if Polygon(h).area * scale * scale >= hole_m2]
         cleaned.append(Polygon(p.exterior, holes))
-    cross = prep(unary_union(crosswalks)) if crosswalks else None
-    nodes, edges, key_of = {}, [], {}
-
-    def node(pt):
-        k = (round(pt[0], 6), round(pt[1], 6))
-        if k not in key_of:
-            key_of[k] = len(key_of) + 1
-            nodes[key_of[k]] = (float(pt[0]), float(pt[1]))
-        return key_of[k]
+    net = Network({}, [], scale)
+    if not cleaned:
+        return net
     step = spacing_m / scale
+    bounds = unary_union(cleaned).bounds
+    inside, itr = _fine_mask(cleaned, bounds, step / 4)
+    cross_mask, ctr = _fine_mask(list(crosswalks or []), bounds, step / 4)
     for poly in cleaned:
         pts = _ring_points(poly, step)
         if len(pts) < 4:
@@ -454,21 +526,26 @@ def reference_network(polygons, crosswalks=None, spacing_m=0.4, hole_m2=4.0, sca
         origin = pts.mean(0)         # Qhull loses precision on UTM-sized coordinates
         vor = Voronoi(pts - origin)
         verts = vor.vertices + origin
-        inside = prep(poly)
-        vin = np.array([inside.contains(Point(v)) for v in verts], bool)
-        ridges = np.array([rv for rv in vor.ridge_vertices if rv[0] >= 0 and rv[1] >= 0], int).reshape(-1, 2)
+        vin = _sample(inside, itr, verts)
+        ridges = np.asarray(vor.ridge_vertices, int).reshape(-1, 2)
+        ridges = ridges[(ridges >= 0).all(1)]
         ridges = ridges[vin[ridges[:, 0]] & vin[ridges[:, 1]]]
-        lines = [LineString(verts[r]) for r in ridges if np.hypot(*(verts[r[0]] - verts[r[1]])) > 1e-9]
-        lines = [ln for ln in lines if inside.contains(ln)]
-        if not lines:
+        ridges = ridges[_sample(inside, itr, (verts[ridges[:, 0]] + verts[ridges[:, 1]]) / 2)]
+        ridges = ridges[np.hypot(*(verts[ridges[:, 0]] - verts[ridges[:, 1]]).T) > 1e-9]
+        if not len(ridges):
             continue
-        merged = linemerge(lines)
-        for ln in getattr(merged, "geoms", [merged]):
-            xy = np.asarray(ln.coords)
-            w = 2 * dense.query(xy)[0] * scale
-            cr = np.array([1.0 if cross is not None and cross.contains(Point(p)) else 0.0 for p in xy])
-            edges.append(Edge(node(xy[0]), node(xy[-1]), xy, w, cr))
-    net = Network(nodes, edges, scale)
+        base = len(net.nodes) + 1 + max(net.nodes, default=0)
+        used = np.unique(ridges)
+        vw = np.zeros(len(verts))
+        vw[used] = 2 * dense.query(verts[used])[0] * scale
+        vc = np.zeros(len(verts))
+        vc[used] = _sample(cross_mask, ctr, verts[used])
+        for path in _chains(len(verts), ridges):
+            xy = verts[path]
+            a, b = base + path[0], base + path[-1]
+            net.nodes[a] = tuple(map(float, xy[0]))
+            net.nodes[b] = tuple(map(float, xy[-1]))
+            net.edges.append(Edge(a, b, xy, vw[path], vc[path]))
     merge_degree_two(net)
     prune(net, spur_factor, spur_m, min_length_m)
     return net
