@@ -1,8 +1,10 @@
 """street2gis:build_tilemap — the tile map of generated satellite views of a
 mapping run (DESIGN.md contract 3)."""
-from qgis.core import (QgsProcessingOutputFile, QgsProcessingOutputNumber, QgsProcessingParameterFile,
-                       QgsProcessingParameterFileDestination, QgsProcessingParameterNumber,
-                       QgsProcessingParameterString)
+from pathlib import Path
+
+from qgis.core import (QgsProcessingOutputFile, QgsProcessingOutputNumber, QgsProcessingParameterBoolean,
+                       QgsProcessingParameterFile, QgsProcessingParameterFileDestination,
+                       QgsProcessingParameterNumber, QgsProcessingParameterString)
 
 from .base import Street2GisAlgorithm
 from .styled_outputs import load_on_completion
@@ -30,7 +32,12 @@ class BuildTilemapAlgorithm(Street2GisAlgorithm):
         "<b>GENERATOR</b>, <b>LANDMARKS</b>: ONNX models with the Street2GIS contract (default: the "
         "shipped models, trained on simulated worlds).<br>"
         "<b>OUTPUT</b>: the tile map GeoPackage; the mosaics go to the folder "
-        "<i>&lt;name&gt;_tiles</i> beside it.")
+        "<i>&lt;name&gt;_tiles</i> beside it.<br>"
+        "<b>APPEND</b>: extend the existing tile map OUTPUT with this ride instead of replacing it (only the "
+        "new ride's images go through the models; the map's ground map and shortlist index are updated). "
+        "The ride must fit the map: the same models, projection settings, image stream and UTM zone, no "
+        "frame already in the map. A failed append leaves the map as it was. Without an existing "
+        "OUTPUT a new tile map is built.")
 
     def initAlgorithm(self, config=None):  # noqa: N802
         self.addParameter(QgsProcessingParameterFile("INPUT", "Session GeoPackage(s) of the mapping run(s)",
@@ -41,6 +48,8 @@ class BuildTilemapAlgorithm(Street2GisAlgorithm):
                                                      extension="onnx", optional=True))
         self.addParameter(QgsProcessingParameterFileDestination("OUTPUT", "Tile map",
                                                                 fileFilter="GeoPackage (*.gpkg)"))
+        self.addParameter(QgsProcessingParameterBoolean("APPEND", "Append the ride to the existing tile map OUTPUT",
+                                                        defaultValue=False))
         self.addParameter(QgsProcessingParameterNumber("WORKERS", "Worker processes (1 = in this process)",
                                                        QgsProcessingParameterNumber.Integer, 1, minValue=1))
         self.addParameter(QgsProcessingParameterString("SCHEDULER", "Dask scheduler address (optional)",
@@ -57,11 +66,17 @@ class BuildTilemapAlgorithm(Street2GisAlgorithm):
         settings = DaskSettings(workers=self.parameterAsInt(parameters, "WORKERS", context),
                                 scheduler=self.parameterAsString(parameters, "SCHEDULER", context).strip() or None)
         sessions = session_paths(self.parameterAsFile(parameters, "INPUT", context))
+        append = self.parameterAsBool(parameters, "APPEND", context)
+        if append and not Path(output).exists():
+            feedback.pushInfo(f"APPEND: {output} does not exist yet; building a new tile map")
         summary = run_build_tilemap(sessions=sessions if len(sessions) > 1 else sessions[0], output_gpkg=output,
                                     settings=settings,
                                     generator_path=self.parameterAsFile(parameters, "GENERATOR", context) or None,
                                     landmarks_path=self.parameterAsFile(parameters, "LANDMARKS", context) or None,
-                                    progress=progress)
+                                    append=append, progress=progress)
+        if summary.appended_to:
+            feedback.pushInfo(f"appended {summary.tiles - summary.appended_to} tiles to the "
+                              f"{summary.appended_to} of {output}")
         feedback.pushInfo(f"{summary.tiles} tiles; skipped {summary.skipped_no_position} frames without "
                           f"a position and {summary.skipped_undecodable} images that do not decode")
         load_on_completion(context, f"{output}|layername=tiles", "tile map", "OUTPUT")

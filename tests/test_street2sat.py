@@ -289,3 +289,101 @@ def test_viterbi_follows_the_headings_not_a_track_that_slides_sideways():
     heading = np.full(6, 90.0)
     heading[0] = np.nan                       # a frame without heading is filled from its neighbours
     assert viterbi(cands, t, opt, heading_deg=heading) == [0] * 6
+
+
+def test_merged_ground_maps_equal_the_map_of_both_rides():
+    """An append merges the ground maps cell by cell: the same grid and, up to float32
+    rounding, the same cells as the map built from both rides' projections at once."""
+    from street2gis.algorithms.street2sat.ground import build_ground_map, merge_ground_maps, window_px
+    rng = np.random.default_rng(4)
+    half, res = 8.0, 0.5
+    n = window_px(res, half)
+
+    def view():
+        seen = rng.random((n, n)) < 0.6
+        return rng.normal(size=(3, n, n)).astype(np.float32), seen
+    a = [view() for _ in range(5)]
+    b = [view() for _ in range(4)]
+    xa, ya = 500.0 + np.arange(5) * 3.3, 200.0 + np.arange(5) * 1.7
+    xb, yb = 470.0 + np.arange(4) * 4.1, 260.0 - np.arange(4) * 2.9     # overlaps a and reaches beyond it
+    both = build_ground_map(a + b, np.r_[xa, xb], np.r_[ya, yb], res, half)
+    merged = merge_ground_maps(build_ground_map(a, xa, ya, res, half), build_ground_map(b, xb, yb, res, half))
+    assert (merged.x0, merged.y1, merged.res) == (both.x0, both.y1, both.res)
+    assert merged.count.shape == both.count.shape and np.array_equal(merged.count, both.count)
+    assert np.allclose(merged.rgb, both.rgb, atol=1e-5)
+    assert (merged.count > 1).any()                     # the rides do overlap
+    with pytest.raises(ValueError, match="line up"):
+        from street2gis.algorithms.street2sat.ground import GroundMap
+        shifted = build_ground_map(b, xb, yb, res, half)
+        merge_ground_maps(both, GroundMap(shifted.rgb, shifted.count, shifted.x0 + 0.2, shifted.y1, res))
+
+
+def _small_tilemap(path, n=12, seed=0):
+    """A tile map written from synthetic views and a textured ground map (no models)."""
+    from street2gis.algorithms.street2sat.composite import build_composite
+    from street2gis.algorithms.street2sat.tilemap import write_tilemap
+    rng = np.random.default_rng(seed)
+    gm, _ = _textured_ground_map(4.0)
+    x = gm.x0 + 20 + np.arange(n) * 2.0
+    y = np.full(n, gm.y1 - 95.0)
+    views = rng.integers(0, 255, (n, 16, 16, 3), dtype=np.uint8)
+    lat, lon = 58.38 + np.arange(n) * 1e-5, np.full(n, 26.72)
+    tiles = {"frame": np.arange(n), "host_time_ns": 1_700_000_000_000_000_000 + np.arange(n) * 500_000_000,
+             "heading": np.full(n, 90.0), "landmarks": np.array([""] * n, dtype=object),
+             "n_landmarks": np.zeros(n, int), "x": x, "y": y, "footprint_x": x + 14, "footprint_y": y, "lat": lat,
+             "lon": lon, "file": np.array([f"f{i}.png" for i in range(n)], dtype=object)}
+    return write_tilemap(path, tiles=tiles, lon=lon, lat=lat, views=views, views_north=views,
+                         composite=build_composite(views, x + 14, y, 0.5), ground_map=gm, crs_epsg=32635,
+                         view={"px": 16, "side_m": 8.0, "ahead_m": 14.0}, about={"ground": {"half_m": 16.0}})
+
+
+def test_a_failed_tilemap_write_leaves_the_map_as_it_was(tmp_path, monkeypatch):
+    """write_tilemap is all or nothing (what makes an append atomic): a write that fails
+    after some of its files are made leaves every file of the existing map unchanged and
+    no temporary file behind; integers (nanosecond times) read back exactly."""
+    from street2gis.algorithms.street2sat import tilemap as tmod
+    out = tmp_path / "map.gpkg"
+    _small_tilemap(out, n=12)
+    files = sorted(p for p in tmp_path.rglob("*") if p.is_file())
+    before = {p: p.read_bytes() for p in files}
+    tm = tmod.load_tilemap(out)
+    assert tm.columns["host_time_ns"].dtype == np.int64
+    assert tm.columns["host_time_ns"][3] == 1_700_000_000_000_000_000 + 3 * 500_000_000
+
+    def broken(*_a, **_k):
+        raise RuntimeError("disk full")
+    monkeypatch.setattr(tmod, "write_ground_map", broken)     # after both mosaics and the generated map
+    with pytest.raises(RuntimeError, match="disk full"):
+        _small_tilemap(out, n=20, seed=1)
+    assert sorted(p for p in tmp_path.rglob("*") if p.is_file()) == files
+    assert all(p.read_bytes() == before[p] for p in files)
+    assert tmod.load_tilemap(out).count == 12
+
+
+def test_append_refuses_a_ride_that_does_not_fit(tmp_path):
+    """check_appendable names what does not fit: another UTM zone, other models, frames
+    already in the map."""
+    from types import SimpleNamespace
+    from street2gis.algorithms.progress import UserError
+    from street2gis.algorithms.street2sat.build import check_appendable
+    from street2gis.algorithms.street2sat.tilemap import load_tilemap
+    out = tmp_path / "map.gpkg"
+    _small_tilemap(out)
+    base = load_tilemap(out)
+    gen_info = {"file": "g.onnx", "task": "street_to_satellite", "version": "1", "training_data": "t",
+                "view": {"px": 16}}
+    lm_info = {"file": "l.onnx", "task": "landmark_segmentation", "version": "1", "classes": {"0": "none"}}
+    base.info.update(generator=gen_info, landmarks=lm_info, stream="stereo")
+    gen, lm = SimpleNamespace(info=lambda: gen_info), SimpleNamespace(info=lambda: lm_info)
+    fits = dict(gen=gen, lm=lm, ground={"half_m": 16.0}, stream="stereo", epsg=32635, files=["new.png"],
+                source="b.gpkg")
+    check_appendable(base, out, **fits)
+    with pytest.raises(UserError, match="EPSG:32634.*EPSG:32635"):
+        check_appendable(base, out, **{**fits, "epsg": 32634})
+    other = SimpleNamespace(info=lambda: {**lm_info, "version": "2"})
+    with pytest.raises(UserError, match="landmark model 'l.onnx' \\(version 1\\).*LANDMARKS"):
+        check_appendable(base, out, **{**fits, "lm": other})
+    with pytest.raises(UserError, match="1 of the 2 frames of b.gpkg are in the tile map"):
+        check_appendable(base, out, **{**fits, "files": ["new.png", "f3.png"]})
+    with pytest.raises(UserError, match="projected with other settings"):
+        check_appendable(base, out, **{**fits, "ground": {"half_m": 32.0}})

@@ -197,3 +197,63 @@ def test_undecodable_and_landmark_free_images(app, pair, tilemap, tmp_path):
         rep = json.loads((tmp_path / f"{method}.json").read_text())
         assert rep["reference"] == "session GNSS" and rep["evaluated"] == 0   # a folder has no GNSS
         assert not any("interpolated" in f for f in flags)   # loose images are not smoothed (SMOOTH default on)
+
+
+def _half_session(session, folder, first):
+    """A copy of a mapping session holding the first (or the second) half of its street frames."""
+    import shutil
+    from osgeo import ogr
+    out = folder / f"{'first' if first else 'second'}_half.gpkg"
+    shutil.copyfile(session, out)
+    ds = ogr.Open(str(out), 1)
+    layer = ds.GetLayerByName("frames_stereo")
+    fids = sorted(f.GetFID() for f in layer)
+    cut = fids[len(fids) // 2]
+    ds.ExecuteSQL(f"DELETE FROM frames_stereo WHERE fid {'>=' if first else '<'} {cut}")
+    ds = None
+    return out
+
+
+def test_append_a_ride_to_a_tile_map(app, pair, tilemap, tmp_path):
+    """APPEND=true: a tile map of the first half of the mapping ride extended with the second
+    half localizes the counter-clockwise queries along the whole loop; it is the map built
+    from the whole ride at once (tiles, views and generated map identical; the ground map to
+    float32 rounding); a ride that is in the map already is refused and the map is left as it was."""
+    from qgis.core import QgsProcessingException
+    from street2gis.algorithms.street2sat.tilemap import load_tilemap, tiles_folder
+    first, second = (_half_session(pair.map, pair.map.parent, f) for f in (True, False))
+    out = tmp_path / "appended.gpkg"
+    n1 = run_processing("street2gis:build_tilemap", {"INPUT": str(first), "OUTPUT": str(out)})["TILES"]
+    n = run_processing("street2gis:build_tilemap", {"INPUT": str(second), "OUTPUT": str(out), "APPEND": True})["TILES"]
+    assert 15 < n1 < n - 15
+    a, b = load_tilemap(out), load_tilemap(tilemap)      # b: the whole ride at once
+    assert a.count == b.count == n and a.info["source"] == f"{first};{second}"
+    for key in ("tile", "frame", "host_time_ns", "heading", "landmarks", "x", "y", "footprint_x", "lat", "file"):
+        assert np.array_equal(a.columns[key], b.columns[key]), key
+    assert np.array_equal(a.mosaic, b.mosaic) and np.array_equal(a.views_north, b.views_north)
+    assert np.array_equal(a.composite.rgb, b.composite.rgb)
+    assert (a.ground.x0, a.ground.y1) == (b.ground.x0, b.ground.y1) and np.array_equal(a.ground.count, b.ground.count)
+    assert np.allclose(a.ground.rgb, b.ground.rgb, atol=1e-4)
+    assert a.ground_index is not None and len(a.ground_index["anchor_rc"]) == len(b.ground_index["anchor_rc"])
+    # the queries along the whole loop: those by the first half's tiles and those by the second half's
+    _, rep = _localize(pair, out, tmp_path, "improved", SMOOTH=False)
+    from osgeo import ogr
+    ds = ogr.Open(str(tmp_path / "improved.gpkg"))
+    rows = np.array([(f.GetField("error_m"), f.GetField("ref_lat"), f.GetField("ref_lon"))
+                     for f in ds.GetLayerByName("localized")], float)
+    ds = None
+    err = rows[:, 0]
+    assert np.median(err) <= IMPROVED_MEDIAN_M
+    qx, qy = a.to_metric(rows[:, 1], rows[:, 2])
+    tx, ty = a.tiles["x"], a.tiles["y"]
+    d1 = np.min(np.hypot(qx[:, None] - tx[None, :n1], qy[:, None] - ty[None, :n1]), 1)
+    d2 = np.min(np.hypot(qx[:, None] - tx[None, n1:], qy[:, None] - ty[None, n1:]), 1)
+    for near in (d1 < d2, d2 < d1):        # queries by the first ride's tiles, by the appended ride's
+        assert near.sum() > 10 and np.median(err[near]) <= IMPROVED_MEDIAN_M
+    # the same ride again: refused, nothing changed
+    files = sorted(p for p in [out, *tiles_folder(out).iterdir()])
+    stamp = {p: (p.stat().st_mtime_ns, p.stat().st_size) for p in files}
+    with pytest.raises(QgsProcessingException, match="in the tile map .* already"):
+        run_processing("street2gis:build_tilemap", {"INPUT": str(second), "OUTPUT": str(out), "APPEND": True})
+    assert sorted(p for p in [out, *tiles_folder(out).iterdir()]) == files
+    assert {p: (p.stat().st_mtime_ns, p.stat().st_size) for p in files} == stamp

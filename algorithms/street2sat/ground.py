@@ -95,6 +95,32 @@ def build_ground_map(views, x, y, res=GROUND_RES, half=HALF_M):
     return GroundMap(acc / np.maximum(cnt, 1e-6), cnt, x0, y1, res)
 
 
+def merge_ground_maps(a, b):
+    """Two ground maps on one grid (the same resolution, origins a whole number of cells
+    apart: ``build_ground_map`` puts them on whole metres) -> the ground map of both
+    rides, on the grid a build of both at once makes: the union of the extents, each
+    cell the count-weighted mean of what the two saw, counts added. Equal to that build
+    up to float32 rounding of the sums."""
+    if not np.isclose(a.res, b.res):
+        raise ValueError(f"ground maps at {a.res} and {b.res} m/px do not merge")
+    res = a.res
+    x0, y1 = min(a.x0, b.x0), max(a.y1, b.y1)
+    right = max(a.x0 + a.count.shape[1] * res, b.x0 + b.count.shape[1] * res)
+    bottom = min(a.y1 - a.count.shape[0] * res, b.y1 - b.count.shape[0] * res)
+    rows, cols = int(round((y1 - bottom) / res)), int(round((right - x0) / res))
+    acc = np.zeros((3, rows, cols), np.float32)
+    cnt = np.zeros((rows, cols), np.float32)
+    for g in (a, b):
+        c0, r0 = (g.x0 - x0) / res, (y1 - g.y1) / res
+        if not (np.isclose(c0, round(c0)) and np.isclose(r0, round(r0))):
+            raise ValueError("ground maps whose cells do not line up do not merge")
+        c0, r0 = int(round(c0)), int(round(r0))
+        h, w = g.count.shape
+        acc[:, r0:r0 + h, c0:c0 + w] += g.rgb * g.count
+        cnt[r0:r0 + h, c0:c0 + w] += g.count
+    return GroundMap(acc / np.maximum(cnt, 1e-6), cnt, x0, y1, res)
+
+
 def write_ground_map(path, gm, epsg):
     names = {i: f"mean {name} of the projected ground points (ground.opponent)"
              for i, name in enumerate(("luminance", "red - green", "yellow - blue"), start=1)}

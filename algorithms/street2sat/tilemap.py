@@ -18,6 +18,7 @@ rebuilt on load. Tile n (1-based) sits at row (n-1) // row_steps, column
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 from dataclasses import dataclass
@@ -82,6 +83,7 @@ class TileMap:
     composite: Composite = None  # the generated map
     ground: GroundMap = None     # the projected ground (None in tile maps made before it)
     ground_index: dict = None    # the stored shortlist index (GroundSearch.arrays); None: fitted on use
+    columns: dict = None         # the lookup layer as stored (read_tile_columns: integers kept), for an append
 
     @property
     def count(self):
@@ -100,42 +102,53 @@ class TileMap:
         return np.asarray(lat, float), np.asarray(lon, float)
 
 
+TILE_COLUMNS = ("tile", "frame", "host_time_ns", "heading", "landmarks", "n_landmarks", "x", "y", "footprint_x",
+                "footprint_y", "mosaic_row", "mosaic_col", "lat", "lon", "file")
+
+
 def write_tilemap(gpkg, *, tiles, lon, lat, views, views_north, composite, ground_map, crs_epsg, view, about):
     """Write a tile map: the lookup layer ``tiles`` (columns, at lon/lat), the two
-    mosaics of the heading-aligned and north-up views, the generated map and the
-    ground map in the tiles folder, and ``tilemap_info``: the format's keys, then
-    ``about`` (models, projection settings, source). Returns the info written."""
+    mosaics of the heading-aligned and north-up views, the generated map, the
+    ground map and its shortlist index in the tiles folder, and ``tilemap_info``:
+    the format's keys, then ``about`` (models, projection settings, source).
+    Returns the info written.
+
+    All or nothing: every file is written under a temporary name first and the
+    set is renamed into place only once all of them are complete (the
+    GeoPackage last), so a failed or cancelled write, a rebuild or an append,
+    leaves the tile map that was there as it was."""
     gpkg = Path(gpkg)
     n, px = len(views), views.shape[1]
     row_steps = max(1, math.ceil(math.sqrt(n)))
     folder = tiles_folder(gpkg)
     folder.mkdir(parents=True, exist_ok=True)
-    for name, arr in ((MOSAIC, mosaic(views, row_steps)), (MOSAIC_NORTH, mosaic(views_north, row_steps))):
-        with atomic_path(folder / name) as tmp:
-            cv2.imwrite(str(tmp), arr[:, :, ::-1])
-    write_composite(folder / GENERATED_MAP, composite, crs_epsg)
-    write_ground_map(folder / GROUND_MAP, ground_map, crs_epsg)
-    # fitted on the map as it reads back, so a stored index equals one rebuilt on load
-    half = float(about.get("ground", {}).get("half_m", HALF_M))
-    search = GroundSearch(read_ground_map(folder / GROUND_MAP), (np.asarray(tiles["x"], float),
-                                                                np.asarray(tiles["y"], float)), half)
-    with atomic_path(folder / GROUND_INDEX) as tmp:
-        with open(tmp, "wb") as f:
-            np.savez(f, **search.arrays())
-    tile = np.arange(1, n + 1)
-    columns = {"tile": tile, **tiles, "mosaic_row": (tile - 1) // row_steps, "mosaic_col": (tile - 1) % row_steps}
-    columns = {k: columns[k] for k in ("tile", "frame", "host_time_ns", "heading", "landmarks", "n_landmarks", "x",
-                                       "y", "footprint_x", "footprint_y", "mosaic_row", "mosaic_col", "lat", "lon",
-                                       "file")}
-    info = {"format": FORMAT, "format_version": FORMAT_VERSION, "count": n, "tile_px": px,
-            "step": px, "row_steps": row_steps, "crs_epsg": crs_epsg, "view": view,
-            "mosaic": f"{folder.name}/{MOSAIC}", "mosaic_north": f"{folder.name}/{MOSAIC_NORTH}",
-            "generated_map": f"{folder.name}/{GENERATED_MAP}", "ground_map": f"{folder.name}/{GROUND_MAP}",
-            "ground_index": f"{folder.name}/{GROUND_INDEX}", "ground_index_settings": index_settings(half),
-            **about}
     ogr, _ = ogr_modules()
-    with atomic_gpkg(gpkg) as tmp:
-        ds = ogr.GetDriverByName("GPKG").CreateDataSource(str(tmp))
+    with contextlib.ExitStack() as stack:
+        # entered first, so renamed last: the GeoPackage names the folder's files
+        gpkg_tmp = stack.enter_context(atomic_gpkg(gpkg))
+        staged = {name: stack.enter_context(atomic_path(folder / name))
+                  for name in (MOSAIC, MOSAIC_NORTH, GENERATED_MAP, GROUND_MAP, GROUND_INDEX)}
+        for name, arr in ((MOSAIC, mosaic(views, row_steps)), (MOSAIC_NORTH, mosaic(views_north, row_steps))):
+            if not cv2.imwrite(str(staged[name]), arr[:, :, ::-1]):
+                raise UserError(f"Could not write the tile map's {name} in {folder}.")
+        write_composite(staged[GENERATED_MAP], composite, crs_epsg)
+        write_ground_map(staged[GROUND_MAP], ground_map, crs_epsg)
+        # fitted on the map as it reads back, so a stored index equals one rebuilt on load
+        half = float(about.get("ground", {}).get("half_m", HALF_M))
+        search = GroundSearch(read_ground_map(staged[GROUND_MAP]), (np.asarray(tiles["x"], float),
+                                                                   np.asarray(tiles["y"], float)), half)
+        with open(staged[GROUND_INDEX], "wb") as f:
+            np.savez(f, **search.arrays())
+        tile = np.arange(1, n + 1)
+        columns = {"tile": tile, **tiles, "mosaic_row": (tile - 1) // row_steps, "mosaic_col": (tile - 1) % row_steps}
+        columns = {k: columns[k] for k in TILE_COLUMNS}
+        info = {"format": FORMAT, "format_version": FORMAT_VERSION, "count": n, "tile_px": px,
+                "step": px, "row_steps": row_steps, "crs_epsg": crs_epsg, "view": view,
+                "mosaic": f"{folder.name}/{MOSAIC}", "mosaic_north": f"{folder.name}/{MOSAIC_NORTH}",
+                "generated_map": f"{folder.name}/{GENERATED_MAP}", "ground_map": f"{folder.name}/{GROUND_MAP}",
+                "ground_index": f"{folder.name}/{GROUND_INDEX}", "ground_index_settings": index_settings(half),
+                **about}
+        ds = ogr.GetDriverByName("GPKG").CreateDataSource(str(gpkg_tmp))
         try:
             write_columns(ds, TILES, columns, (lon, lat))
             keys = list(info)
@@ -147,22 +160,40 @@ def write_tilemap(gpkg, *, tiles, lon, lat, views, views_north, composite, groun
     return info
 
 
+def read_tile_columns(ds):
+    """The ``tiles`` layer of an open tile map as columns in capture order: integer fields
+    as int64 (``frame``, ``host_time_ns``: nanoseconds do not fit a float), text as
+    objects, the rest as float."""
+    ogr, _ = ogr_modules()
+    layer = ds.GetLayerByName(TILES)
+    defn = layer.GetLayerDefn()
+    fields = [defn.GetFieldDefn(i) for i in range(defn.GetFieldCount())]
+    rows = [[f.GetField(fd.GetName()) for fd in fields] for f in layer]
+    out = {}
+    for i, fd in enumerate(fields):
+        name, values = fd.GetName(), [r[i] for r in rows]
+        if name in TEXT_COLUMNS or fd.GetType() in (ogr.OFTString, ogr.OFTDateTime):
+            out[name] = np.array(values, dtype=object)
+        elif fd.GetType() in (ogr.OFTInteger, ogr.OFTInteger64) and None not in values:
+            out[name] = np.array(values, dtype=np.int64)
+        else:
+            out[name] = np.array([np.nan if v is None else v for v in values], dtype=float)
+    if rows:
+        order = np.argsort(out["tile"], kind="stable")
+        out = {k: v[order] for k, v in out.items()}
+    return out
+
+
 def load_tilemap(gpkg):
     gpkg = Path(gpkg)
     ds = open_geopackage(gpkg, "Tile map", "Build tile map", (TILES, INFO))
     info = {f.GetField("key"): json.loads(f.GetField("value")) for f in ds.GetLayerByName(INFO)}
-    layer = ds.GetLayerByName(TILES)
-    defn = layer.GetLayerDefn()
-    names = [defn.GetFieldDefn(i).GetName() for i in range(defn.GetFieldCount())]
-    rows = [[f.GetField(n) for n in names] for f in layer]
+    raw = read_tile_columns(ds)
     ds = None
-    if not rows:
+    if not raw or not len(raw["tile"]):
         raise UserError(f"Tile map {gpkg} holds no tiles: the mapping run had no usable frame.")
-    tiles = {n: np.array([r[i] for r in rows], dtype=object if n in TEXT_COLUMNS else float)
-             for i, n in enumerate(names)}
-    tiles["tile"] = tiles["tile"].astype(int)
-    order = np.argsort(tiles["tile"])
-    tiles = {k: v[order] for k, v in tiles.items()}
+    tiles = {n: v if n in TEXT_COLUMNS else v.astype(float) for n, v in raw.items()}
+    tiles["tile"] = raw["tile"].astype(int)
     folder = gpkg.parent
     images = {}
     for key in ("mosaic", "mosaic_north"):
@@ -183,8 +214,9 @@ def load_tilemap(gpkg):
             raise UserError(f"The tile map's ground map {ground_path} is missing; rebuild the tile map.")
         ground = read_ground_map(ground_path)
     return TileMap(info=info, tiles=tiles, landmarks=lms, mosaic=images["mosaic"],
-                   views_north=unmosaic(images["mosaic_north"], len(order), px, rs),
-                   composite=read_composite(comp_path), ground=ground, ground_index=_stored_index(folder, info))
+                   views_north=unmosaic(images["mosaic_north"], len(tiles["tile"]), px, rs),
+                   composite=read_composite(comp_path), ground=ground, ground_index=_stored_index(folder, info),
+                   columns=raw)
 
 
 def _stored_index(folder, info):
