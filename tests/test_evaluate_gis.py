@@ -162,8 +162,11 @@ def test_sidewalk_network_scores(qgis_app, world_dir, tmp_path):
     from osgeo import ogr
     from street2gis.algorithms.gis.evaluate import evaluate_gis
     from street2gis.algorithms.gis.sidewalk_network import sidewalk_network
-    net = sidewalk_network(world_dir / "classes.tif", tmp_path / "network.gpkg")
-    rep = evaluate_gis(world_dir / "classes.tif", world_dir / "reference.gpkg", tmp_path / "r", align=False,
+    a, prof = read_band(world_dir / "classes.tif")
+    part = a[:600, :720]                                  # the world's north-west quarter: 180 x 150 m
+    classes = write_like(tmp_path / "classes.tif", part, prof, height=600, width=720)
+    net = sidewalk_network(classes, tmp_path / "network.gpkg")
+    rep = evaluate_gis(classes, world_dir / "reference.gpkg", tmp_path / "r", align=False,
                        network=net.output)
     n = rep.network
     assert n["recall"] >= 0.95 and n["precision"] >= 0.95 and n["width_error_median_m"] <= 0.3, n
@@ -183,10 +186,10 @@ def test_sidewalk_network_scores(qgis_app, world_dir, tmp_path):
         f.SetGeometry(g)
         lyr.SetFeature(f)
     ds = None
-    far = evaluate_gis(world_dir / "classes.tif", world_dir / "reference.gpkg", tmp_path / "m", align=False,
+    far = evaluate_gis(classes, world_dir / "reference.gpkg", tmp_path / "m", align=False,
                        network=str(moved))
     assert far.network["recall"] < 0.5 and far.network["precision"] < 0.5
     res = run_processing("street2gis:evaluate_gis", {
-        "GENERATED": str(world_dir / "classes.tif"), "REFERENCE": str(world_dir / "classes.tif"), "ALIGN": False,
+        "GENERATED": classes, "REFERENCE": str(world_dir / "classes.tif"), "ALIGN": False,
         "SIDEWALK_NETWORK": net.output, "OUTPUT_FOLDER": str(tmp_path / "p")})
     assert res["NETWORK_RECALL"] >= 0.95 and res["NETWORK_PRECISION"] >= 0.95

@@ -392,6 +392,14 @@ def _network_scores(network, reference, crs, transform, covered, tolerance_m, ma
         items = read_reference_features(reference, crs.to_wkt())
         polys = [wkb.loads(g) for c, g in items if c in sn.NETWORK_CODES]
         cross = [wkb.loads(g) for c, g in items if c == sn.CROSSWALK]
+    # only the reference around the generated grid (5 m beyond it) is needed
+    from shapely.geometry import box
+    rows, cols = covered.shape
+    xs, ys = (transform.c, transform.c + cols * transform.a), (transform.f, transform.f + rows * transform.e)
+    frame = box(min(xs) - 5, min(ys) - 5, max(xs) + 5, max(ys) + 5)
+    polys = [p.intersection(frame) for p in polys if p.intersects(frame)]
+    cross = [p.intersection(frame) for p in cross if p.intersects(frame)]
+    polys = [p for p in polys if not p.is_empty and p.area > 0]
     if not polys:
         raise UserError(f"The reference {reference} has no sidewalk or crosswalk to score a network against.")
     ref = sn.reference_network(polys, cross)
