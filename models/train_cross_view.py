@@ -33,6 +33,16 @@ OCCLUSION = 0.3     # share of tiles whose orthophoto gets random cloud/shadow b
 HIDE_SEEN = 0.35    # share of tiles whose orthophoto is hidden wherever the street view reaches
 HIDDEN_WEIGHT = 3.0  # loss weight of the hidden cells: there the street branch must answer
 ELEV_SCALE = 10.0   # the models see elevation / ELEV_SCALE (metres)
+# Issue 13: the cells only the street view can decide (street2gis_data.special_cells), weighted where
+# the street view reached them. Changed cells (the orthophoto shows the old epoch, the label is the
+# ride's truth) it did not reach are left out of the loss: nothing there tells the model the orthophoto
+# is out of date, and teaching it to doubt the orthophoto everywhere would cost the clear cells.
+CHANGED_WEIGHT = 4.0
+CANOPY_WEIGHT = 3.0
+UNDER_CAR_WEIGHT = 2.0
+STREET_ONLY = 0.1   # share of tiles whose orthophoto is blanked: a street-only auxiliary loss on the seen cells
+MIX_BUDGET_S = 540  # the mix stage's wall-clock seconds (one thread)
+MIX_LR = 5e-4       # peak learning rate of the mix stage, from the grid-city models
 # The feature models' outputs: per channel the classes it scores (channel 0: none of them). A
 # channel of several classes is shared among them by the cross-view probabilities at inference.
 FEATURE_GROUPS = {"road_sidewalk": [[], ["road", "crosswalk"], ["sidewalk"]],
@@ -151,8 +161,10 @@ def train_cross_view(model, feats, train, val, *, rng, budget_s, max_steps, log_
     import torch
     import torch.nn.functional as F
     from .onnx_weights import freeze_norms
-    sat, street, lab, dsm = train
-    vsat, vstreet, vlab, vsat_hidden, vhidden = val
+    sat, street, lab, dsm = train[:4]
+    flags = train[4] if len(train) > 4 else None
+    vsat, vstreet, vlab, vsat_hidden, vhidden = val[:5]
+    vflags = val[5] if len(val) > 5 else None
     mean = torch.tensor(SAT_MEAN)[None, :, None, None]
     std = torch.tensor(SAT_STD)[None, :, None, None]
 
@@ -176,12 +188,25 @@ def train_cross_view(model, feats, train, val, *, rng, budget_s, max_steps, log_
         sb = sat[idx].copy()
         drop_np = rng.random(batch) < STREET_DROPOUT
         pixel_w = np.ones((batch, CROP, CROP), np.float32)
+        seen_np = street[idx, 5] > 0
+        if flags is not None:
+            from .street2gis_data import CANOPY_SIDEWALK, CHANGED, UNDER_CAR
+            fl = flags[idx]
+            pixel_w[((fl & CHANGED) > 0) & ~seen_np] = 0.0
+            pixel_w[((fl & UNDER_CAR) > 0) & seen_np] = UNDER_CAR_WEIGHT
+            pixel_w[((fl & CANOPY_SIDEWALK) > 0) & seen_np] = CANOPY_WEIGHT
+            pixel_w[((fl & CHANGED) > 0) & seen_np] = CHANGED_WEIGHT
+            pixel_w[drop_np] = np.where(((fl[drop_np] & CHANGED) > 0), 0.0, 1.0)
         for j in range(batch):
             u = rng.random()
-            if u < HIDE_SEEN and not drop_np[j]:
+            if flags is not None and u > 1.0 - STREET_ONLY and not drop_np[j]:
+                # street-only auxiliary: no orthophoto at all, the seen cells alone are scored
+                sb[j] = 128
+                pixel_w[j] = np.where(seen_np[j], np.maximum(pixel_w[j], 1.0), 0.0)
+            elif u < HIDE_SEEN and not drop_np[j]:
                 # the street view alone must say what lies under this cloud
                 sb[j], hidden = hide_where_seen(sb[j], street[idx[j], 5] > 0, rng)
-                pixel_w[j][hidden & (street[idx[j], 5] > 0)] = HIDDEN_WEIGHT
+                pixel_w[j][hidden & seen_np[j]] = np.maximum(pixel_w[j][hidden & seen_np[j]], HIDDEN_WEIGHT)
             elif u < HIDE_SEEN + OCCLUSION:
                 sb[j] = occlude(sb[j], rng)
         unlabelled = lab[idx] == NODATA
@@ -228,43 +253,109 @@ def train_cross_view(model, feats, train, val, *, rng, budget_s, max_steps, log_
             seen = vhidden & (vlab != NODATA)
             hidden_acc = float((predict(vsat_hidden)[seen] == vlab[seen]).mean()) if seen.any() else float("nan")
             run = np.mean(running, axis=0)
+            extra = {}
+            if vflags is not None:
+                from .street2gis_data import CHANGED
+                ch = ((vflags & CHANGED) > 0) & (vstreet[:, 5] > 0)
+                extra["val_changed_seen_macro_f1"] = np.mean([v[1] for v in scores(np.where(ch, pred, NODATA),
+                                                                                    np.where(ch, vlab, NODATA)).values()])
             curve.add(step, train_ce=run[0], train_elev_l1=run[1], train_features_ce=run[2],
                       val_macro_f1=np.mean([v[1] for v in sc.values()]),
-                      val_iou_sidewalk=sc[2][0], val_hidden_accuracy=hidden_acc)
+                      val_iou_sidewalk=sc[2][0], val_hidden_accuracy=hidden_acc, **extra)
             running = []
     return step
 
 
+def mix_street(mix, depth_model):
+    """The street channels of the mix's tiles (street2gis_data.mix_samples): each frame's depth from
+    ``depth_model`` (the one inference uses), projected into its tile."""
+    scale = 128 / FRAME.width
+    k = (FRAME.fx * scale, FRAME.fy * scale, (128 - 1) / 2.0, (128 - 1) / 2.0)
+    rgb = mix["rgb"]
+    depth = np.concatenate([np.exp(depth_model.run({"image": rgb[i:i + 64]}, batch_size=16)["log_depth"][:, 0])
+                            for i in range(0, len(rgb), 64)])
+    c = mix["sat"].shape[-1]
+    return np.stack([splat(rgb[i], depth[i], k, x, y, CAMERA_HEIGHT, h, gx0, gy0, CELL, (c, c)).astype(np.float16)
+                     for i, (x, y, h, gx0, gy0) in enumerate(mix["poses"])])
+
+
+def base_models(output_dir):
+    """(cross_view, gis_features) ONNX this training continues from: ``output_dir``'s or the shipped
+    ones (the grid-city models of issue 5), or None."""
+    for d in (Path(output_dir), Path(__file__).resolve().parent):
+        if (d / "cross_view.onnx").is_file() and (d / "gis_features.onnx").is_file():
+            return d / "cross_view.onnx", d / "gis_features.onnx"
+    return None
+
+
+def grid_stage(rng, depth_model, quick):
+    """Issue 5's recipe from scratch on the grid city (seeds 1100-1111): the starting point of the mix."""
+    from .street2gis_nets import CrossView, FeatureNet
+    seeds = TRAIN_SEEDS[:1] if quick else TRAIN_SEEDS
+    train = make_samples(seeds, 4 if quick else 60, depth_model, rng, ("summer",) if quick else ("summer", "winter"))
+    vsat, vstreet, vlab, _ = make_samples(VAL_SEEDS, 4 if quick else 40, depth_model, rng,
+                                          ("winter",) if quick else ("summer", "winter"))
+    model, feats = CrossView(), FeatureNet()
+    train_cross_view(model, feats, train, validation_set(vsat, vstreet, vlab), rng=rng,
+                     budget_s=10 if quick else BUDGET_S, max_steps=20 if quick else 5000,
+                     log_every=10 if quick else 200, curve=Curve("cross_view_grid"), batch=8)
+    return model, feats
+
+
 def main(output_dir: Path, quick: bool = False) -> Path:
+    """Two stages: the grid-city models (the shipped ones, or issue 5's recipe when there are none), then
+    the mix of issue 13 (street2gis_data.mix_training_worlds) from them: orthophotos of the old epoch
+    against the ride's truth, traffic, camera effects, the special cells weighted."""
     torch = torch_single_thread(1)
     from ..algorithms.onnx_runner import OnnxModel
+    from .onnx_weights import load_onnx_weights
+    from .street2gis_data import MIX_VAL, mix_dataset, mix_training_worlds
     from .street2gis_nets import CrossView, FeatureNet
+    from .train_street_depth import QUICK_MIX
     rng = np.random.default_rng(1)
     depth_path = Path(output_dir) / "street_depth.onnx"
     if not depth_path.is_file():
         depth_path = Path(__file__).resolve().parent / "street_depth.onnx"
     depth_model = OnnxModel(depth_path, task="street_depth", threads=1)
     t0 = time.time()
-    seeds = TRAIN_SEEDS[:1] if quick else TRAIN_SEEDS
-    sat, street, lab, dsm = make_samples(seeds, 4 if quick else 60, depth_model, rng, ("summer",) if quick else ("summer", "winter"))
-    vsat, vstreet, vlab, vdsm = make_samples(VAL_SEEDS, 4 if quick else 40, depth_model, rng, ("winter",) if quick else ("summer", "winter"))
-    print(f"data: {len(sat)} train, {len(vsat)} val tiles in {time.time() - t0:.0f} s", flush=True)
-    model, feats = CrossView(), FeatureNet()
+    base = base_models(output_dir)
+    x64 = torch.zeros(1, 3, 64, 64)
+    if base is not None:
+        model = load_onnx_weights(CrossView(), base[0], [x64, torch.zeros(1, len(STREET_CHANNELS), 64, 64)])
+        feats = load_onnx_weights(FeatureNet(), base[1], [x64, torch.zeros(1, len(CLASSES), 64, 64),
+                                                          torch.zeros(1, 1, 64, 64)])
+    else:
+        model, feats = grid_stage(rng, depth_model, quick)
+    specs = QUICK_MIX if quick else mix_training_worlds()
+    kw = {"per_season": 4, "seasons": ("summer",)} if quick else {}
+    mix = mix_dataset(specs, **kw)
+    vmix = mix_dataset(QUICK_MIX if quick else MIX_VAL, per_season=4 if quick else 12,
+                       **({"seasons": ("summer",)} if quick else {}))
+    street, vstreet = mix_street(mix, depth_model), mix_street(vmix, depth_model)
+    print(f"data: {len(street)} train, {len(vstreet)} val tiles in {time.time() - t0:.0f} s", flush=True)
     batch = 8
     curve = Curve("cross_view")
-    step = train_cross_view(model, feats, (sat, street, lab, dsm), validation_set(vsat, vstreet, vlab), rng=rng,
-                            budget_s=10 if quick else BUDGET_S, max_steps=20 if quick else 5000,
-                            log_every=10 if quick else 200, curve=curve, batch=batch)
+    val = validation_set(vmix["sat"], vstreet, vmix["labels"]) + (vmix["flags"],)
+    step = train_cross_view(model, feats, (mix["sat"], street, mix["labels"], mix["dsm"], mix["flags"]), val,
+                            rng=rng, budget_s=10 if quick else MIX_BUDGET_S, max_steps=20 if quick else 5000,
+                            log_every=10 if quick else 200, curve=curve, batch=batch, max_lr=MIX_LR,
+                            # weights read back from ONNX carry their BatchNorm folded into the convolutions
+                            freeze_norm=base is not None)
     curve.save(quick)
     Path(output_dir).mkdir(parents=True, exist_ok=True)
-    info = (f"simulated world seeds {seeds.start}-{seeds.stop - 1}, summer+winter, {len(sat)} tiles of "
-            f"{CROP}x{CROP} cells at {CELL} m, street frames 90deg with street_depth.onnx depth; "
-            f"{step} steps Adam batch {batch}, street dropout {STREET_DROPOUT}, orthophoto occlusion {OCCLUSION}, "
-            f"orthophoto hidden where the street view reaches {HIDE_SEEN} (loss x{HIDDEN_WEIGHT:g}); "
-            f"val macro F1 {curve.rows[-1]['val_macro_f1']:.3f} (seed {VAL_SEEDS[0]})")
-    x = torch.zeros(1, 3, 64, 64)
-    out = export_onnx(model, example_inputs=[x, torch.zeros(1, len(STREET_CHANNELS), 64, 64)],
+    names = sorted({f"{c}-s{s}" + (f"-a{a}" if a is not None else "") for c, s, a, *_ in specs})
+    info = (f"simulated world seeds 1100-1111 (grid city, issue 5: "
+            f"{'continued from ' + base[0].name if base is not None else 'trained first'}), then the mix of "
+            f"{len(specs)} worlds seeds >= 1000 ({', '.join(names)}): orthophoto of the old epoch "
+            f"(ORTHOPHOTO_CHANGES 0-30 %) against the ride's truth, traffic, camera effects, summer+winter, "
+            f"{len(street)} tiles of {CROP}x{CROP} cells at {CELL} m, street frames 90deg with street_depth.onnx "
+            f"depth; {step} steps Adam batch {batch}, street dropout {STREET_DROPOUT}, orthophoto occlusion "
+            f"{OCCLUSION}, hidden where the street view reaches {HIDE_SEEN} (x{HIDDEN_WEIGHT:g}), street-only "
+            f"{STREET_ONLY}; seen cells weighted: changed x{CHANGED_WEIGHT:g}, sidewalk under canopy "
+            f"x{CANOPY_WEIGHT:g}, under parked cars x{UNDER_CAR_WEIGHT:g}; val macro F1 "
+            f"{curve.rows[-1]['val_macro_f1']:.3f}")
+    out = export_onnx(model, example_inputs=[x64, torch.zeros(1, len(STREET_CHANNELS), 64, 64)],
                       path=Path(output_dir) / "cross_view.onnx", contract=cross_view_contract(info), dynamic_hw=True)
-    export_onnx(feats, example_inputs=[x, torch.zeros(1, len(CLASSES), 64, 64), torch.zeros(1, 1, 64, 64)],
+    export_onnx(feats, example_inputs=[x64, torch.zeros(1, len(CLASSES), 64, 64), torch.zeros(1, 1, 64, 64)],
                 path=Path(output_dir) / "gis_features.onnx", contract=features_contract(info), dynamic_hw=True)
     return out

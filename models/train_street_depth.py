@@ -108,27 +108,71 @@ def train_street_depth(model, x_all, y_all, xv, dv, *, rng, budget_s, max_steps,
     return step
 
 
+def base_model(output_dir):
+    """The model this training continues from: ``output_dir``'s or the shipped street_depth.onnx
+    (the grid-city model of issue 5), or None (then the grid-city stage runs first)."""
+    for p in (Path(output_dir) / "street_depth.onnx", Path(__file__).resolve().parent / "street_depth.onnx"):
+        if p.is_file():
+            return p
+    return None
+
+
+def grid_stage(torch, rng, quick):
+    """Issue 5's recipe from scratch on the grid city (seeds 1000-1011): the starting point of the mix."""
+    from .street2gis_nets import StreetDepth
+    seeds = TRAIN_SEEDS[:1] if quick else TRAIN_SEEDS
+    images, depths = dataset(seeds, 4 if quick else 60, rng)
+    val_images, val_depths = dataset(VAL_SEEDS[:1], 4 if quick else 20, rng)
+    model = StreetDepth()
+    train_street_depth(model, prep_images(images), torch.from_numpy(target(depths))[:, None], prep_images(val_images),
+                       val_depths, rng=rng, budget_s=15 if quick else BUDGET_S, max_steps=20 if quick else 4000,
+                       log_every=10 if quick else 100, curve=Curve("street_depth_grid"), batch=8)
+    return model
+
+
+MIX_BUDGET_S = 360   # the mix stage's wall-clock seconds (one thread)
+MIX_LR = 5e-4       # peak learning rate of the mix stage, from the grid-city model
+QUICK_MIX = [("grid", 1000, None, "light", 20.0, True)]
+
+
 def main(output_dir: Path, quick: bool = False) -> Path:
+    """Two stages: the grid-city model (the shipped one, or issue 5's recipe when there is none), then
+    the mix of issue 13 (street2gis_data.mix_training_worlds: Helsinki training areas, irregular and
+    grid seeds >= 1000, traffic, camera effects, both seasons) from it."""
     torch = torch_single_thread(0)
+    from .onnx_weights import load_onnx_weights
+    from .street2gis_data import MIX_VAL, mix_dataset, mix_training_worlds
     from .street2gis_nets import StreetDepth
     rng = np.random.default_rng(0)
     t0 = time.time()
-    seeds = TRAIN_SEEDS[:1] if quick else TRAIN_SEEDS
-    per_world = 4 if quick else 60
-    images, depths = dataset(seeds, per_world, rng)
-    val_images, val_depths = dataset(VAL_SEEDS[:1], 4 if quick else 20, rng)
-    print(f"data: {len(images)} train, {len(val_images)} val frames in {time.time() - t0:.0f} s", flush=True)
+    base = base_model(output_dir)
+    if base is not None:
+        model = load_onnx_weights(StreetDepth(), base, [torch.zeros(1, 3, SIZE, SIZE)])
+    else:
+        model = grid_stage(torch, rng, quick)
+    specs = QUICK_MIX if quick else mix_training_worlds()
+    kw = {"per_season": 4, "seasons": ("summer",)} if quick else {}
+    train = mix_dataset(specs, **kw)
+    val = mix_dataset(QUICK_MIX if quick else MIX_VAL, per_season=4 if quick else 12,
+                      **({"seasons": ("summer",)} if quick else {}))
+    images, depths = train["rgb"], train["depth"]
+    print(f"data: {len(images)} train, {len(val['rgb'])} val frames in {time.time() - t0:.0f} s", flush=True)
     x_all, y_all = prep_images(images), torch.from_numpy(target(depths))[:, None]
-    model = StreetDepth()
     batch = 8
     curve = Curve("street_depth")
-    step = train_street_depth(model, x_all, y_all, prep_images(val_images), val_depths, rng=rng,
-                              budget_s=15 if quick else BUDGET_S, max_steps=20 if quick else 4000,
-                              log_every=10 if quick else 100, curve=curve, batch=batch)
+    step = train_street_depth(model, x_all, y_all, prep_images(val["rgb"]), val["depth"], rng=rng,
+                              budget_s=15 if quick else MIX_BUDGET_S, max_steps=20 if quick else 4000,
+                              log_every=10 if quick else 100, curve=curve, batch=batch, max_lr=MIX_LR,
+                            # weights read back from ONNX carry their BatchNorm folded into the convolutions
+                            freeze_norm=base is not None)
     curve.save(quick)
     out = Path(output_dir) / "street_depth.onnx"
     Path(output_dir).mkdir(parents=True, exist_ok=True)
-    info = (f"simulated world seeds {seeds.start}-{seeds.stop - 1}, summer+winter, {len(images)} frames "
-            f"256x256 90deg rendered along sidewalk loops, downsampled to {SIZE}; exact depth; "
-            f"{step} steps Adam batch {batch}; val AbsRel {curve.rows[-1]['val_absrel']:.3f} (seeds {VAL_SEEDS[0]})")
+    names = sorted({f"{c}-s{s}" + (f"-a{a}" if a is not None else "") for c, s, a, *_ in specs})
+    info = (f"simulated world seeds 1000-1011 (grid city, issue 5: "
+            f"{'continued from ' + base.name if base is not None else 'trained first'}), then the mix of "
+            f"{len(specs)} worlds seeds >= 1000 ({', '.join(names)}), traffic, camera effects, summer+winter, "
+            f"{len(images)} frames 256x256 90deg along walkable lines, downsampled to {SIZE}; exact depth; "
+            f"{step} steps Adam batch {batch}; val AbsRel {curve.rows[-1]['val_absrel']:.3f} "
+            f"({', '.join(f'{c}-s{s}' for c, s, *_ in (QUICK_MIX if quick else MIX_VAL))})")
     return export_onnx(model, example_inputs=[torch.zeros(1, 3, SIZE, SIZE)], path=out, contract=contract(info))
