@@ -1,12 +1,19 @@
 """Many sessions at once (issue 19): street_to_gis of 4 simulated rides
-in-process (WORKERS=1, as before), on a LocalCluster of 1 worker (what Dask
-itself costs) and of 2 workers (the speed-up; target >= 1.7x on two cores),
-the per-task overhead against the per-frame work, and a check that the class
-raster is the same cell for cell. The rides (one simulated ride of seed 3 cut
-into four sessions) are kept in .build/bench_scaling/ for the next run.
-Results also go to .build/bench_scaling.json."""
+in-process (WORKERS=1, as before; ONNX on its default threads, and on one
+thread), on a LocalCluster of 1 worker (what Dask itself costs) and of 2
+workers (the speed-up; target >= 1.7x on two cores), the per-task overhead
+against the per-frame work, and a check that the class raster is the same
+cell for cell. The rides (one simulated ride of seed 3 cut into four
+sessions) are kept in .build/bench_scaling/ for the next run.
+
+The machine is shared: the runs are alternated (in-process, 2 workers,
+in-process on 1 thread, twice over) and each time is the best of its runs;
+besides the wall times, the CPU seconds per frame of every process of a run
+(this one and its workers) show what Dask adds whatever the load, and the
+load average is printed. Results also go to .build/bench_scaling.json."""
 import json
 import os
+import resource
 import shutil
 import time
 from pathlib import Path
@@ -19,6 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 WORK = ROOT / ".build" / "bench_scaling"
 SEED, ROUTE_M, RIDES = 3, 60.0, 4
 OPTIONS = dict(radius_m=70.0, frame_spacing_m=0.0)
+ROUNDS = 2     # alternated rounds of the in-process and 2-worker runs
 
 
 def rides():
@@ -44,15 +52,32 @@ def rides():
     return [str(p) for p in sessions], str(sim / "world" / "orthophoto.tif")
 
 
-def _run(sessions, ortho, workers, out):
-    from street2gis.algorithms.scaling.cluster import DaskSettings
-    from street2gis.algorithms.scaling.votes import run_street_to_gis
+def _cpu():
+    """CPU seconds of this process and of its ended children (a LocalCluster's workers, once closed)."""
+    own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
+def _run(sessions, ortho, mode, out):
+    """street_to_gis of the sessions: mode 'in_process' (ONNX on its default threads), 'in_process_1_thread',
+    'one_worker' (a LocalCluster of one worker, ONNX on the 2 threads in-process has) or 'two_workers'."""
+    from street2gis.algorithms.scaling import cluster, votes
     from street2gis.algorithms.street2gis.frames import frames_from_sessions
+    from street2gis.algorithms.street2gis.models import Models
+    from street2gis.algorithms.street2gis.pipeline import street_to_gis
     frames = frames_from_sessions(gpkgs=sessions)
-    start = time.perf_counter()
-    result = run_street_to_gis(frames=frames, settings=DaskSettings(workers=workers), orthophoto=ortho,
-                               output_classes=str(out / "classes.tif"), **OPTIONS)
-    return time.perf_counter() - start, result
+    options = dict(frames=frames, orthophoto=ortho, output_classes=str(out / "classes.tif"), **OPTIONS)
+    start, cpu = time.perf_counter(), _cpu()
+    if mode == "one_worker":
+        with cluster.local_cluster_client(1) as client:
+            cluster.check_workers(client)
+            result = street_to_gis(accumulate=votes.DaskVotes(client, cluster.DaskSettings(workers=1)), **options)
+    elif mode == "in_process_1_thread":
+        result = street_to_gis(models=Models(threads=1), **options)
+    else:
+        result = votes.run_street_to_gis(settings=cluster.DaskSettings(workers=2 if mode == "two_workers" else 1),
+                                         **options)
+    return time.perf_counter() - start, _cpu() - cpu, result
 
 
 def _cluster_start(workers):
@@ -75,63 +100,65 @@ def _round_trip(n=100):
 def measure():
     import rasterio
     sessions, ortho = rides()
-    out = {}
-    for name, workers in (("in_process", 1), ("one_worker", -1), ("two_workers", 2)):
-        folder = WORK / f"out_{name}"
+    runs, loads = {}, [os.getloadavg()[0]]
+    plan = ["in_process", "two_workers", "in_process_1_thread"] * ROUNDS + ["one_worker"]
+    for mode in plan:
+        folder = WORK / f"out_{mode}"
         folder.mkdir(exist_ok=True)
-        if workers == -1:
-            seconds, result = _run_one_worker(sessions, ortho, folder)
-        else:
-            seconds, result = _run(sessions, ortho, workers, folder)
+        seconds, cpu, result = _run(sessions, ortho, mode, folder)
+        loads.append(os.getloadavg()[0])
         with rasterio.open(result.classes) as ds:
             classes = ds.read(1)
-        out[name] = {"seconds": seconds, "frames": result.frames_mapped, "classes": classes,
-                     "seconds_per_frame": result.seconds_per_frame}
-    out["load_average"] = os.getloadavg()[1]   # the last 5 minutes: what else ran on the cores meanwhile
+        runs.setdefault(mode, []).append({"seconds": seconds, "cpu_s": cpu, "frames": result.frames_mapped,
+                                          "classes": classes, "seconds_per_frame": result.seconds_per_frame})
+    out = {mode: min(r, key=lambda one: one["seconds"]) for mode, r in runs.items()}
+    for mode, r in runs.items():
+        out[mode] = dict(out[mode], all_seconds=[one["seconds"] for one in r],
+                         cpu_s=min(one["cpu_s"] for one in r))
+    out["load_average"] = {"1_min_after_each_run": loads[1:], "before": loads[0], "5_min_at_end": os.getloadavg()[1]}
     out["cluster_start_s"] = _cluster_start(2)
     out["round_trip_s"] = _round_trip()
     summary = {k: {kk: vv for kk, vv in v.items() if kk != "classes"} if isinstance(v, dict) else v
                for k, v in out.items()}
-    summary["cells_differing"] = {k: int((out[k]["classes"] != out["in_process"]["classes"]).sum())
-                                  for k in ("one_worker", "two_workers")}
+    summary["cells_differing"] = {k: int(sum((one["classes"] != out["in_process"]["classes"]).sum() for one in runs[k]))
+                                  for k in runs if k != "in_process"}
     (ROOT / ".build" / "bench_scaling.json").write_text(json.dumps(summary, indent=1))
     return summary
-
-
-def _run_one_worker(sessions, ortho, out):
-    """street_to_gis on a LocalCluster of one worker (WORKERS=1 itself runs in-process)."""
-    from distributed import Client, LocalCluster
-    from street2gis.algorithms.scaling import cluster, votes
-    from street2gis.algorithms.street2gis.frames import frames_from_sessions
-    from street2gis.algorithms.street2gis.pipeline import street_to_gis
-    frames = frames_from_sessions(gpkgs=sessions)
-    start = time.perf_counter()
-    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as local, \
-            Client(local) as client:
-        result = street_to_gis(frames=frames, orthophoto=ortho, output_classes=str(out / "classes.tif"),
-                               accumulate=votes.DaskVotes(client, cluster.DaskSettings(workers=1)), **OPTIONS)
-    return time.perf_counter() - start, result
 
 
 def run():
     r = measure()
     n = r["in_process"]["frames"]
-    one, two, local = r["one_worker"]["seconds"], r["two_workers"]["seconds"], r["in_process"]["seconds"]
+    local, single = r["in_process"]["seconds"], r["in_process_1_thread"]["seconds"]
+    one, two, start = r["one_worker"]["seconds"], r["two_workers"]["seconds"], r["cluster_start_s"]
     per_frame = local / n
-    overhead = max(one - local, 0.0) / n
+    cpu = {k: r[k]["cpu_s"] / n for k in ("in_process", "in_process_1_thread", "one_worker", "two_workers")}
+    threads = single / local        # what the in-process run's second ONNX thread gives
+    loads = r["load_average"]["1_min_after_each_run"]
     return [
-        Figure(f"4 sessions ({n} frames), WORKERS=1 (in-process)", local, "s"),
+        Figure(f"4 sessions ({n} frames), WORKERS=1 (in-process, ONNX on its default {os.cpu_count()} threads)",
+               local, "s"),
+        Figure("4 sessions, WORKERS=1 with ONNX on 1 thread", single, "s", "in-process", local),
         Figure("4 sessions, LocalCluster of 1 worker", one, "s", "in-process", local),
         Figure("4 sessions, WORKERS=2", two, "s", "in-process", local),
         Figure("speed-up WORKERS=2 over in-process", local / two, "x", target=">= 1.7", lower_is_better=False),
+        Figure("speed-up WORKERS=2 over in-process on 1 ONNX thread", single / two, "x", lower_is_better=False),
         Figure("speed-up WORKERS=2 over a 1-worker cluster", one / two, "x", target=">= 1.7", lower_is_better=False),
-        Figure("Dask overhead per frame task (1-worker cluster - in-process)", overhead, "s",
-               "per-frame work (in-process)", per_frame),
+        Figure(f"speed-up of in-process from ONNX's 2nd thread (1 thread / {os.cpu_count()} threads)", threads, "x",
+               lower_is_better=False),
+        Figure("most 2 single-threaded workers can give over in-process, the cluster start aside (2 / that)",
+               2 / threads, "x", lower_is_better=False),
+        Figure("Dask overhead per frame task (1-worker cluster - in-process - cluster start)",
+               max(one - local - start, 0.0) / n, "s", "per-frame work (in-process)", per_frame),
+        Figure("CPU s per frame, all processes, WORKERS=2", cpu["two_workers"], "s",
+               "in-process on 1 ONNX thread", cpu["in_process_1_thread"]),
+        Figure("CPU s per frame, all processes, in-process on ONNX's default threads (they spin)",
+               cpu["in_process"], "s", "in-process on 1 ONNX thread", cpu["in_process_1_thread"]),
         Figure("no-op task returning one frame's votes (2.7 MB), round trip", r["round_trip_s"], "s",
                "per-frame work (in-process)", per_frame),
-        Figure("LocalCluster start (2 workers)", r["cluster_start_s"], "s"),
-        Figure("class cells differing from in-process (2 workers)", r["cells_differing"]["two_workers"], "cells",
-               target="0"),
-        Figure(f"load average over the runs (on {os.cpu_count()} cores; above it the speed-up cannot show)",
-               r["load_average"], ""),
+        Figure("LocalCluster start (2 workers)", start, "s", "WORKERS=2 run", two),
+        Figure("class cells differing from in-process (every other run)", sum(r["cells_differing"].values()),
+               "cells", target="0"),
+        Figure(f"load average, 1 min, after each run (on {os.cpu_count()} cores; above 2 the speed-up cannot show): "
+               + " ".join(f"{x:.1f}" for x in loads), float(np.median(loads)), "(median)"),
     ]

@@ -19,11 +19,18 @@ from ..progress import UserError
 # What a worker imports to run the tasks: the project's core (tasks.py) and the libraries it calls.
 POLL_S = 0.25   # how long a runner waits for tasks before it looks at cancel again
 WORKER_MODULES = (__name__.rsplit(".", 1)[0] + ".tasks", "numpy", "onnxruntime", "cv2", "rasterio", "pyproj")
-# Dask starts a nanny's worker with MALLOC_TRIM_THRESHOLD_=65536 (distributed.nanny.pre-spawn-environ). Setting it
-# turns off glibc's adaptive mmap threshold: every array over 128 kB becomes a fresh mmap, zeroed page by page, and
-# a frame costs 1.5x the CPU (0.176 -> 0.262 CPU s per frame, 23x the page faults; docs/scaling.md). Local workers
-# start with glibc's defaults, as the in-process run has; for a cluster's workers see docs/scaling.md.
-LOCAL_WORKER_CONFIG = {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}
+# A LocalCluster's settings (the same for a cluster's workers: docs/scaling.md), each measured on this project's frames:
+# - Dask starts a nanny's worker with MALLOC_TRIM_THRESHOLD_=65536 (distributed.nanny.pre-spawn-environ). Setting it
+#   turns off glibc's adaptive mmap threshold: every array over 128 kB becomes a fresh mmap, zeroed page by page, and
+#   a frame cost 1.5x the CPU (0.176 -> 0.262 CPU s, 23x the page faults). Local workers keep glibc's defaults, as
+#   the in-process run has.
+# - No dashboard here, so no statistical profiler sampling each worker's stack every 10 ms and no 20 ms event-loop
+#   tick or 0.5 s system monitor in each process: idle, these took 16 % of a core (client and two workers), 4.5 %
+#   without; a run pays that for every second it lasts, more so on a loaded machine.
+LOCAL_CLUSTER_CONFIG = {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+                        "distributed.worker.profile.enabled": False,
+                        "distributed.admin.tick.interval": "1s",
+                        "distributed.admin.system-monitor.interval": "2s"}
 
 
 @dataclass(frozen=True)
@@ -54,8 +61,7 @@ def dask_client(settings):
         yield None
         return
     try:
-        import dask
-        from distributed import Client, LocalCluster
+        from distributed import Client
     except ImportError as err:
         raise UserError("WORKERS > 1 and SCHEDULER need Dask distributed: install the packages 'dask' and "
                         f"'distributed' (requirements.txt) into the Python that runs QGIS ({err}).") from err
@@ -68,15 +74,24 @@ def dask_client(settings):
                                 f"{settings.connect_timeout_s:.0f} s ({err}). Start it with `dask scheduler` on "
                                 "that machine and check the address and port, or leave SCHEDULER empty to run "
                                 "on this machine.") from err
+            stack.enter_context(client)
         else:
-            _python_for_workers()
-            # a frame whose worker died twice is given up (and named), not retried forever
-            stack.enter_context(dask.config.set({"distributed.scheduler.allowed-failures": 1, **LOCAL_WORKER_CONFIG}))
-            cluster = stack.enter_context(LocalCluster(n_workers=settings.workers, threads_per_worker=1,
-                                                       processes=True, dashboard_address=None))
-            client = Client(cluster)
-        stack.enter_context(client)
+            client = stack.enter_context(local_cluster_client(settings.workers))
         check_workers(client)
+        yield client
+
+
+@contextlib.contextmanager
+def local_cluster_client(workers):
+    """A Client of a LocalCluster of ``workers`` single-threaded processes on this machine, closed on exit
+    (dask_client's, and the bench's cluster of one worker)."""
+    import dask
+    from distributed import Client, LocalCluster
+    _python_for_workers()
+    # a frame whose worker died twice is given up (and named), not retried forever
+    with dask.config.set({"distributed.scheduler.allowed-failures": 1, **LOCAL_CLUSTER_CONFIG}), \
+            LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
+            Client(cluster) as client:
         yield client
 
 
