@@ -24,14 +24,15 @@ SENSORS = ("camera", "stereo", "lidar")
 
 
 def evaluation_session(seed, traffic, season, irregular, folder, fps=0.5, route_m=EVAL_ROUTE_M):
-    """A simulated ride (traffic, camera effects) imported and synchronised: the session GeoPackage."""
+    """A simulated ride (traffic, camera effects) imported, synchronised and LiDAR-camera calibrated
+    (from the recording's calibration scenes): the session GeoPackage."""
     from street2gis.algorithms.io.recording_reader import import_recording
     from street2gis.algorithms.simulation.recording import SimulationOptions, simulate_recording
     from street2gis.algorithms.sync import sync_streams
     folder = Path(folder)
     gpkg = folder / "session.gpkg"
     if gpkg.is_file():
-        return gpkg
+        return calibrated(gpkg)
     simulate_recording(folder, SimulationOptions(
         seed=seed, route_length_m=route_m, direction="clockwise", season=season, traffic=traffic,
         camera_effects=True, irregular=irregular, stereo_fps=fps, camera_fps=fps, lidar_hz=fps))
@@ -39,6 +40,15 @@ def evaluation_session(seed, traffic, season, irregular, folder, fps=0.5, route_
     import_recording(folder / "recording", tmp)
     sync_streams(tmp)
     tmp.replace(gpkg)
+    return calibrated(gpkg)
+
+
+def calibrated(gpkg):
+    """The session with its lidar_to_camera row (calibrate_lidar_camera on its recording's scenes)."""
+    from street2gis.algorithms import session as S
+    from street2gis.algorithms.calibration import calibrate_lidar_camera
+    if not any(r["name"] == "lidar_to_camera" for r in S.read_calibration(gpkg)):
+        calibrate_lidar_camera(None, Path(gpkg).with_name("extrinsics.json"), session_gpkg=gpkg)
     return gpkg
 
 
@@ -73,6 +83,37 @@ def run():
     return figures
 
 
+MASK_EVAL_SEEDS = (11, 12, 13, 14, 15)
+MASK_EVAL_FRAMES = 16
+
+
+def evaluate_masks(seeds=MASK_EVAL_SEEDS, frames=MASK_EVAL_FRAMES):
+    """Mask scores of the shipped models on rides rendered in memory exactly as the training samples
+    (models/sidewalk_data.py: traffic, furniture on some, camera effects, the recording's sensor
+    geometry) but on the evaluation seeds; per world and sensor, pooled and per frame."""
+    from street2gis.algorithms.sidewalks.evaluate import confusion, scores
+    from street2gis.algorithms.sidewalks.masks import SidewalkModel
+    from street2gis.models.sidewalk_data import world_samples
+    nets = {s: SidewalkModel(s) for s in SENSORS}
+    out = []
+    for seed in seeds:
+        samples, ride = world_samples(seed, frames)
+        entry = {"seed": seed, "ride": ride, "sensors": {}}
+        for s in SENSORS:
+            x, y = samples[s]
+            prob = np.concatenate([nets[s](x[i:i + 4]) for i in range(0, len(x), 4)])
+            per = [confusion(p >= 0.5, t) for p, t in zip(prob, y)]
+            pooled = scores(*np.sum(per, axis=0).tolist())
+            frames_scores = [scores(*c) for c in per]
+            entry["sensors"][s] = {"pooled": pooled, "mean_per_frame": {
+                k: float(np.mean([f[k] for f in frames_scores])) for k in ("dice", "fw_accuracy", "mean_iou")},
+                "worst_frame_dice": float(min(f["dice"] for f in frames_scores)), "frames": len(x)}
+        out.append(entry)
+        print(f"   seed {seed} {ride}: " + ", ".join(
+            f"{s} {v['pooled']['dice']:.4f}" for s, v in entry["sensors"].items()), flush=True)
+    return out
+
+
 def evaluate(sessions, output=ROOT / "docs" / "sidewalks_eval.json"):
     """Every sensor and the fusion of all on each evaluation world; the worst world per figure."""
     from street2gis.algorithms.atomic import atomic_write_text
@@ -103,8 +144,14 @@ def evaluate(sessions, output=ROOT / "docs" / "sidewalks_eval.json"):
     ious = [w["polygon_iou"]["iou"] for w in worlds]
     summary["polygons"] = {"mean_iou": float(np.mean(ious)), "worst_world": worlds[int(np.argmin(ious))]["world"],
                            "worst_iou": float(np.min(ious))}
+    masks = evaluate_masks()
+    summary["masks_in_memory"] = {s: {"mean_of_worlds_dice": float(np.mean([m["sensors"][s]["pooled"]["dice"]
+                                                                             for m in masks])),
+                                      "worst_seed": int(min(masks, key=lambda m: m["sensors"][s]["pooled"]["dice"])["seed"]),
+                                      "worst_dice": float(min(m["sensors"][s]["pooled"]["dice"] for m in masks))}
+                                  for s in SENSORS}
     data = {"eval_worlds": [w["world"] for w in worlds], "training_seeds": "1000-1006 (validation 1900)",
-            "summary": summary, "worlds": worlds}
+            "summary": summary, "worlds": worlds, "masks_in_memory": masks}
     atomic_write_text(output, json.dumps(data, indent=1))
     return data
 
@@ -113,9 +160,11 @@ if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--sessions", action="store_true", help="only make the evaluation sessions")
     parser.add_argument("--evaluate", action="store_true", help="score the evaluation worlds (docs/sidewalks_eval.json)")
+    parser.add_argument("--made", action="store_true", help="with --evaluate: only the sessions already made")
     args = parser.parse_args()
     sys.path.insert(0, str(ROOT / ".build" / "pkg"))
     if args.sessions:
         make_sessions()
     if args.evaluate:
-        evaluate(make_sessions())
+        made = [(world_name(*w), CACHE / world_name(*w) / "session.gpkg") for w in EVAL_WORLDS]
+        evaluate([m for m in made if m[1].is_file()] if args.made else make_sessions())
