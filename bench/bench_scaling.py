@@ -53,14 +53,25 @@ def rides():
 
 
 def _cpu():
-    """CPU seconds of this process and of its ended children (a LocalCluster's workers, once closed)."""
+    """CPU seconds of this process, its ended children and its live descendants (a LocalCluster's workers and
+    the server they are forked from: read while the cluster is open)."""
+    import psutil
     own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
-    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+    total = own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+    for child in psutil.Process().children(recursive=True):
+        try:
+            times = child.cpu_times()
+            total += times.user + times.system
+        except psutil.Error:
+            pass
+    return total
 
 
 def _run(sessions, ortho, mode, out):
     """street_to_gis of the sessions: mode 'in_process' (ONNX on its default threads), 'in_process_1_thread',
-    'one_worker' (a LocalCluster of one worker, ONNX on the 2 threads in-process has) or 'two_workers'."""
+    'one_worker' (a LocalCluster of one worker, ONNX on the 2 threads in-process has) or 'two_workers'
+    (WORKERS=2: votes.run_street_to_gis, its cluster kept open until the CPU seconds are read)."""
+    import contextlib
     from street2gis.algorithms.scaling import cluster, votes
     from street2gis.algorithms.street2gis.frames import frames_from_sessions
     from street2gis.algorithms.street2gis.models import Models
@@ -68,16 +79,21 @@ def _run(sessions, ortho, mode, out):
     frames = frames_from_sessions(gpkgs=sessions)
     options = dict(frames=frames, orthophoto=ortho, output_classes=str(out / "classes.tif"), **OPTIONS)
     start, cpu = time.perf_counter(), _cpu()
-    if mode == "one_worker":
-        with cluster.local_cluster_client(1) as client:
-            cluster.check_workers(client)
-            result = street_to_gis(accumulate=votes.DaskVotes(client, cluster.DaskSettings(workers=1)), **options)
-    elif mode == "in_process_1_thread":
-        result = street_to_gis(models=Models(threads=1), **options)
-    else:
-        result = votes.run_street_to_gis(settings=cluster.DaskSettings(workers=2 if mode == "two_workers" else 1),
-                                         **options)
-    return time.perf_counter() - start, _cpu() - cpu, result
+    with contextlib.ExitStack() as stack:
+        if mode == "in_process":
+            result = street_to_gis(**options)
+        elif mode == "in_process_1_thread":
+            result = street_to_gis(models=Models(threads=1), **options)
+        else:
+            settings = cluster.DaskSettings(workers=2 if mode == "two_workers" else 1)
+            if mode == "two_workers":
+                client = stack.enter_context(cluster.dask_client(settings))
+            else:
+                client = stack.enter_context(cluster.local_cluster_client(1))
+                cluster.check_workers(client)
+            result = street_to_gis(accumulate=votes.DaskVotes(client, settings), **options)
+        cpu = _cpu() - cpu
+    return time.perf_counter() - start, cpu, result
 
 
 def _cluster_start(workers):
@@ -112,6 +128,7 @@ def measure():
         runs.setdefault(mode, []).append({"seconds": seconds, "cpu_s": cpu, "frames": result.frames_mapped,
                                           "classes": classes, "seconds_per_frame": result.seconds_per_frame})
     out = {mode: min(r, key=lambda one: one["seconds"]) for mode, r in runs.items()}
+    out["two_workers_first_s"] = runs["two_workers"][0]["seconds"]   # this process's first cluster: its worker server starts
     for mode, r in runs.items():
         out[mode] = dict(out[mode], all_seconds=[one["seconds"] for one in r],
                          cpu_s=min(one["cpu_s"] for one in r))
@@ -141,6 +158,8 @@ def run():
         Figure("4 sessions, WORKERS=1 with ONNX on 1 thread", single, "s", "in-process", local),
         Figure("4 sessions, LocalCluster of 1 worker", one, "s", "in-process", local),
         Figure("4 sessions, WORKERS=2", two, "s", "in-process", local),
+        Figure("4 sessions, WORKERS=2, the first run in this process (the workers' fork server starts)",
+               r["two_workers_first_s"], "s", "in-process", local),
         Figure("speed-up WORKERS=2 over in-process", local / two, "x", target=">= 1.7", lower_is_better=False),
         Figure("speed-up WORKERS=2 over in-process on 1 ONNX thread", single / two, "x", lower_is_better=False),
         Figure("speed-up WORKERS=2 over a 1-worker cluster", one / two, "x", target=">= 1.7", lower_is_better=False),

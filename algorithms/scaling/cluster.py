@@ -90,6 +90,7 @@ def local_cluster_client(workers):
     _python_for_workers()
     # a frame whose worker died twice is given up (and named), not retried forever
     with dask.config.set({"distributed.scheduler.allowed-failures": 1, **LOCAL_CLUSTER_CONFIG}), \
+            dask.config.set({"distributed.worker.multiprocessing-method": _start_method()}), \
             LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
             Client(cluster) as client:
         yield client
@@ -133,6 +134,23 @@ def wait_a_little(futures):
         wait(futures, timeout=POLL_S, return_when="FIRST_COMPLETED")
     except (TimeoutError, concurrent.futures.TimeoutError):
         pass
+
+
+def _start_method():
+    """How local workers start: where the platform can, forked from a server process that imported the workers'
+    modules once (multiprocessing's forkserver, started by the first cluster and kept while this process lives):
+    each new worker then costs 0.15 CPU s instead of 1.4 (every worker importing Dask, ONNX Runtime, OpenCV,
+    rasterio and the core) and a cluster of 2 starts in about 1 s on a loaded machine instead of 6-10 s. Elsewhere
+    (Windows), spawned. The server keeps the plugin's code of its start: restart QGIS after updating the plugin."""
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return "spawn"
+    import dask
+    from distributed.utils import get_mp_context
+    with dask.config.set({"distributed.worker.multiprocessing-method": "forkserver"}):
+        context = get_mp_context()      # Dask's preload (distributed and its packages) first, then ours added
+    preload = ["distributed"] + [m for m in WORKER_MODULES if m != "distributed"]
+    context.set_forkserver_preload(preload)   # no effect once the server runs
+    return "forkserver"
 
 
 def _python_for_workers():
