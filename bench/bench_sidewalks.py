@@ -121,6 +121,10 @@ def evaluate(sessions, output=ROOT / "docs" / "sidewalks_eval.json"):
     from street2gis.algorithms.simulation.sidewalk_truth import SimulatedTruth
     worlds = []
     for name, gpkg in sessions:
+        done = gpkg.parent / "sidewalks_world.json"       # a world scored before with these models
+        if done.is_file() and done.stat().st_mtime > max(p.stat().st_mtime for p in (ROOT / "models").glob("sidewalk_*.onnx")):
+            worlds.append(json.loads(done.read_text()))
+            continue
         truth = SimulatedTruth.of(gpkg)
         start = time.time()
         result = segment_sidewalks(gpkg, "all", "ground", output=gpkg.parent / "sidewalks.gpkg",
@@ -130,6 +134,7 @@ def evaluate(sessions, output=ROOT / "docs" / "sidewalks_eval.json"):
                  "sensors": {r.sensor: {k: v for k, v in r.summary().items() if k != "model"} for r in result.runs},
                  "seconds": round(time.time() - start, 1)}
         worlds.append(entry)
+        atomic_write_text(done, json.dumps(entry, indent=1))
         print(f"   {name}: " + ", ".join(f"{s} Dice {v['pooled']['dice']:.4f} (per frame {v['mean_per_frame']['dice']:.4f})"
                                         for s, v in entry["sensors"].items())
               + f"; polygons IoU {result.polygon_iou['iou']:.3f}", flush=True)
@@ -144,7 +149,12 @@ def evaluate(sessions, output=ROOT / "docs" / "sidewalks_eval.json"):
     ious = [w["polygon_iou"]["iou"] for w in worlds]
     summary["polygons"] = {"mean_iou": float(np.mean(ious)), "worst_world": worlds[int(np.argmin(ious))]["world"],
                            "worst_iou": float(np.min(ious))}
-    masks = evaluate_masks()
+    cache = CACHE / "masks_in_memory.json"
+    if cache.is_file() and cache.stat().st_mtime > max(p.stat().st_mtime for p in (ROOT / "models").glob("sidewalk_*.onnx")):
+        masks = json.loads(cache.read_text())
+    else:
+        masks = evaluate_masks()
+        atomic_write_text(cache, json.dumps(masks, indent=1))
     summary["masks_in_memory"] = {s: {"mean_of_worlds_dice": float(np.mean([m["sensors"][s]["pooled"]["dice"]
                                                                              for m in masks])),
                                       "worst_seed": int(min(masks, key=lambda m: m["sensors"][s]["pooled"]["dice"])["seed"]),
