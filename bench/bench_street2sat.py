@@ -119,10 +119,11 @@ def _landmark_map50():
     from street2gis.algorithms.street2sat.models import LandmarkModel
     from street2gis.models.street2sat_data import make_pairs
     from street2gis.models.train_landmarks import EVAL_FRAMES, EVAL_SEEDS, evaluate_map50
-    street, _, truth = make_pairs(EVAL_SEEDS, EVAL_FRAMES, progress=lambda *_: None, evaluation=True)
+    street, _, truth = make_pairs(EVAL_SEEDS, EVAL_FRAMES, progress=lambda *_: None, evaluation=True,
+                                  distractors=True)
     m50 = evaluate_map50(LandmarkModel().probabilities, street, truth)[0]
-    return Figure(f"landmark model mask mAP50, held-out seeds {EVAL_SEEDS[0]}-{EVAL_SEEDS[-1]} ({len(street)} "
-                  f"frames)", m50, "", "thesis paper (YOLOv8-seg, real images)", 0.75, "thesis 0.75",
+    return Figure(f"landmark model mask mAP50, held-out seeds {EVAL_SEEDS[0]}-{EVAL_SEEDS[-1]} with traffic, "
+                  f"furniture and camera effects ({len(street)} frames)", m50, "", "thesis paper (YOLOv8-seg, real images)", 0.75, "thesis 0.75",
                   lower_is_better=False)
 
 

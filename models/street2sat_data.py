@@ -60,8 +60,14 @@ def sample_poses(world, count, rng):
     return poses
 
 
-def make_pairs(seeds, frames_per_world, seasons=("summer", "winter"), progress=print, evaluation=False):
-    """Arrays street (N,128,128,3) u8, sat (N,64,64,3) u8, landmarks (N,128,128) u8 (class)."""
+def make_pairs(seeds, frames_per_world, seasons=("summer", "winter"), progress=print, evaluation=False,
+               distractors=False):
+    """Arrays street (N,128,128,3) u8, sat (N,64,64,3) u8, landmarks (N,128,128) u8 (class).
+    ``distractors``: the street images see what a ride sees (algorithms/simulation/realism.py):
+    street furniture, parked and moving traffic (light or busy, drawn per world) and the
+    camera's effects (exposure and white-balance drift, noise, JPEG); the landmark masks
+    stay exact (a car in front of a landmark hides it in the mask too)."""
+    from ..algorithms.simulation.realism import build_scene
     k = CameraIntrinsics.from_fov(256, 256, 90)
     street, sat, marks = [], [], []
     start = time.time()
@@ -70,13 +76,25 @@ def make_pairs(seeds, frames_per_world, seasons=("summer", "winter"), progress=p
             raise ValueError(f"seed {seed} is held out for evaluation; train on seeds >= {TRAIN_SEED0}")
         world = generate_world(seed)
         lut = landmark_class_lut(world)
+        scene = None
+        if distractors:
+            traffic = ("light", "busy")[int(np.random.default_rng([seed, 7]).integers(2))]
+            scene = build_scene(world, seed=seed, traffic=traffic, furniture=True, camera_effects=True)
         for season in seasons:
             ortho = orthophoto(world, season)
             albedo = surface_albedo(world, season)
             rng = np.random.default_rng([seed, 0 if season == "summer" else 1])
-            for x, y, h in sample_poses(world, frames_per_world, rng):
-                frame = render_camera(world, albedo, x, y, 1.2, h, k)
-                street.append(street_input(frame.rgb))
+            for i, (x, y, h) in enumerate(sample_poses(world, frames_per_world, rng)):
+                if scene is None:
+                    frame = render_camera(world, albedo, x, y, 1.2, h, k)
+                    rgb = frame.rgb
+                else:
+                    t = float(rng.uniform(0.0, 600.0))     # an instant of the movers' round trips
+                    frame = scene.shoot("stereo_left", albedo, (x, y, 1.2), h, k, t, i)
+                    ok, jpg = cv2.imencode(".jpg", np.ascontiguousarray(frame.rgb[:, :, ::-1]),
+                                           [cv2.IMWRITE_JPEG_QUALITY, scene.jpeg_quality(i)])
+                    rgb = cv2.imdecode(jpg, cv2.IMREAD_COLOR)[:, :, ::-1]
+                street.append(street_input(rgb))
                 sat.append(satellite_view(ortho, world.origin_x, world.origin_y, world.cell, x, y, h))
                 marks.append(cv2.resize(lut[frame.landmarks], (STREET_PX, STREET_PX),
                                         interpolation=cv2.INTER_NEAREST))
@@ -84,15 +102,16 @@ def make_pairs(seeds, frames_per_world, seasons=("summer", "winter"), progress=p
     return np.stack(street), np.stack(sat), np.stack(marks)
 
 
-def cached_pairs(cache: Path, seeds, frames_per_world, progress=print):
+def cached_pairs(cache: Path, seeds, frames_per_world, progress=print, distractors=False, evaluation=False):
     """make_pairs, cached in an .npz keyed by its arguments (both trainers share it)."""
     cache = Path(cache)
-    key = f"s{seeds[0]}-{seeds[-1]}_n{len(seeds)}_f{frames_per_world}"
+    key = f"s{seeds[0]}-{seeds[-1]}_n{len(seeds)}_f{frames_per_world}" + ("_distractors" if distractors else "")
     path = cache / f"street2sat_pairs_{key}.npz"
     if path.is_file():
         d = np.load(path)
         return d["street"], d["sat"], d["landmarks"]
-    street, sat, marks = make_pairs(seeds, frames_per_world, progress=progress)
+    street, sat, marks = make_pairs(seeds, frames_per_world, progress=progress, distractors=distractors,
+                                    evaluation=evaluation)
     with atomic_path(path) as tmp:
         np.savez(tmp, street=street, sat=sat, landmarks=marks)
     return street, sat, marks

@@ -1,6 +1,14 @@
 """Train the landmark segmentation model (small U-Net, the world's landmarks
 as classes, see street2sat_data) and export it to ONNX with its contract;
-evaluates mask mAP50 on frames of held-out worlds (seeds 1-99)."""
+evaluates mask mAP50 on frames of held-out worlds (seeds 1-99).
+
+The street images see what a ride sees: street furniture, parked and moving
+traffic and the camera's effects (``make_pairs(distractors=True)``), the
+training worlds one cache file each (seeds 1000 + k), the validation worlds
+1024-1025. By default training starts from the model in the output folder
+(``STREET2SAT_LM_INIT=scratch``: from random weights; the norms are then
+learnt, else kept as exported) and the new model replaces it only when its
+mask mAP50 on the validation worlds is higher. Single torch thread."""
 from __future__ import annotations
 
 import json
@@ -13,11 +21,13 @@ import numpy as np
 from ..algorithms.model_contract import ModelContract
 from ..algorithms.street2sat.views import STREET_PX
 from .export import export_onnx
-from .train_street2sat_generator import training_setup
 
 NAME = "landmark_segmentation.onnx"
 EVAL_SEEDS = [5, 6, 7]       # held-out worlds for the mAP50 figure
 EVAL_FRAMES = 60             # per world and season
+TRAIN_SEEDS = list(range(1000, 1022))   # those with a cached world are used (STREET2SAT_LM_WORLDS: how many)
+TRAIN_FRAMES = 60            # per world and season
+VAL_SEEDS, VAL_FRAMES = [1024, 1025], 30
 
 
 def landmark_contract(info, classes):
@@ -50,23 +60,55 @@ def evaluate_map50(prob_fn, street, truth):
     return mask_map50(preds, list(truth))
 
 
+def _training_worlds(quick):
+    """(seeds, street, landmarks) of the training worlds, one cache file per world: those
+    already made (``STREET2SAT_LM_WORLDS`` worlds at most, made when missing)."""
+    from .street2sat_data import cached_pairs
+    from .train_street2sat_generator import CACHE
+    if quick:
+        s, _, m = cached_pairs(CACHE, [1000], 4, distractors=True)
+        return [1000], s, m
+    want = int(os.environ.get("STREET2SAT_LM_WORLDS", str(len(TRAIN_SEEDS))))
+    seeds = TRAIN_SEEDS[:want]
+    parts = [cached_pairs(CACHE, [seed], TRAIN_FRAMES, distractors=True) for seed in seeds]
+    return seeds, np.concatenate([p[0] for p in parts]), np.concatenate([p[2] for p in parts])
+
+
 def main(output_dir: Path, quick: bool = False) -> Path:
-    from .street2sat_data import LANDMARK_CLASSES, make_pairs
+    import torch
+    from .onnx_weights import freeze_norms, load_onnx_weights
+    from .street2sat_data import LANDMARK_CLASSES, cached_pairs, make_pairs
     from .street2sat_nets import LandmarkUNet
-    torch, rng, seeds, budget, (tr_s, _, tr_m), (va_s, _, va_m) = training_setup(
-        quick, 1, "STREET2SAT_LM_MINUTES", 28, default_threads=2)   # the issue's size: ~30 min on two cores
+    from .train_street2sat_generator import CACHE
+    torch.set_num_threads(1)
+    torch.manual_seed(1)
+    rng = np.random.default_rng(1)
+    budget = 12.0 if quick else 60.0 * float(os.environ.get("STREET2SAT_LM_MINUTES", "20"))
+    seeds, tr_s, tr_m = _training_worlds(quick)
+    va_s, _, va_m = (cached_pairs(CACHE, [1024], 2, distractors=True) if quick
+                     else cached_pairs(CACHE, VAL_SEEDS, VAL_FRAMES, distractors=True))
+    output_dir = Path(output_dir)
+    previous = output_dir / NAME
     k = len(LANDMARK_CLASSES)
     model = LandmarkUNet(k)
-    lr0 = float(os.environ.get("STREET2SAT_LM_LR", "4e-3"))
+    example = [torch.zeros(1, 3, STREET_PX, STREET_PX)]
+    init = os.environ.get("STREET2SAT_LM_INIT", "previous")
+    from_previous = init != "scratch" and previous.is_file()
+    if from_previous:
+        load_onnx_weights(model, previous, example)
+    lr0 = float(os.environ.get("STREET2SAT_LM_LR", "1e-3" if from_previous else "4e-3"))
     opt = torch.optim.Adam(model.parameters(), lr=lr0)
     weight = torch.ones(k)
     weight[0] = 0.03    # background is ~99 % of the pixels
     ce = torch.nn.CrossEntropyLoss(weight=weight)
-    curves, start, epoch, done, batch = [], time.time(), 0, False, 16
+    curves, start, epoch, done, batch = [], time.time(), 0, False, min(16, len(tr_s))
     last_log = start   # a curve point every 1/12 of the budget (a "round")
     while not done:
         epoch += 1
+        done = time.time() - start > budget
         model.train()
+        if from_previous:
+            freeze_norms(model)    # the exported model's norms are folded: kept as they are
         total, count = 0.0, 0
         # frames that show a landmark are drawn 3x as often (most frames show none)
         has = (tr_m.reshape(len(tr_m), -1) > 0).any(axis=1)
@@ -92,6 +134,8 @@ def main(output_dir: Path, quick: bool = False) -> Path:
             if time.time() - last_log >= budget / 12.0:
                 break
         last_log = time.time()
+        if count == 0:      # the budget ran out at the start of a round: no new curve point
+            break
         model.eval()
         with torch.no_grad():
             x = torch.from_numpy(va_s[:256].astype(np.float32).transpose(0, 3, 1, 2) / 127.5 - 1)
@@ -103,24 +147,40 @@ def main(output_dir: Path, quick: bool = False) -> Path:
                "val_false_landmark_px": float((pred[~fg] > 0).mean())}
         curves.append(row)
         print(f"   epoch {epoch}: {json.dumps(row)}", flush=True)
+    seconds = time.time() - start
     model.eval()
+    val_new = evaluate_map50(lambda s: predict(model, s, torch), va_s, va_m)[0]
+    val_old = None
+    if previous.is_file():
+        from ..algorithms.street2sat.models import LandmarkModel
+        val_old = evaluate_map50(LandmarkModel(previous).probabilities, va_s, va_m)[0]
+    print(f"   validation mask mAP50 (seeds {VAL_SEEDS}): new {val_new:.3f}, previous {val_old}", flush=True)
     ev_seeds = EVAL_SEEDS[:1] if quick else EVAL_SEEDS
-    ev_s, _, ev_m = make_pairs(ev_seeds, 6 if quick else EVAL_FRAMES, progress=lambda *_: None, evaluation=True)
+    ev_s, _, ev_m = (make_pairs(ev_seeds, 6, progress=lambda *_: None, evaluation=True, distractors=True) if quick
+                     else cached_pairs(CACHE, ev_seeds, EVAL_FRAMES, distractors=True, evaluation=True))
     m50, per_class, precision, recall = evaluate_map50(lambda s: predict(model, s, torch), ev_s, ev_m)
-    output_dir = Path(output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
-    info = (f"small U-Net on simulated worlds, seeds {seeds[0]}-{seeds[-1]} (both seasons, {len(tr_s)} "
-            f"train / {len(va_s)} val frames, exact landmark masks from the renderer), "
-            f"{sum(r['frames'] for r in curves) / len(tr_s):.1f} epochs, "
-            f"{time.time() - start:.0f} s on CPU; held-out mask mAP50 {m50:.3f} on seeds {ev_seeds}")
-    path = export_onnx(model, example_inputs=[torch.zeros(1, 3, STREET_PX, STREET_PX)], path=output_dir / NAME,
-                       contract=landmark_contract(info, LANDMARK_CLASSES))
-    (output_dir / "landmark_segmentation.curves.json").write_text(json.dumps(
-        {"model": NAME, "training_data": info, "curves": curves,
-         "heldout": {"seeds": ev_seeds, "frames": len(ev_s), "mask_map50": m50, "mask_precision": precision,
-                     "mask_recall": recall, "ap50_per_class": {LANDMARK_CLASSES[c]: a for c, a in per_class.items()}}},
-        indent=1))
-    if not quick:
+    start_from = (f"fine-tuned from the previous model ({previous.name}, norms kept)" if from_previous
+                  else "from random weights")
+    info = (f"small U-Net on simulated worlds with street furniture, traffic and camera effects, seeds "
+            f"{seeds[0]}-{seeds[-1]} (both seasons, {len(tr_s)} frames, exact landmark masks from the renderer), "
+            f"{start_from}, {sum(r['frames'] for r in curves) / len(tr_s):.1f} epochs, {seconds:.0f} s on one "
+            f"CPU thread; validation mask mAP50 {val_new:.3f} on seeds {VAL_SEEDS}; held-out mask mAP50 "
+            f"{m50:.3f} on seeds {ev_seeds} (with distractors)")
+    better = val_old is None or val_new > val_old
+    target = output_dir / NAME if better else output_dir / (NAME + ".rejected.onnx")
+    path = export_onnx(model, example_inputs=example, path=target, contract=landmark_contract(info, LANDMARK_CLASSES))
+    report = {"model": NAME, "training_data": info, "curves": curves,
+              "validation": {"seeds": VAL_SEEDS, "frames": len(va_s), "mask_map50": val_new,
+                             "previous_model_mask_map50": val_old, "replaced_previous": better},
+              "heldout": {"seeds": ev_seeds, "frames": len(ev_s), "distractors": True, "mask_map50": m50,
+                          "mask_precision": precision, "mask_recall": recall,
+                          "ap50_per_class": {LANDMARK_CLASSES[c]: a for c, a in per_class.items()}}}
+    curves_path = output_dir / ("landmark_segmentation.curves.json" if better
+                                else "landmark_segmentation.rejected.curves.json")
+    curves_path.write_text(json.dumps(report, indent=1))
+    print(f"   {'replaced' if better else 'kept'} {previous}; held-out mask mAP50 {m50:.3f}", flush=True)
+    if not quick and better:
         plot_curves(curves)
     return path
 

@@ -9,8 +9,10 @@ holds the earlier evaluation on grid seeds 3, 4, 7, 9).
 
 Usage:
   eval_street2sat.py [--worlds NAME ...] [--set tuning|evaluation|all] [--simulate-only]
-                     [--calibrate] [--variants NAME ...] [--cache DIR] [--out FILE]
+                     [--calibrate] [--variants NAME ...] [--cache DIR] [--out FILE] [--landmarks ONNX]
 --calibrate fits models/street2sat_confidence.json on the tuning worlds (only them).
+--landmarks: another landmark model (tile maps and results cached under its name; needs --out):
+to compare a retrained model with the shipped one before shipping it.
 Run under `nice -n 10`; pairs and tile maps are cached under --cache."""
 import argparse
 import json
@@ -111,7 +113,7 @@ def markdown(results, summary, variants):
     return "\n".join(lines)
 
 
-def run_world(world, cache, variants, *, confidence=True):
+def run_world(world, cache, variants, *, confidence=True, landmarks=None):
     """Figures of each variant on one world, with per-query errors, confidence and features."""
     import numpy as np
     from street2gis.algorithms.simulation.street2sat_pairs import make_pair
@@ -126,13 +128,13 @@ def run_world(world, cache, variants, *, confidence=True):
         if key not in views:
             views[key] = generate_views(paths, **kw)
         return views[key]
-    tm = cache / f"{world.name}_map.gpkg"
+    tm = cache / f"{world.name}_map{_model_tag(landmarks)}.gpkg"
     if not tm.is_file():
-        build_tilemap(pair.map, tm)
+        build_tilemap(pair.map, tm, landmarks_path=landmarks)
     out = {}
     for name in variants:
         run = run_localization(pair.query, tm, options=Options(**VARIANTS[name], confidence=confidence),
-                               truth=pair.query_truth, generate=generate)
+                               truth=pair.query_truth, generate=generate, landmarks_path=landmarks)
         res = run.result
         out[name] = {**figures(run.evaluation.errors_m, res.confidence),
                      "ambiguous": int(np.sum(res.ambiguous)), "seconds_per_query": res.seconds_per_query,
@@ -140,6 +142,10 @@ def run_world(world, cache, variants, *, confidence=True):
                      "confidence": [None if not np.isfinite(v) else round(float(v), 4) for v in res.confidence],
                      "features": _features(res)}
     return out
+
+
+def _model_tag(landmarks):
+    return "" if landmarks is None else "_lm-" + Path(landmarks).stem
 
 
 def _features(res):
@@ -193,7 +199,12 @@ def main():
     ap.add_argument("--out", default=None)
     ap.add_argument("--shortlist", type=int, default=None,
                     help="tuning experiments: ground_search.SHORTLIST for this run (tuning worlds only)")
+    ap.add_argument("--landmarks", default=None, help="landmark model to use instead of the shipped one")
     args = ap.parse_args()
+    if args.landmarks and not args.out:
+        raise SystemExit("--landmarks needs --out (the shipped figures stay in docs/street2sat_eval_worlds.json)")
+    if args.landmarks:
+        args.landmarks = str(Path(args.landmarks).resolve())
     chosen = {"tuning": tuning, "evaluation": evaluation, "all": tuning + evaluation}[
         "tuning" if args.calibrate else args.set]
     if args.worlds:
@@ -216,7 +227,7 @@ def main():
     results, worst = {}, {}
     for w in chosen:
         t0 = time.time()
-        saved = cache / f"{w.name}_results.json"
+        saved = cache / f"{w.name}_results{_model_tag(args.landmarks)}.json"
         if args.wait:
             while not all((cache / f"{w.name}_{d}" / "session.gpkg").is_file()
                           for d in ("clockwise", "counterclockwise")):
@@ -225,7 +236,8 @@ def main():
         if args.reuse and saved.is_file() and set(args.variants) <= set(json.loads(saved.read_text())):
             results[w.name] = {k: v for k, v in json.loads(saved.read_text()).items() if k in args.variants}
         else:
-            results[w.name] = run_world(w, cache, args.variants, confidence=not args.calibrate)
+            results[w.name] = run_world(w, cache, args.variants, confidence=not args.calibrate,
+                                        landmarks=args.landmarks)
             if not args.calibrate and not args.shortlist:
                 saved.write_text(json.dumps(results[w.name]))
         for name, r in results[w.name].items():
@@ -271,7 +283,7 @@ def main():
     out.write_text(json.dumps({"worlds": slim, "summary": summary,
                                "tuning_worlds": [w.name for w in tuning],
                                "evaluation_worlds": [w.name for w in evaluation]}, indent=1))
-    (cache / "eval_points.json").write_text(json.dumps(results))   # per point: errors, confidence, features
+    (cache / f"eval_points{_model_tag(args.landmarks)}.json").write_text(json.dumps(results))   # per point: errors, confidence, features
 
 
 if __name__ == "__main__":
