@@ -90,3 +90,10 @@ def test_no_target_is_a_clear_message():
         C.detect_target_lidar(sc.scan.xyz, refl, cs.TARGET_SIDE)
     with pytest.raises(UserError, match="No black square"):
         C.detect_target_image(np.full((100, 100, 3), 200, np.uint8))
+
+
+def test_no_input_and_no_session_is_a_clear_message(tmp_path):
+    from street2gis.algorithms.progress import UserError
+    with pytest.raises(UserError, match="Give the LiDAR scan or calibration folder"):
+        C.calibrate_lidar_camera(None, tmp_path / "ext.json")
+    assert not (tmp_path / "ext.json").exists()

@@ -515,9 +515,9 @@ def reference_network(polygons, crosswalks=None, spacing_m=0.4, hole_m2=4.0, sca
         return net
     step = spacing_m / scale
     bounds = unary_union(cleaned).bounds
-    inside, itr = _fine_mask(cleaned, bounds, step / 4)
     cross_mask, ctr = _fine_mask(list(crosswalks or []), bounds, step / 4)
     for poly in cleaned:
+        inside, itr = _fine_mask([poly], poly.bounds, step / 4)   # this polygon only: not an island in a hole
         pts = _ring_points(poly, step)
         if len(pts) < 4:
             continue
@@ -531,7 +531,11 @@ def reference_network(polygons, crosswalks=None, spacing_m=0.4, hole_m2=4.0, sca
         ridges = ridges[(ridges >= 0).all(1)]
         ridges = ridges[vin[ridges[:, 0]] & vin[ridges[:, 1]]]
         ridges = ridges[_sample(inside, itr, (verts[ridges[:, 0]] + verts[ridges[:, 1]]) / 2)]
-        ridges = ridges[np.hypot(*(verts[ridges[:, 0]] - verts[ridges[:, 1]]).T) > 1e-9]
+        # coincident Voronoi vertices (co-circular samples) are one vertex: else the graph breaks there
+        _, first, inverse = np.unique(np.round(verts, 6), axis=0, return_index=True, return_inverse=True)
+        ridges = first[inverse.ravel()][ridges]
+        ridges = ridges[ridges[:, 0] != ridges[:, 1]]
+        ridges = np.unique(np.sort(ridges, axis=1), axis=0)
         if not len(ridges):
             continue
         base = len(net.nodes) + 1 + max(net.nodes, default=0)
