@@ -206,6 +206,12 @@ def score_network_world(name, kind, seed, extent, with_street_to_gis=True, margi
             out["street_to_gis"] = sn.score_network(got, ref, 1.0, _inside(mapped, transform, margin_m))
             out["street_to_gis"]["crosswalks_joined"] = sn.crosswalks_joined(got)
             out["street_to_gis"]["frames"] = r.frames_mapped
+            # how well the class raster itself got the sidewalks and crosswalks (what the network follows)
+            from street2gis.algorithms.gis.metrics import class_scores
+            from street2gis.algorithms.simulation.street2gis_evaluation import reference_on_grid
+            pred, refc, _ = reference_on_grid(paths["classes"], r.classes)
+            cs = class_scores(pred, refc, (1, 2, 3, 4, 5))
+            out["street_to_gis"]["class_iou"] = {n: c["iou"] for n, c in cs["classes"].items()}
             # the truth network over the same mapped area, for comparison
             out["truth_mapped_area"] = sn.score_network(net, ref, 1.0, _inside(mapped, transform, margin_m))
         return out
