@@ -79,7 +79,8 @@ def run():
             s = result.runs[0].summary()["seconds_per_frame"]
             figures.append(Figure(f"segment_sidewalks {sensor} ({len(result.runs[0].frames)} frames), per frame",
                                   sum(s.values()), "s", "the mask model alone", s["mask"],
-                                  target="well under the frame interval (0.5 s at 2 fps)"))
+                                  target="under the frame interval: 0.5 s (2 fps)" if sensor != "lidar" else
+                                  "under the simulated scan interval (1 s); a real OS1 turns at 10 Hz"))
     return figures
 
 
