@@ -88,6 +88,7 @@ def _run(sessions, ortho, mode, out):
             settings = cluster.DaskSettings(workers=2 if mode == "two_workers" else 1)
             if mode == "two_workers":
                 client = stack.enter_context(cluster.dask_client(settings))
+                votes.warm_up(client, settings, **options)
             else:
                 client = stack.enter_context(cluster.local_cluster_client(1))
                 cluster.check_workers(client)
@@ -167,10 +168,16 @@ def run():
                lower_is_better=False),
         Figure("most 2 single-threaded workers can give over in-process, the cluster start aside (2 / that)",
                2 / threads, "x", lower_is_better=False),
-        Figure("Dask overhead per frame task (1-worker cluster - in-process - cluster start)",
+        Figure("Dask overhead per frame task (1-worker cluster - in-process - cluster start; wall, load-prone)",
                max(one - local - start, 0.0) / n, "s", "per-frame work (in-process)", per_frame),
+        Figure("Dask's CPU per frame (WORKERS=2, all processes, - in-process on 1 ONNX thread; load-proof)",
+               cpu["two_workers"] - cpu["in_process_1_thread"], "s", "per-frame CPU (in-process, 1 thread)",
+               cpu["in_process_1_thread"]),
         Figure("CPU s per frame, all processes, WORKERS=2", cpu["two_workers"], "s",
                "in-process on 1 ONNX thread", cpu["in_process_1_thread"]),
+        Figure("most WORKERS=2 can give over in-process on 1 thread on 2 idle cores, by CPU seconds "
+               "(2 x their ratio; serial parts aside)", 2 * cpu["in_process_1_thread"] / cpu["two_workers"], "x",
+               lower_is_better=False),
         Figure("CPU s per frame, all processes, in-process on ONNX's default threads (they spin)",
                cpu["in_process"], "s", "in-process on 1 ONNX thread", cpu["in_process_1_thread"]),
         Figure("no-op task returning one frame's votes (2.7 MB), round trip", r["round_trip_s"], "s",

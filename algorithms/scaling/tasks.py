@@ -18,12 +18,26 @@ def _kept(key, make):
     return _OPEN[key]
 
 
+def _open(orthophoto, models):
+    return (_kept(("orthophoto", orthophoto), lambda: Orthophoto(orthophoto)),
+            _kept(("street2gis models", models), lambda: Models(**dict(models))))
+
+
+def warm_up(*, orthophoto, models):
+    """Open the orthophoto and load the models before the first task (a failure is left to the tasks to report)."""
+    try:
+        _, loaded = _open(orthophoto, models)
+        for name in ("depth", "cross_view", "features"):
+            loaded.get(name)
+    except Exception:  # noqa: BLE001 - the first task opens them again and reports what is wrong
+        _OPEN.clear()
+
+
 def frame_votes(jobs, *, grid, orthophoto, models):
     """The votes of a batch of frames (pipeline.FrameJob each), one pipeline.FrameVotes per frame in
     their order; a frame that raised twice has its error text in its place (a UserError, bad input,
     stops the run). ``models``: Models' settings as (name, value) pairs."""
-    ortho = _kept(("orthophoto", orthophoto), lambda: Orthophoto(orthophoto))
-    loaded = _kept(("street2gis models", models), lambda: Models(**dict(models)))
+    ortho, loaded = _open(orthophoto, models)
     out = []
     for job in jobs:
         for attempt in (1, 2):

@@ -27,6 +27,7 @@ import math
 from dataclasses import dataclass, field
 
 from ..progress import UserError
+from ..street2gis.models import Models
 from ..street2gis.pipeline import Accumulated, street_to_gis
 from . import tasks
 from .cluster import dask_client, onnx_threads, wait_a_little
@@ -41,8 +42,26 @@ def run_street_to_gis(*, frames, settings, **options):
     """pipeline.street_to_gis of ``frames`` (any number of sessions) with ``settings`` (cluster.DaskSettings):
     in-process for one worker and no scheduler, else on Dask. ``options``: street_to_gis's other arguments."""
     with dask_client(settings) as client:
-        accumulate = DaskVotes(client, settings) if client is not None else None
+        accumulate = None
+        if client is not None:
+            accumulate = DaskVotes(client, settings)
+            warm_up(client, settings, **options)
         return street_to_gis(frames=frames, accumulate=accumulate, **options)
+
+
+def warm_up(client, settings, *, orthophoto, models=None, **_):
+    """Have each worker load the models and open the orthophoto while this process prepares the run."""
+    from distributed import fire_and_forget
+    spec = models_spec(models or Models(), settings)
+    for address in client.scheduler_info(n_workers=-1)["workers"]:
+        fire_and_forget(client.submit(tasks.warm_up, orthophoto=str(orthophoto), models=spec, workers=[address],
+                                      allow_other_workers=False, pure=False, priority=2))
+
+
+def models_spec(models, settings):
+    """What a worker needs to load ``models`` (street2gis.models.Models): (name, value) pairs."""
+    return (("depth", models.depth), ("cross_view", models.cross_view), ("features", models.features),
+            ("threads", onnx_threads(settings)))
 
 
 def frames_per_task(n_frames, threads):
@@ -90,8 +109,7 @@ class DaskVotes:
 
     def __call__(self, *, mosaic, jobs, grid, ortho, models, progress):
         client = self.client
-        spec = (("depth", models.depth), ("cross_view", models.cross_view), ("features", models.features),
-                ("threads", onnx_threads(self.settings)))
+        spec = models_spec(models, self.settings)
         footprints = [grid.tile_corner(job.x, job.y) + (grid.side,) for job in jobs]
         tiles = map_tiles(mosaic.rows, mosaic.cols, self.settings.tile_cells, footprints)
         order = list(dict.fromkeys(j for tile in tiles for j in tile.frames))   # frames in tile order
