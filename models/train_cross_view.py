@@ -41,7 +41,7 @@ CHANGED_WEIGHT = 4.0
 CANOPY_WEIGHT = 3.0
 UNDER_CAR_WEIGHT = 2.0
 STREET_ONLY = 0.1   # share of tiles whose orthophoto is blanked: a street-only auxiliary loss on the seen cells
-MIX_BUDGET_S = 540  # the mix stage's wall-clock seconds (one thread)
+MIX_BUDGET_S = 480  # the mix stage's wall-clock seconds (one thread)
 MIX_LR = 5e-4       # peak learning rate of the mix stage, from the grid-city models
 # The feature models' outputs: per channel the classes it scores (channel 0: none of them). A
 # channel of several classes is shared among them by the cross-view probabilities at inference.

@@ -11,6 +11,7 @@ from street2gis.algorithms.simulation.world import generate_world
 HELD_OUT = 2
 IOU_MIN, F1_MIN = 0.80, 0.92   # targets of issue 5 (held-out district)
 K256 = CameraIntrinsics.from_fov(256, 256, 90.0)
+CHANGED_GAIN_MIN = 0.05   # issue 13: accuracy gain over out-of-date orthophoto cells a street view saw (measured 0.093)
 
 
 @pytest.fixture(scope="module")
@@ -237,3 +238,54 @@ def test_shipped_models_are_read_through_their_contracts():
     assert (cross.logits_name, cross.elevation_name, cross.elevation_scale) == ("class_logits", "elevation", 10.0)
     assert features.elevation_scale == 10.0
     assert features.groups == [("road_sidewalk", [[], [1, 5], [2]]), ("building_vegetation", [[], [3], [4]])]
+
+
+def test_street_view_decides_where_the_orthophoto_is_out_of_date():
+    """Issue 13: the orthophoto shows an older epoch (ORTHOPHOTO_CHANGES 30 %: buildings built or
+    demolished, sidewalks added, crosswalks repainted) and the labels are the ride's truth. On
+    held-out seed 7 tiles around poses near such changes, over the changed cells the street view
+    reached, the shipped cross-view model is right more often with its street channels than without
+    (measured 0.899 against 0.806)."""
+    from shapely.geometry import Point
+    from street2gis.algorithms.camera.projection import splat
+    from street2gis.algorithms.onnx_runner import OnnxModel, shipped_model
+    from street2gis.algorithms.simulation.changes import CLASS_CHANGES
+    from street2gis.algorithms.simulation.mix_worlds import build_mix_world, sample_line_poses, walk_lines
+    from street2gis.algorithms.simulation.orthophoto import orthophoto
+    from street2gis.models.street2gis_data import (CAMERA_HEIGHT, CHANGED, FRAME, downsample_mean,
+                                                   downsample_mode, render_scene_frames, special_cells)
+    world, scene, walkways = build_mix_world("grid", 7, traffic="none", changes=30.0)
+    changed = [c.geometry for c in scene.changes if c.kind in CLASS_CHANGES]
+    rng = np.random.default_rng(11)
+    poses = [p for p in sample_line_poses(walk_lines(world, walkways), rng, 400)
+             if min(g.distance(Point(p[0], p[1])) for g in changed) < 6.0][:12]
+    assert len(poses) >= 8
+    ortho = downsample_mean(orthophoto(scene.orthophoto_world, "summer").astype(np.float32), 2).astype(np.uint8)
+    classes, flags = downsample_mode(world.ground_class, 2), special_cells(world, scene, 2)
+    rgb, _ = render_scene_frames(scene, surface_albedo(scene.ride, "summer"), poses, rng)
+    depth = np.exp(OnnxModel(shipped_model("street_depth.onnx"), task="street_depth").run(
+        {"image": rgb}, batch_size=4)["log_depth"][:, 0])
+    k = (FRAME.fx / 2, FRAME.fy / 2, 63.5, 63.5)
+    C, cell = 96, 2 * world.cell
+    sats, streets, labels, where = [], [], [], []
+    for i, (x, y, h) in enumerate(poses):
+        r0 = int(np.clip((world.origin_y - y) / cell - C / 2, 0, ortho.shape[0] - C))
+        c0 = int(np.clip((x - world.origin_x) / cell - C / 2, 0, ortho.shape[1] - C))
+        st = splat(rgb[i], depth[i], k, x, y, CAMERA_HEIGHT, h, world.origin_x + c0 * cell,
+                   world.origin_y - r0 * cell, cell, (C, C))
+        sats.append(np.moveaxis(ortho[r0:r0 + C, c0:c0 + C], -1, 0))
+        streets.append(st)
+        labels.append(classes[r0:r0 + C, c0:c0 + C])
+        where.append(((flags[r0:r0 + C, c0:c0 + C] & CHANGED) > 0) & (st[5] > 0))
+    sats, streets, labels, where = map(np.stack, (sats, streets, labels, where))
+    model = OnnxModel(shipped_model("cross_view.onnx"), task="cross_view_segmentation")
+
+    def accuracy(street_channels):
+        pred = model.run({"satellite": sats, "street": street_channels.astype(np.float32)},
+                         batch_size=4)["class_logits"].argmax(1)
+        return float((pred[where] == labels[where]).mean())
+    with_street, without = accuracy(streets), accuracy(np.zeros_like(streets))
+    print(f"changed cells a street view saw ({int(where.sum())}): accuracy with street view {with_street:.3f}, "
+          f"without {without:.3f}")
+    assert where.sum() >= 200
+    assert with_street >= without + CHANGED_GAIN_MIN

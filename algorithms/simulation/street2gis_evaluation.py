@@ -298,11 +298,12 @@ def changes_mask(scene, world, transform, shape):
 
 def evaluate_world(city, seed, area=None, season="summer", use_street_options=(True, False), models=None,
                    cache=None, spacing_m=8.0, traffic=EVAL_TRAFFIC, changes=EVAL_CHANGES, loop_length_m=300.0,
-                   progress=SILENT):
+                   out_dir=None, progress=SILENT):
     """Map a world of EVAL_WORLDS with and without the street view: per-class scores (crosswalk
     too) over the mapped area, macro F1 over the ``changes`` cells a street view saw and elsewhere,
     sidewalk-under-canopy recall. ``cache``: the folder the frames and world files go to (rendered
-    once). Returns {"with_street": {...}, "without_street": {...}}."""
+    once). ``out_dir``: where the mapped rasters go (default: the cache folder). Returns
+    {"with_street": {...}, "without_street": {...}}."""
     from ..gis.metrics import class_scores
     from ..street2gis.models import Models
     from ..street2gis.pipeline import street_to_gis
@@ -317,7 +318,7 @@ def evaluate_world(city, seed, area=None, season="summer", use_street_options=(T
     try:
         for use in use_street_options:
             key = "with_street" if use else "without_street"
-            out = folder / key
+            out = (Path(out_dir) / folder.name if out_dir else folder) / key
             r = street_to_gis(frames=frames, orthophoto=paths["orthophoto"], output_classes=str(out / "classes.tif"),
                               models=models, use_street=use, progress=progress)
             pred, ref, transform = reference_on_grid(paths["classes"], r.classes)

@@ -33,10 +33,13 @@ from .ortho import Orthophoto
 
 ELEV_NODATA = -9999.0
 FRAME_SIZE = 128          # street frames are projected at this size
-# Extra vote weight of a frame in the cells its street view reached. 16 chosen on held-out seed 5 under
-# 25-45 m clouds (macro F1 where a street view saw: 0.728 at 16, 0.692 at 4); on a clear orthophoto it
-# costs 0.0006 macro F1.
-OBSERVED_VOTE_WEIGHT = 16.0
+# Extra vote weight of a frame in the cells its street view reached, by the square root of its coverage
+# channel (0.25 for one point, 1 for 15 or more): a cell lies inside the radius of about 35 frames on a
+# ride with a frame every 8 m, of which a few saw it, so the frames that saw it must outvote those that
+# only guess it from the (possibly out-of-date or hidden) orthophoto: one frame that saw a cell well
+# (weight 33) outweighs the others' 1 each, and two frames that saw it at the edge of their view
+# (2 x 17) too. Issue 5 used 16 x coverage (chosen on seed 5 under clouds: 0.728 at 16, 0.692 at 4).
+OBSERVED_VOTE_WEIGHT = 32.0
 N_CLASSES = len(CLASS_NAMES)
 COVERAGE = STREET_CHANNELS.index("coverage")   # the street view's channel of cells it reached
 
@@ -216,7 +219,7 @@ def map_frame(job, *, grid, ortho, models):
         probs = feats.refine(satellite=sat, class_probs=probs, elevation=elev)
     seconds["features"] = time.perf_counter() - t3
     # a frame that saw a cell from the street outvotes the frames that only guess it from the tile
-    weight = mask * (1.0 + OBSERVED_VOTE_WEIGHT * street[COVERAGE])
+    weight = mask * (1.0 + OBSERVED_VOTE_WEIGHT * np.sqrt(street[COVERAGE]))
     return FrameVotes(r0=r0, c0=c0, probs=probs, elev=elev, weight=weight, seen=street[COVERAGE] > 0,
                       seconds=seconds)
 
