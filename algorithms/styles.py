@@ -163,11 +163,16 @@ def polygons_qml(codes=None) -> str:
         symbols.append("      " + sym)
         label = class_name(code)
         cats.append(f'      <category render="true" symbol="{i}" value="{code}" label="{label}"/>')
-    cats_s = "\n".join(cats)
-    syms_s = "\n".join(symbols)
+    return _categorized_qml("code", cats, symbols, geometry_type=2, version=version)
+
+
+def _categorized_qml(attr, cats, symbols, *, geometry_type, version=QGIS_STYLE_VERSION) -> str:
+    """A categorised renderer on ``attr`` from ready category and symbol lines
+    (QGIS's layerGeometryType: 1 line, 2 polygon)."""
+    cats_s, syms_s = "\n".join(cats), "\n".join(symbols)
     return f"""<!DOCTYPE qgis PUBLIC 'http://mrcc.com/qgis.dtd' 'SYSTEM'>
 <qgis version="{version}" styleCategories="Symbology|Labeling">
-  <renderer-v2 type="categorizedSymbol" attr="code" symbollevels="0" enableorderby="0" forceraster="0">
+  <renderer-v2 type="categorizedSymbol" attr="{attr}" symbollevels="0" enableorderby="0" forceraster="0">
     <categories>
 {cats_s}
     </categories>
@@ -179,7 +184,7 @@ def polygons_qml(codes=None) -> str:
   </renderer-v2>
   <blendMode>0</blendMode>
   <featureBlendMode>0</featureBlendMode>
-  <layerGeometryType>2</layerGeometryType>
+  <layerGeometryType>{geometry_type}</layerGeometryType>
 </qgis>
 """
 
@@ -198,21 +203,4 @@ def sidewalk_network_qml() -> str:
         </layer>
       </symbol>""")
         cats.append(f'      <category render="true" symbol="{i}" value="{kind}" label="{kind}"/>')
-    cats_s, syms_s = "\n".join(cats), "\n".join(symbols)
-    return f"""<!DOCTYPE qgis PUBLIC 'http://mrcc.com/qgis.dtd' 'SYSTEM'>
-<qgis version="{QGIS_STYLE_VERSION}" styleCategories="Symbology|Labeling">
-  <renderer-v2 type="categorizedSymbol" attr="f_type" symbollevels="0" enableorderby="0" forceraster="0">
-    <categories>
-{cats_s}
-    </categories>
-    <symbols>
-{syms_s}
-    </symbols>
-    <rotation/>
-    <sizescale/>
-  </renderer-v2>
-  <blendMode>0</blendMode>
-  <featureBlendMode>0</featureBlendMode>
-  <layerGeometryType>1</layerGeometryType>
-</qgis>
-"""
+    return _categorized_qml("f_type", cats, symbols, geometry_type=1)

@@ -118,47 +118,20 @@ def frames_on_loop(world, loop, folder, season="summer", spacing_m=4.0, hfov=90.
     from street2gis.algorithms.simulation.orthophoto import surface_albedo
     from street2gis.algorithms.simulation.render import CameraIntrinsics, render_camera
     from street2gis.algorithms.street2gis.frames import Frame
+    from street2gis.algorithms.simulation.street2gis_evaluation import loop_poses
     albedo = surface_albedo(world, season)
-    closed = np.vstack([loop, loop[:1]])
-    seg = np.diff(closed, axis=0)
-    lengths = np.hypot(seg[:, 0], seg[:, 1])
-    keep = lengths > 1e-6
-    closed = np.vstack([closed[:-1][keep], closed[-1:]])
-    seg, lengths = seg[keep], lengths[keep]
-    cum = np.concatenate([[0], np.cumsum(lengths)])
     k = CameraIntrinsics.from_fov(size, size, hfov)
     to_wgs = Transformer.from_crs(world.crs_epsg, 4326, always_xy=True)
     os.makedirs(folder, exist_ok=True)
     frames = []
-    for direction in (1, -1):
-        for s in np.arange(spacing_m / 2 if direction < 0 else 0, cum[-1], spacing_m):
-            i = min(int(np.searchsorted(cum, s, side="right")) - 1, len(seg) - 1)
-            p = closed[i] + (s - cum[i]) / lengths[i] * seg[i]
-            d = direction * seg[i] / lengths[i]
-            heading = float(np.degrees(np.arctan2(d[0], d[1])) % 360)
-            f = render_camera(world, albedo, p[0], p[1], 1.2, heading, k)
-            name = os.path.join(folder, f"{len(frames):05d}.png")
-            cv2.imwrite(name, f.rgb[:, :, ::-1])
-            lon, lat = to_wgs.transform(p[0], p[1])
-            frames.append(Frame(name, lon, lat, heading, intrinsics_from_fov(size, size, hfov),
-                                name=os.path.basename(name)))
+    for x, y, heading, _t in loop_poses(loop, spacing_m):
+        f = render_camera(world, albedo, x, y, 1.2, heading, k)
+        name = os.path.join(folder, f"{len(frames):05d}.png")
+        cv2.imwrite(name, f.rgb[:, :, ::-1])
+        lon, lat = to_wgs.transform(x, y)
+        frames.append(Frame(name, lon, lat, heading, intrinsics_from_fov(size, size, hfov),
+                            name=os.path.basename(name)))
     return frames
-
-
-def _inside(mask, transform, margin_m):
-    """A points -> bool function: on a True cell of ``mask`` eroded by ``margin_m``."""
-    from scipy.ndimage import binary_erosion
-    px = max(1, int(round(margin_m / abs(transform.a))))
-    inner = binary_erosion(mask, iterations=px, border_value=0)
-
-    def within(points):
-        c = np.floor((points[:, 0] - transform.c) / transform.a).astype(int)
-        r = np.floor((points[:, 1] - transform.f) / transform.e).astype(int)
-        ok = (r >= 0) & (r < inner.shape[0]) & (c >= 0) & (c < inner.shape[1])
-        out = np.zeros(len(points), bool)
-        out[ok] = inner[r[ok], c[ok]]
-        return out
-    return within
 
 
 def score_network_world(name, kind, seed, extent, with_street_to_gis=True, margin_m=3.0):
@@ -191,7 +164,7 @@ def score_network_world(name, kind, seed, extent, with_street_to_gis=True, margi
         t = time.perf_counter()
         net = sn.network_from_classes(truth, grid)
         out["truth_network_s"] = time.perf_counter() - t
-        out["truth"] = sn.score_network(net, ref, 1.0, _inside(truth != 255, grid, margin_m))
+        out["truth"] = sn.score_network(net, ref, 1.0, sn.within_mask(truth != 255, grid, margin_m))
         out["truth"]["crosswalks_joined"] = sn.crosswalks_joined(net)
         if with_street_to_gis:
             paths = write_world(world, os.path.join(tmp, "world"), "summer")
@@ -203,7 +176,7 @@ def score_network_world(name, kind, seed, extent, with_street_to_gis=True, margi
                 mapped = ds.read(1) != 255
                 transform = ds.transform
             got = sn.read_network(r.sidewalk_network)
-            out["street_to_gis"] = sn.score_network(got, ref, 1.0, _inside(mapped, transform, margin_m))
+            out["street_to_gis"] = sn.score_network(got, ref, 1.0, sn.within_mask(mapped, transform, margin_m))
             out["street_to_gis"]["crosswalks_joined"] = sn.crosswalks_joined(got)
             out["street_to_gis"]["frames"] = r.frames_mapped
             # how well the class raster itself got the sidewalks and crosswalks (what the network follows)
@@ -213,7 +186,7 @@ def score_network_world(name, kind, seed, extent, with_street_to_gis=True, margi
             cs = class_scores(pred, refc, (1, 2, 3, 4, 5))
             out["street_to_gis"]["class_iou"] = {n: c["iou"] for n, c in cs["classes"].items()}
             # the truth network over the same mapped area, for comparison
-            out["truth_mapped_area"] = sn.score_network(net, ref, 1.0, _inside(mapped, transform, margin_m))
+            out["truth_mapped_area"] = sn.score_network(net, ref, 1.0, sn.within_mask(mapped, transform, margin_m))
         return out
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

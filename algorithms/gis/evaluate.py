@@ -379,7 +379,6 @@ def _network_scores(network, reference, crs, transform, covered, tolerance_m, ma
     medial axis of its sidewalk and crosswalk polygons, or of those cells of a
     reference raster at its own resolution), over ``covered`` (cells of the
     generated grid both maps cover) less ``margin_m``."""
-    from scipy.ndimage import binary_erosion
     from shapely import wkb
     from . import sidewalk_network as sn
     if _is_raster(reference):
@@ -404,17 +403,7 @@ def _network_scores(network, reference, crs, transform, covered, tolerance_m, ma
         raise UserError(f"The reference {reference} has no sidewalk or crosswalk to score a network against.")
     ref = sn.reference_network(polys, cross)
     net = sn.read_network(network, crs.to_wkt())
-    px = max(1, int(round(margin_m / abs(transform.a))))
-    inner = binary_erosion(covered, iterations=px, border_value=0)
-
-    def within(points):
-        c = np.floor((points[:, 0] - transform.c) / transform.a).astype(int)
-        r = np.floor((points[:, 1] - transform.f) / transform.e).astype(int)
-        ok = (r >= 0) & (r < inner.shape[0]) & (c >= 0) & (c < inner.shape[1])
-        out = np.zeros(len(points), bool)
-        out[ok] = inner[r[ok], c[ok]]
-        return out
-    scores = sn.score_network(net, ref, tolerance_m, within)
+    scores = sn.score_network(net, ref, tolerance_m, sn.within_mask(covered, transform, margin_m))
     scores["path"] = str(network)
     scores["crosswalks_joined"] = sn.crosswalks_joined(net)
     return scores

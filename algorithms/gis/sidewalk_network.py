@@ -95,15 +95,7 @@ class Network:
 
     def components(self):
         """Number of connected parts."""
-        parent = {n: n for n in self.nodes}
-
-        def find(n):
-            while parent[n] != n:
-                parent[n] = parent[parent[n]]
-                n = parent[n]
-            return n
-        for e in self.edges:
-            parent[find(e.a)] = find(e.b)
+        find = _part_finder(self)
         used = {e.a for e in self.edges} | {e.b for e in self.edges}
         return len({find(n) for n in used})
 
@@ -201,7 +193,8 @@ def prune(net: Network, spur_factor=1.0, spur_m=1.5, min_length_m=4.0, passes=8)
     return net
 
 
-def _drop_small_parts(net: Network, min_length_m):
+def _part_finder(net: Network):
+    """node -> the id of its connected part (union-find over the edges)."""
     parent = {n: n for n in net.nodes}
 
     def find(n):
@@ -211,6 +204,11 @@ def _drop_small_parts(net: Network, min_length_m):
         return n
     for e in net.edges:
         parent[find(e.a)] = find(e.b)
+    return find
+
+
+def _drop_small_parts(net: Network, min_length_m):
+    find = _part_finder(net)
     total = {}
     for e in net.edges:
         r = find(e.a)
@@ -587,6 +585,23 @@ def _samples(net: Network, step_m=0.25):
     if not pts:
         return np.zeros((0, 2)), np.zeros(0), np.zeros(0)
     return np.vstack(pts), np.concatenate(widths), np.concatenate(seg)
+
+
+def within_mask(mask, transform, margin_m):
+    """A ``within`` for score_network: points on a True cell of ``mask``
+    (on the grid of the affine ``transform``) eroded by ``margin_m``."""
+    from scipy.ndimage import binary_erosion
+    px = max(1, int(round(margin_m / abs(transform.a))))
+    inner = binary_erosion(mask, iterations=px, border_value=0)
+
+    def within(points):
+        c = np.floor((points[:, 0] - transform.c) / transform.a).astype(int)
+        r = np.floor((points[:, 1] - transform.f) / transform.e).astype(int)
+        ok = (r >= 0) & (r < inner.shape[0]) & (c >= 0) & (c < inner.shape[1])
+        out = np.zeros(len(points), bool)
+        out[ok] = inner[r[ok], c[ok]]
+        return out
+    return within
 
 
 def score_network(network: Network, reference: Network, tolerance_m=1.0, within=None) -> dict:

@@ -20,6 +20,26 @@ from ..progress import SILENT
 EVAL_CODES = (1, 2, 3, 4)
 
 
+def loop_poses(loop, spacing_m, speed_mps=1.4):
+    """Poses every ``spacing_m`` along a closed ``loop`` (N x 2, metres), walked
+    both ways (the way back offset by half a spacing): (x, y, heading in degrees,
+    time in s at ``speed_mps``)."""
+    closed = np.vstack([loop, loop[:1]])
+    seg = np.diff(closed, axis=0)
+    lengths = np.hypot(seg[:, 0], seg[:, 1])
+    keep = lengths > 1e-6                        # repeated vertices would divide by zero
+    closed = np.vstack([closed[:-1][keep], closed[-1:]])
+    seg, lengths = seg[keep], lengths[keep]
+    cum = np.concatenate([[0], np.cumsum(lengths)])
+    for direction in (1, -1):
+        for s in np.arange(spacing_m / 2 if direction < 0 else 0, cum[-1], spacing_m):
+            i = min(int(np.searchsorted(cum, s, side="right")) - 1, len(seg) - 1)
+            p = closed[i] + (s - cum[i]) / lengths[i] * seg[i]
+            d = direction * seg[i] / lengths[i]
+            heading = float(np.degrees(np.arctan2(d[0], d[1])) % 360)
+            yield p[0], p[1], heading, (s if direction > 0 else cum[-1] + s) / speed_mps
+
+
 def simulated_frames(seed, season, folder, spacing_m=4.0, loop_length_m=400.0, hfov=90.0, size=256):
     """Render frames every ``spacing_m`` along a loop (both directions), write
     PNGs and the world files into ``folder``; returns (frames, world, paths)."""
@@ -36,26 +56,17 @@ def simulated_frames(seed, season, folder, spacing_m=4.0, loop_length_m=400.0, h
     paths = write_world(world, str(folder / "world"), season)
     albedo = surface_albedo(world, season)
     loop = choose_loop(world, loop_length_m)
-    closed = np.vstack([loop, loop[:1]])
-    seg = np.diff(closed, axis=0)
-    lengths = np.hypot(seg[:, 0], seg[:, 1])
-    cum = np.concatenate([[0], np.cumsum(lengths)])
     k = CameraIntrinsics.from_fov(size, size, hfov)
     to_wgs = Transformer.from_crs(world.crs_epsg, 4326, always_xy=True)
     frames = []
     (folder / "frames").mkdir(parents=True, exist_ok=True)
-    for direction in (1, -1):
-        for s in np.arange(spacing_m / 2 if direction < 0 else 0, cum[-1], spacing_m):
-            i = min(int(np.searchsorted(cum, s, side="right")) - 1, len(seg) - 1)
-            p = closed[i] + (s - cum[i]) / lengths[i] * seg[i]
-            d = direction * seg[i] / lengths[i]
-            heading = float(np.degrees(np.arctan2(d[0], d[1])) % 360)
-            f = render_camera(world, albedo, p[0], p[1], 1.2, heading, k)
-            name = folder / "frames" / f"{len(frames):05d}.png"
-            cv2.imwrite(str(name), f.rgb[:, :, ::-1])
-            lon, lat = to_wgs.transform(p[0], p[1])
-            frames.append(Frame(str(name), lon, lat, heading, intrinsics_from_fov(size, size, hfov),
-                                name=name.name))
+    for x, y, heading, _t in loop_poses(loop, spacing_m):
+        f = render_camera(world, albedo, x, y, 1.2, heading, k)
+        name = folder / "frames" / f"{len(frames):05d}.png"
+        cv2.imwrite(str(name), f.rgb[:, :, ::-1])
+        lon, lat = to_wgs.transform(x, y)
+        frames.append(Frame(str(name), lon, lat, heading, intrinsics_from_fov(size, size, hfov),
+                            name=name.name))
     return frames, world, paths
 
 
@@ -252,10 +263,6 @@ def mix_world_frames(city, seed, area, season, folder, *, traffic=EVAL_TRAFFIC, 
                             changes=scene.changes)
         albedo = surface_albedo(scene.ride, season)
         loop = _loop(world, walkways, loop_length_m)
-        closed = np.vstack([loop, loop[:1]])
-        seg = np.diff(closed, axis=0)
-        lengths = np.hypot(seg[:, 0], seg[:, 1])
-        cum = np.concatenate([[0], np.cumsum(lengths)])
         k = CameraIntrinsics.from_fov(size, size, hfov)
         to_wgs = Transformer.from_crs(world.crs_epsg, 4326, always_xy=True)
         look = None
@@ -265,22 +272,16 @@ def mix_world_frames(city, seed, area, season, folder, *, traffic=EVAL_TRAFFIC, 
         noise = np.random.default_rng([seed, 47])
         rows = []
         (folder / "frames").mkdir(parents=True, exist_ok=True)
-        for direction in (1, -1):
-            for s in np.arange(spacing_m / 2 if direction < 0 else 0, cum[-1], spacing_m):
-                i = min(int(np.searchsorted(cum, s, side="right")) - 1, len(seg) - 1)
-                p = closed[i] + (s - cum[i]) / lengths[i] * seg[i]
-                d = direction * seg[i] / lengths[i]
-                heading = float(np.degrees(np.arctan2(d[0], d[1])) % 360)
-                t = (s if direction > 0 else cum[-1] + s) / 1.4
-                movers = scene.traffic.at(t, (p[0], p[1])) if scene.traffic.movers else None
-                f = render_camera(scene.ride, albedo, p[0], p[1], 1.2, heading, k, solids=movers)
-                rgb = f.rgb if look is None else look.apply(f.rgb, speed=1.4, yaw_rate_deg=0.0, fx=k.fx,
-                                                           noise_rng=noise)
-                name = folder / "frames" / f"{len(rows):05d}.png"
-                cv2.imwrite(str(name), rgb[:, :, ::-1])
-                np.save(folder / "frames" / f"{len(rows):05d}_depth.npy", f.depth.astype(np.float16))
-                lon, lat = to_wgs.transform(p[0], p[1])
-                rows.append({"image": name.name, "lon": lon, "lat": lat, "heading": heading})
+        for x, y, heading, t in loop_poses(loop, spacing_m):
+            movers = scene.traffic.at(t, (x, y)) if scene.traffic.movers else None
+            f = render_camera(scene.ride, albedo, x, y, 1.2, heading, k, solids=movers)
+            rgb = f.rgb if look is None else look.apply(f.rgb, speed=1.4, yaw_rate_deg=0.0, fx=k.fx,
+                                                       noise_rng=noise)
+            name = folder / "frames" / f"{len(rows):05d}.png"
+            cv2.imwrite(str(name), rgb[:, :, ::-1])
+            np.save(folder / "frames" / f"{len(rows):05d}_depth.npy", f.depth.astype(np.float16))
+            lon, lat = to_wgs.transform(x, y)
+            rows.append({"image": name.name, "lon": lon, "lat": lat, "heading": heading})
         index.write_text(json.dumps(rows))
     frames = [Frame(str(folder / "frames" / Path(r["image"]).name), r["lon"], r["lat"], r["heading"],
                     intrinsics_from_fov(size, size, hfov), name=Path(r["image"]).name) for r in rows]
