@@ -98,6 +98,14 @@ class OnnxModel:
                             f"({[s['name'] for s in found]}); this step reads one.")
         return found[0]
 
+    def only_input(self, what):
+        """The spec of the model's one input; ``what`` (e.g. "a sidewalk model")
+        names the step's kind of model in the refusal."""
+        if len(self.contract.inputs) != 1:
+            raise UserError(f"{self.path.name}: {what} has one input; its contract names "
+                            f"{[s['name'] for s in self.contract.inputs]}.")
+        return self.contract.inputs[0]
+
     def require_classes(self, table):
         """Refuse a model whose contract classes differ from ``table`` ({code: name})."""
         differences = class_table_differences(self.contract.classes, table)

@@ -224,3 +224,8 @@ def mix_dataset(specs, **kw):
 if __name__ == "__main__":      # render the cache: python -m street2gis.models.street2gis_data
     mix_dataset(MIX_VAL, per_season=12)
     mix_dataset(mix_training_worlds())
+
+
+def mix_world_names(specs):
+    """Sorted short names (city-sSEED[-aAREA]) of the mix's world specs, for a model's training_data."""
+    return sorted({f"{c}-s{s}" + (f"-a{a}" if a is not None else "") for c, s, a, *_ in specs})

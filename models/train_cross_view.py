@@ -309,7 +309,7 @@ def main(output_dir: Path, quick: bool = False) -> Path:
     torch = torch_single_thread(1)
     from ..algorithms.onnx_runner import OnnxModel
     from .onnx_weights import load_onnx_weights
-    from .street2gis_data import MIX_VAL, mix_dataset, mix_training_worlds
+    from .street2gis_data import MIX_VAL, mix_dataset, mix_training_worlds, mix_world_names
     from .street2gis_nets import CrossView, FeatureNet
     from .train_street_depth import QUICK_MIX
     rng = np.random.default_rng(1)
@@ -343,7 +343,7 @@ def main(output_dir: Path, quick: bool = False) -> Path:
                             freeze_norm=base is not None)
     curve.save(quick)
     Path(output_dir).mkdir(parents=True, exist_ok=True)
-    names = sorted({f"{c}-s{s}" + (f"-a{a}" if a is not None else "") for c, s, a, *_ in specs})
+    names = mix_world_names(specs)
     info = (f"simulated world seeds 1100-1111 (grid city, issue 5: "
             f"{'continued from ' + base[0].name if base is not None else 'trained first'}), then the mix of "
             f"{len(specs)} worlds seeds >= 1000 ({', '.join(names)}): orthophoto of the old epoch "

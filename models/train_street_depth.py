@@ -141,7 +141,7 @@ def main(output_dir: Path, quick: bool = False) -> Path:
     grid seeds >= 1000, traffic, camera effects, both seasons) from it."""
     torch = torch_single_thread(0)
     from .onnx_weights import load_onnx_weights
-    from .street2gis_data import MIX_VAL, mix_dataset, mix_training_worlds
+    from .street2gis_data import MIX_VAL, mix_dataset, mix_training_worlds, mix_world_names
     from .street2gis_nets import StreetDepth
     rng = np.random.default_rng(0)
     t0 = time.time()
@@ -168,7 +168,7 @@ def main(output_dir: Path, quick: bool = False) -> Path:
     curve.save(quick)
     out = Path(output_dir) / "street_depth.onnx"
     Path(output_dir).mkdir(parents=True, exist_ok=True)
-    names = sorted({f"{c}-s{s}" + (f"-a{a}" if a is not None else "") for c, s, a, *_ in specs})
+    names = mix_world_names(specs)
     info = (f"simulated world seeds 1000-1011 (grid city, issue 5: "
             f"{'continued from ' + base.name if base is not None else 'trained first'}), then the mix of "
             f"{len(specs)} worlds seeds >= 1000 ({', '.join(names)}), traffic, camera effects, summer+winter, "

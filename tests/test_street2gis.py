@@ -145,6 +145,19 @@ def test_held_out_district_with_and_without_street_view(tmp_path):
     assert w["macro_f1"] >= wo["macro_f1"] - 0.01
 
 
+def _cross_view_accuracy(satellite, street, labels, where):
+    """The shipped cross-view model's accuracy over the ``where`` cells, with the
+    street channels and with them zeroed (no street view)."""
+    from street2gis.algorithms.onnx_runner import OnnxModel, shipped_model
+    model = OnnxModel(shipped_model("cross_view.onnx"), task="cross_view_segmentation")
+
+    def accuracy(street_channels):
+        pred = model.run({"satellite": satellite, "street": street_channels.astype(np.float32)},
+                         batch_size=4)["class_logits"].argmax(1)
+        return float((pred[where] == labels[where]).mean())
+    return accuracy(street), accuracy(np.zeros_like(street))
+
+
 def test_street_view_maps_what_the_orthophoto_hides():
     """Where clouds hide the orthophoto, the cross-view model's street branch
     carries the prediction (held-out seed 7 tiles, orthophoto hidden wherever
@@ -159,13 +172,7 @@ def test_street_view_maps_what_the_orthophoto_hides():
     hidden = [hide_where_seen(s, st[5] > 0, rng) for s, st in zip(sat, street)]
     sat_hidden = np.stack([h[0] for h in hidden])
     where = np.stack([h[1] for h in hidden]) & (street[:, 5] > 0)
-    model = OnnxModel(shipped_model("cross_view.onnx"), task="cross_view_segmentation")
-
-    def accuracy(street_channels):
-        pred = model.run({"satellite": sat_hidden, "street": street_channels.astype(np.float32)},
-                         batch_size=4)["class_logits"].argmax(1)
-        return float((pred[where] == labels[where]).mean())
-    with_street, without = accuracy(street), accuracy(np.zeros_like(street))
+    with_street, without = _cross_view_accuracy(sat_hidden, street, labels, where)
     print("accuracy under the hidden cells: with street view", round(with_street, 3), "without", round(without, 3))
     assert with_street >= 0.8 and with_street >= without + 0.08
 
@@ -278,13 +285,7 @@ def test_street_view_decides_where_the_orthophoto_is_out_of_date():
         labels.append(classes[r0:r0 + C, c0:c0 + C])
         where.append(((flags[r0:r0 + C, c0:c0 + C] & CHANGED) > 0) & (st[5] > 0))
     sats, streets, labels, where = map(np.stack, (sats, streets, labels, where))
-    model = OnnxModel(shipped_model("cross_view.onnx"), task="cross_view_segmentation")
-
-    def accuracy(street_channels):
-        pred = model.run({"satellite": sats, "street": street_channels.astype(np.float32)},
-                         batch_size=4)["class_logits"].argmax(1)
-        return float((pred[where] == labels[where]).mean())
-    with_street, without = accuracy(streets), accuracy(np.zeros_like(streets))
+    with_street, without = _cross_view_accuracy(sats, streets, labels, where)
     print(f"changed cells a street view saw ({int(where.sum())}): accuracy with street view {with_street:.3f}, "
           f"without {without:.3f}")
     assert where.sum() >= 200

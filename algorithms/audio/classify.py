@@ -51,10 +51,7 @@ class AudioEventClassifier:
         self.model = OnnxModel(path or shipped_model(SHIPPED_MODEL), task=TASK, threads=threads)
         name = self.model.path.name
         contract = self.model.contract
-        if len(contract.inputs) != 1:
-            raise UserError(f"{name}: an audio event classifier has one input; its contract names "
-                            f"{[s['name'] for s in contract.inputs]}.")
-        self.input = contract.inputs[0]
+        self.input = self.model.only_input("an audio event classifier")
         self.output = self.model.output_spec("class_logits")
         self.activation = self.output.get("activation", "softmax")
         if self.activation not in ACTIVATIONS:

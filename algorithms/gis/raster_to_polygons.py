@@ -105,7 +105,9 @@ class _Options:
 
 
 # ------------------------------------------------------------ raster input
-def _open_input(path):
+def open_class_raster(path, what="polygons"):
+    """The class raster at ``path``, opened with rasterio; a UserError when it is
+    missing, unreadable, without a CRS or empty (``what``: the output that needs it)."""
     import rasterio
     if not os.path.exists(str(path)):
         raise UserError(f"The class raster {path} does not exist.")
@@ -117,7 +119,7 @@ def _open_input(path):
         ds.close()
         raise UserError(f"{path} has no CRS. Assign the right one first (e.g. "
                         f"`gdal_edit.py -a_srs EPSG:3301 {os.path.basename(str(path))}` or "
-                        f"QGIS 'Assign projection'); polygons without a CRS cannot be placed.")
+                        f"QGIS 'Assign projection'); {what} without a CRS cannot be placed.")
     if ds.width == 0 or ds.height == 0:
         ds.close()
         raise UserError(f"{path} is empty (0 pixels).")
@@ -704,7 +706,7 @@ def _raster_to_polygons(source, target: _Target, opts: _Options, progress) -> Po
     os.makedirs(os.path.dirname(target.path), exist_ok=True)
     warnings = []
     with ExitStack() as stack:
-        src = stack.enter_context(_open_input(source))
+        src = stack.enter_context(open_class_raster(source))
         grid = _Grid.of(src)
         if grid.geographic:
             warnings.append("The raster is in a geographic CRS (degrees): areas and the "

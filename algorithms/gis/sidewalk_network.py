@@ -454,30 +454,12 @@ def _chains(n_vertices, pairs):
     deg = np.array([len(x) for x in adj])
     used = set()
     paths = []
-    for start in np.nonzero((deg > 0) & (deg != 2))[0]:
-        for nb in adj[start]:
-            key = (min(start, nb), max(start, nb))
-            if key in used:
-                continue
-            used.add(key)
-            path, prev, cur = [start, nb], start, nb
-            while deg[cur] == 2:
-                nxt = adj[cur][0] if adj[cur][0] != prev else adj[cur][1]
-                key = (min(cur, nxt), max(cur, nxt))
-                if key in used:
-                    break
-                used.add(key)
-                path.append(nxt)
-                prev, cur = cur, nxt
-            paths.append(path)
-    for start in np.nonzero(deg == 2)[0]:       # cycles without a junction
-        nb = adj[start][0]
-        key = (min(start, nb), max(start, nb))
-        if key in used:
-            continue
-        used.add(key)
+
+    def walk(start, nb):
+        """Nodes from ``start`` through ``nb`` on along degree-2 nodes, up to the next
+        junction or end, or back to ``start`` on a cycle; marks the edges used."""
         path, prev, cur = [start, nb], start, nb
-        while cur != start:
+        while deg[cur] == 2 and cur != start:
             nxt = adj[cur][0] if adj[cur][0] != prev else adj[cur][1]
             key = (min(cur, nxt), max(cur, nxt))
             if key in used:
@@ -485,7 +467,22 @@ def _chains(n_vertices, pairs):
             used.add(key)
             path.append(nxt)
             prev, cur = cur, nxt
-        paths.append(path)
+        return path
+
+    for start in np.nonzero((deg > 0) & (deg != 2))[0]:
+        for nb in adj[start]:
+            key = (min(start, nb), max(start, nb))
+            if key in used:
+                continue
+            used.add(key)
+            paths.append(walk(start, nb))
+    for start in np.nonzero(deg == 2)[0]:       # cycles without a junction
+        nb = adj[start][0]
+        key = (min(start, nb), max(start, nb))
+        if key in used:
+            continue
+        used.add(key)
+        paths.append(walk(start, nb))
     return paths
 
 
@@ -667,17 +664,8 @@ class NetworkResult:
 
 def read_classes(class_raster_path):
     """(codes, affine, CRS WKT, metres per CRS unit) of a class raster."""
-    import rasterio
-    if not os.path.exists(str(class_raster_path)):
-        raise UserError(f"The class raster {class_raster_path} does not exist.")
-    try:
-        ds = rasterio.open(str(class_raster_path))
-    except Exception as err:  # rasterio.errors.RasterioIOError
-        raise UserError(f"Cannot open {class_raster_path} as a raster: {err}") from err
-    with ds:
-        if ds.crs is None:
-            raise UserError(f"{class_raster_path} has no CRS: assign one first; a network without a CRS "
-                            "cannot be placed.")
+    from .raster_to_polygons import open_class_raster
+    with open_class_raster(class_raster_path, what="a network") as ds:
         if ds.count != 1 or np.dtype(ds.dtypes[0]).kind not in "iu":
             raise UserError(f"{class_raster_path} is not a class raster (one integer band of class codes).")
         if ds.crs.is_geographic:

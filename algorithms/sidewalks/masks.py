@@ -52,11 +52,7 @@ class SidewalkModel:
         self.sensor = sensor
         self.model = OnnxModel(path or shipped_model(shipped_name(sensor)), task=TASK, threads=threads)
         name = self.model.path.name
-        contract = self.model.contract
-        if len(contract.inputs) != 1:
-            raise UserError(f"{name}: a sidewalk model has one input; its contract names "
-                            f"{[s['name'] for s in contract.inputs]}.")
-        self.input = contract.inputs[0]
+        self.input = self.model.only_input("a sidewalk model")
         want = ["reflectivity", "range_m"] if sensor == "lidar" else ["red", "green", "blue"]
         if list(self.input.get("channels", [])) != want:
             raise UserError(f"{name}: a {sensor} sidewalk model's input has the channels {want}; its contract "
