@@ -71,6 +71,7 @@ VARIANTS = {"thesis": dict(method="thesis"),
             "improved + smoothing, emission scale 0.1": dict(method="improved", smooth=True, smooth_temperature=0.1)}
 DEFAULT_VARIANTS = ("thesis", "improved", "improved + smoothing")   # the rest: ablations on the tuning worlds
 KEYS = ("mean_m", "median_m", "p95_m", "max_m", "share_under_10m", "share_over_25m", "queries",
+        "recall_any", "recall_top1", "recall_top3",
         "confident_share", "confident_within_10m", "ambiguous", "seconds_per_query")
 TARGETS = {"improved": {"median_m": 3.0, "mean_m": 8.0}, "improved + smoothing": {"p95_m": 10.0}}
 
@@ -136,12 +137,36 @@ def run_world(world, cache, variants, *, confidence=True, landmarks=None):
         run = run_localization(pair.query, tm, options=Options(**VARIANTS[name], confidence=confidence),
                                truth=pair.query_truth, generate=generate, landmarks_path=landmarks)
         res = run.result
-        out[name] = {**figures(run.evaluation.errors_m, res.confidence),
+        out[name] = {**figures(run.evaluation.errors_m, res.confidence), **candidate_recall(res, pair.query_truth),
                      "ambiguous": int(np.sum(res.ambiguous)), "seconds_per_query": res.seconds_per_query,
                      "errors_m": [round(float(v), 2) for v in run.evaluation.errors_m],
                      "confidence": [None if not np.isfinite(v) else round(float(v), 4) for v in res.confidence],
                      "features": _features(res)}
     return out
+
+
+def candidate_recall(res, truth, within_m=5.0):
+    """Of the queries with candidates: the share with a candidate within ``within_m`` of the
+    truth (the shortlist held the true place), and with one among the best 1 and 3."""
+    import numpy as np
+    if res.method == "thesis":
+        return {}
+    data = json.loads(Path(truth).read_text())
+    if int(data["crs_epsg"]) != int(res.crs_epsg):
+        return {}
+    xy = {int(f["frame"]): (f["x"], f["y"]) for f in data["frames_stereo"]}
+    rank = []
+    for f, c in zip(res.frame, res.candidates):
+        if c is None or not len(c) or int(f) not in xy:
+            continue
+        tx, ty = xy[int(f)]
+        near = np.nonzero(np.hypot(c.x - tx, c.y - ty) <= within_m)[0]
+        rank.append(int(near[0]) if len(near) else 10 ** 6)
+    rank = np.asarray(rank)
+    if not len(rank):
+        return {}
+    return {"recall_any": float((rank < 10 ** 6).mean()), "recall_top1": float((rank < 1).mean()),
+            "recall_top3": float((rank < 3).mean())}
 
 
 def _model_tag(landmarks):
@@ -199,6 +224,8 @@ def main():
     ap.add_argument("--out", default=None)
     ap.add_argument("--shortlist", type=int, default=None,
                     help="tuning experiments: ground_search.SHORTLIST for this run (tuning worlds only)")
+    ap.add_argument("--stitch", type=int, nargs=2, default=None, metavar=("BACK", "AHEAD"),
+                    help="tuning experiments: frames pooled before / after each query frame (tuning worlds only)")
     ap.add_argument("--landmarks", default=None, help="landmark model to use instead of the shipped one")
     args = ap.parse_args()
     if args.landmarks and not args.out:
@@ -215,6 +242,12 @@ def main():
             raise SystemExit("--shortlist is a tuning experiment: tuning worlds only")
         from street2gis.algorithms.street2sat import ground_search
         ground_search.SHORTLIST = args.shortlist
+    if args.stitch:
+        if any(w not in tuning for w in chosen):
+            raise SystemExit("--stitch is a tuning experiment: tuning worlds only")
+        for v in VARIANTS.values():
+            if v["method"] == "improved":
+                v.update(stitch_back=args.stitch[0], stitch_ahead=args.stitch[1])
     cache = Path(args.cache)
     cache.mkdir(parents=True, exist_ok=True)
     if args.simulate_only:
@@ -233,12 +266,12 @@ def main():
                           for d in ("clockwise", "counterclockwise")):
                 time.sleep(30)
             time.sleep(5)
-        if args.reuse and saved.is_file() and set(args.variants) <= set(json.loads(saved.read_text())):
+        if args.reuse and not (args.shortlist or args.stitch) and saved.is_file() and set(args.variants) <= set(json.loads(saved.read_text())):
             results[w.name] = {k: v for k, v in json.loads(saved.read_text()).items() if k in args.variants}
         else:
             results[w.name] = run_world(w, cache, args.variants, confidence=not args.calibrate,
                                         landmarks=args.landmarks)
-            if not args.calibrate and not args.shortlist:
+            if not args.calibrate and not args.shortlist and not args.stitch:
                 saved.write_text(json.dumps(results[w.name]))
         for name, r in results[w.name].items():
             print(f"{w.name:34s} {name:22s} " + " ".join(

@@ -387,3 +387,42 @@ def test_append_refuses_a_ride_that_does_not_fit(tmp_path):
         check_appendable(base, out, **{**fits, "files": ["new.png", "f3.png"]})
     with pytest.raises(UserError, match="projected with other settings"):
         check_appendable(base, out, **{**fits, "ground": {"half_m": 32.0}})
+
+
+def test_walk_positions_follow_headings_and_speed():
+    """stitch.walk_positions: east at 4 m/s for 2 s, then north at 2 m/s; None without speeds or times."""
+    from street2gis.algorithms.street2sat.stitch import walk_positions
+    t = (np.arange(9) * 0.5 + 10) * 1e9
+    heading = np.array([90.0] * 5 + [0.0] * 4)
+    speed = np.array([4.0] * 5 + [2.0] * 4)
+    w = walk_positions(t, heading, speed)
+    assert np.allclose(w[4] - w[0], (8.0, 0.0), atol=1e-6)
+    assert np.allclose(w[8] - w[5], (0.0, 3.0), atol=1e-6)      # 1.5 s north at 2 m/s
+    assert walk_positions(t, heading, np.full(9, np.nan)) is None
+    assert walk_positions(np.full(9, -1), heading, speed) is None
+    assert walk_positions(t, np.full(9, np.nan), speed) is None
+
+
+def test_pooled_square_places_each_frame_at_its_offset():
+    """stitch.pooled: a frame 3 m east of the centre camera lands 6 cells (0.5 m) to the right,
+    cells both saw are averaged, cells outside the square are cut; neighbours stop at a time gap."""
+    from street2gis.algorithms.street2sat.stitch import MAX_GAP_S, neighbours, pooled
+    n = 20
+    a = np.zeros((3, n, n), np.float32)
+    sa = np.zeros((n, n), bool)
+    sa[10, 5] = True
+    a[:, 10, 5] = 1.0
+    b = np.zeros((3, n, n), np.float32)
+    sb = np.zeros((n, n), bool)
+    sb[10, 5] = sb[10, 19] = sb[2, 0] = True
+    b[:, 10, 5], b[:, 10, 19], b[:, 2, 0] = 3.0, 5.0, 7.0
+    rgb, seen = pooled([(a, sa), (b, sb)], np.array([[0.0, 0.0], [3.0, 1.0]]), 0.5)
+    # b's cell (10, 5) -> (10 - 2, 5 + 6); (10, 19) falls off the right edge; (2, 0) -> (0, 6)
+    assert seen.sum() == 3 and seen[10, 5] and seen[8, 11] and seen[0, 6]
+    assert rgb[0, 10, 5] == 1.0 and rgb[0, 8, 11] == 3.0 and rgb[0, 0, 6] == 7.0
+    rgb, seen = pooled([(a, sa), (b, sb)], np.array([[0.0, 0.0], [0.0, 0.0]]), 0.5)
+    assert rgb[0, 10, 5] == 2.0                                  # both saw it: the mean
+    t = np.array([0, 0.5, 1.0, 1.5, 1.5 + MAX_GAP_S + 0.1, 2.0 + MAX_GAP_S]) * 1e9 + 1e9
+    usable = np.array([True, False, True, True, True, True])
+    assert neighbours(3, t, usable, back=8, ahead=2) == [3, 2, 0]      # frame 1 unusable, gap after 3
+    assert neighbours(4, t, usable, back=1, ahead=2) == [4, 5]

@@ -24,6 +24,7 @@ class StreetFrames:
     heading: np.ndarray    # degrees from north, NaN when unknown
     lat: np.ndarray        # GNSS position, NaN when unknown
     lon: np.ndarray
+    speed: np.ndarray = None   # m/s over ground (the session's GNSS track), NaN when unknown
 
     def __len__(self):
         return len(self.paths)
@@ -45,7 +46,29 @@ def session_frames(session_gpkg, *, stream="stereo"):
     lon = cols.get("lon", cols.get("geom_lon", np.full(n, np.nan)))
     return StreetFrames(paths=[folder / str(f) for f in cols["file"]], frame=cols["frame"],
                         time_ns=cols["host_time_ns"], heading=cols.get("heading", np.full(n, np.nan)),
-                        lat=np.asarray(lat, float), lon=np.asarray(lon, float))
+                        lat=np.asarray(lat, float), lon=np.asarray(lon, float),
+                        speed=_track_speed(session_gpkg, cols["host_time_ns"]))
+
+
+def _track_speed(session_gpkg, time_ns):
+    """The rig's speed over ground at each frame time: the trajectory's GNSS speed,
+    interpolated; NaN without one (or outside the trajectory's time span)."""
+    t = np.asarray(time_ns, float)
+    out = np.full(len(t), np.nan)
+    if ses.TRAJECTORY not in ses.layer_names(session_gpkg):
+        return out
+    traj = ses.read_layer(session_gpkg, ses.TRAJECTORY)
+    if "speed" not in traj or "host_time_ns" not in traj:
+        return out
+    tt, v = np.asarray(traj["host_time_ns"], float), np.asarray(traj["speed"], float)
+    ok = np.isfinite(tt) & np.isfinite(v) & (tt > 0)
+    if ok.sum() < 2:
+        return out
+    order = np.argsort(tt[ok])
+    tt, v = tt[ok][order], v[ok][order]
+    inside = (t >= tt[0]) & (t <= tt[-1])
+    out[inside] = np.interp(t[inside], tt, v)
+    return out
 
 
 def folder_frames(folder):
@@ -56,7 +79,7 @@ def folder_frames(folder):
     n = len(paths)
     nan = np.full(n, np.nan)
     return StreetFrames(paths=paths, frame=np.arange(n), time_ns=np.full(n, -1, np.int64), heading=nan,
-                        lat=nan.copy(), lon=nan.copy())
+                        lat=nan.copy(), lon=nan.copy(), speed=nan.copy())
 
 
 def query_frames(source, *, stream="stereo"):

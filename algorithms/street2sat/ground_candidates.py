@@ -35,7 +35,11 @@ class GroundCandidates:
 
     def candidates(self, item, headings, seen=()):
         img, depth = item
-        proj = [self.projector.project(img, depth, h) for h in headings]
+        return self.candidates_of([self.projector.project(img, depth, h) for h in headings], seen)
+
+    def candidates_of(self, proj, seen=()):
+        """Candidates of ground projections ``proj`` ((rgb, seen) per heading tried, or one
+        pooled square of several frames: ``stitch.pooled``)."""
         s, _, cx, cy = self.matcher.candidates(proj, self.top_k)
         nearest = self.tree.query(np.column_stack([cx, cy]))[1] if len(cx) else np.zeros(0, int)
         nearest = np.asarray(nearest, int)

@@ -26,11 +26,13 @@ from .candidates import Estimates, refine
 from .confidence import load_calibration, point_features
 from .frames import generate_views, query_frames
 from .generated_view import GeneratedViewMatcher
+from .ground import GROUND_RES
 from .ground_candidates import GroundCandidates
 from .models import Generator, LandmarkModel
 from .report import (Evaluation, Reference, confidence_figures, evaluate, reference_positions, write_points,
                      write_report)
 from .smoothing import interpolate_skipped, viterbi
+from .stitch import STITCH_AHEAD, STITCH_BACK, neighbours, pooled, walk_positions
 from .thesis import thesis_match
 from .tilemap import load_tilemap
 
@@ -58,6 +60,10 @@ class Options:
     dead_reckoning: bool = True    # smoothing: frames it skips follow the route's shape (headings), not a straight line
     # chosen on the tuning worlds (scripts/eval_street2sat.py; 0, 1, 2, 4 m tried: 1 m best pooled mean and share < 10 m)
     lateral_sigma_m: float = 1.0   # smoothing: sideways tolerance of the motion along the headings (0: speed limit only)
+    # multi-frame queries (stitch.py): ground projections of this many frames before / after each frame of a
+    # time-ordered session with headings and speed, pooled into its query square (0 and 0: single-frame queries)
+    stitch_back: int = STITCH_BACK
+    stitch_ahead: int = STITCH_AHEAD
     confidence: bool = True        # the per-point confidence (confidence.py); off while calibrating it
     calibration: str = None        # confidence calibration JSON (None: the shipped models/street2sat_confidence.json)
 
@@ -201,10 +207,14 @@ def _improved(tm, query, generated, opt, est, progress):
     for i in np.nonzero(generated.ok & ~known)[0]:
         est.flag(i, "no heading: 8 headings tried")
     timings, cands = [], [None] * len(query)
+    stitched = _stitched_queries(matcher, items, query, generated.ok & known, opt)
     for k, i in enumerate(decoded):
         t0 = time.perf_counter()
         headings = np.array([query.heading[i]]) if known[i] else ALL_HEADINGS
-        c = matcher.candidates(items[i], headings, generated.seen[i])
+        if stitched is not None and stitched[i] is not None:
+            c = matcher.candidates_of([stitched[i]()], generated.seen[i])
+        else:
+            c = matcher.candidates(items[i], headings, generated.seen[i])
         if opt.prior_radius_m > 0 and has_gnss[i]:
             inside = np.hypot(c.x - gx[i], c.y - gy[i]) <= opt.prior_radius_m
             if inside.any():
@@ -217,6 +227,32 @@ def _improved(tm, query, generated, opt, est, progress):
         timings.append(time.perf_counter() - t0)
         progress((k + 1) / len(decoded), None)
     return timings, cands
+
+
+def _stitched_queries(matcher, items, query, usable, opt):
+    """Multi-frame queries (``stitch.py``) of a time-ordered session on the ground path: per frame a
+    function making its pooled square (the neighbours' projections, each made once, placed along the
+    dead-reckoned walk), None for frames without a heading; None when the session has no walk
+    (loose images, unknown headings or speeds) or stitching is off."""
+    if not isinstance(matcher, GroundCandidates) or (opt.stitch_back <= 0 and opt.stitch_ahead <= 0):
+        return None
+    if not time_ordered(query):
+        return None
+    walk = walk_positions(query.time_ns, query.heading, query.speed)
+    if walk is None:
+        return None
+    projections = {}
+
+    def projection(j):      # made once per frame, the first time a square needs it
+        if j not in projections:
+            img, depth = items[j]
+            projections[j] = matcher.projector.project(img, depth, query.heading[j])
+        return projections[j]
+
+    def square(i):
+        near = neighbours(i, query.time_ns, usable, opt.stitch_back, opt.stitch_ahead)
+        return pooled([projection(j) for j in near], walk[near] - walk[i], GROUND_RES)
+    return [(lambda i=i: square(i)) if usable[i] else None for i in range(len(query))]
 
 
 def time_ordered(query):

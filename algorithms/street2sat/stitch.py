@@ -1,0 +1,94 @@
+"""Multi-frame queries of the ground path: the ground projections of a frame's
+neighbours in a time-ordered session, placed where the dead-reckoned walk
+puts them relative to the frame, pooled into one query square around the
+frame's camera.
+
+Why: one frame sees the ground ahead of the camera only (a 90-degree wedge,
+the back half of the square empty, parked and passing vehicles hiding parts
+of it), and the wrong answers of the single-frame match are whole wrong
+places that look alike over that wedge. The frames before it saw the ground
+the camera has just passed, the frames after it what the vehicles hid: the
+pooled square holds about twice the seen ground, a longer stretch of the
+street, and matches the map by the same masked NCC (``ground_search``) at
+the same cost per query (the projections are made once per frame; pooling
+is a few array additions).
+
+The walk: the frames' own headings and the rig's speed (the session's GNSS
+track: course and speed over ground, never its position) integrated in time
+(``smoothing.heading_walk`` scaled by the speed). Over the few seconds pooled
+its error is small against the 1 m cells of the verification.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .smoothing import filled_headings
+
+# chosen on the tuning worlds (scripts/eval_street2sat.py --stitch; docs/street2sat.md)
+STITCH_BACK = 8     # frames before the query frame pooled into its square
+STITCH_AHEAD = 2    # frames after it
+MAX_GAP_S = 2.0     # a longer gap between two frames ends the pooling there (the walk is unknown across it)
+
+
+def walk_positions(time_ns, heading_deg, speed_mps):
+    """(N, 2) dead-reckoned positions (m, east and north, from the first frame) of frames at
+    ``time_ns`` along their headings at their speeds; None when the headings or the speeds of
+    fewer than half the frames, or the frames' times, are unknown."""
+    t = np.asarray(time_ns, float) / 1e9
+    n = len(t)
+    if n < 2 or not np.all(t > 0) or np.any(np.diff(t) < 0):
+        return None
+    heading = filled_headings(heading_deg)
+    v = np.asarray(speed_mps, float) if speed_mps is not None else np.full(n, np.nan)
+    known = np.isfinite(v)
+    if heading is None or known.sum() < max(2, n / 2):
+        return None
+    i = np.arange(n)
+    v = np.interp(i, i[known], v[known])
+    h = np.radians(heading)
+    dt = np.diff(t, prepend=t[0])
+    # each step along the mean of the headings and the speeds at its two ends
+    mid = np.arctan2(np.sin(h) + np.sin(np.roll(h, 1)), np.cos(h) + np.cos(np.roll(h, 1)))
+    mid[0] = h[0]
+    step = dt * (v + np.roll(v, 1)) / 2
+    return np.column_stack([np.cumsum(step * np.sin(mid)), np.cumsum(step * np.cos(mid))])
+
+
+def neighbours(i, time_ns, usable, back=None, ahead=None):
+    """Indices of the frames pooled into frame i's square: up to ``back`` usable frames before
+    and ``ahead`` after it, none across a gap longer than MAX_GAP_S; i first."""
+    back = STITCH_BACK if back is None else back
+    ahead = STITCH_AHEAD if ahead is None else ahead
+    t = np.asarray(time_ns, float) / 1e9
+    out = [i]
+    for direction, count in ((-1, back), (1, ahead)):
+        j, last, taken = i + direction, i, 0
+        while 0 <= j < len(t) and taken < count and abs(t[j] - t[last]) <= MAX_GAP_S:
+            if usable[j]:
+                out.append(j)
+                taken += 1
+                last = j
+            j += direction
+    return out
+
+
+def pooled(projections, offsets_m, res):
+    """One north-up square from ``projections`` ((rgb (3, n, n), seen (n, n)) of frames whose cameras
+    lie ``offsets_m`` (K, 2: east, north metres) from the square's centre camera, the first being
+    the centre frame itself): the mean of the features of the frames that saw each cell, and
+    whether any did. Parts of a frame's square that fall outside the centre square are cut."""
+    rgb0, seen0 = projections[0]
+    n = seen0.shape[0]
+    acc = np.zeros((3, n, n), np.float32)
+    cnt = np.zeros((n, n), np.float32)
+    for (rgb, seen), (dx, dy) in zip(projections, offsets_m):
+        dc, dr = int(round(dx / res)), int(round(-dy / res))
+        if abs(dc) >= n or abs(dr) >= n:
+            continue
+        # the frame's cell (r, c) lands on (r + dr, c + dc) of the centre square
+        src_r, dst_r = slice(max(0, -dr), min(n, n - dr)), slice(max(0, dr), min(n, n + dr))
+        src_c, dst_c = slice(max(0, -dc), min(n, n - dc)), slice(max(0, dc), min(n, n + dc))
+        m = seen[src_r, src_c].astype(np.float32)
+        acc[:, dst_r, dst_c] += rgb[:, src_r, src_c] * m
+        cnt[dst_r, dst_c] += m
+    return (acc / np.maximum(cnt, 1e-6)).astype(np.float32), cnt > 0
