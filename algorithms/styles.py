@@ -191,16 +191,21 @@ def _categorized_qml(attr, cats, symbols, *, geometry_type, version=QGIS_STYLE_V
 
 def sidewalk_network_qml() -> str:
     """The sidewalk network's lines: categorised on ``f_type``, sidewalk and
-    crosswalk in their class colours, 0.8 mm wide."""
+    crosswalk in their class colours, 0.8 mm wide over a dark 1.4 mm casing
+    (without it they vanish over the polygons of their own class)."""
     symbols, cats = [], []
     for i, (kind, code) in enumerate((("sidewalk", 2), ("crosswalk", 5))):
         r, g, b = class_color(code)
-        props = {"line_color": f"{r},{g},{b},255", "line_style": "solid", "line_width": "0.8",
-                 "line_width_unit": "MM", "capstyle": "round", "joinstyle": "round"}
-        symbols.append(f"""      <symbol type="line" name="{i}" alpha="1" clip_to_extent="1" force_rhr="0">
-        <layer class="SimpleLine" enabled="1" pass="0" locked="0">
+        layers = []
+        for color, width in (("40,40,40,255", "1.4"), (f"{r},{g},{b},255", "0.8")):
+            props = {"line_color": color, "line_style": "solid", "line_width": width,
+                     "line_width_unit": "MM", "capstyle": "round", "joinstyle": "round"}
+            layers.append(f"""        <layer class="SimpleLine" enabled="1" pass="0" locked="0">
 {_options(props)}
-        </layer>
+        </layer>""")
+        body = "\n".join(layers)
+        symbols.append(f"""      <symbol type="line" name="{i}" alpha="1" clip_to_extent="1" force_rhr="0">
+{body}
       </symbol>""")
         cats.append(f'      <category render="true" symbol="{i}" value="{kind}" label="{kind}"/>')
     return _categorized_qml("f_type", cats, symbols, geometry_type=1)

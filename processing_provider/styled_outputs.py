@@ -16,17 +16,20 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from qgis.core import (QgsProcessingContext, QgsProcessingLayerPostProcessorInterface, QgsProcessingUtils)
+from qgis.core import (QgsMapLayerType, QgsProcessingContext, QgsProcessingLayerPostProcessorInterface,
+                       QgsProcessingUtils, QgsWkbTypes)
 
 _KEEP = {}
+_RUNS = {}   # id(context) -> ids of the layers its post-processors have loaded, in order
 
 
 class StyleOnLoad(QgsProcessingLayerPostProcessorInterface):
     """Applies a QML file or calls ``style(layer)`` when the layer is loaded."""
 
-    def __init__(self, qml=None, style=None):
+    def __init__(self, qml=None, style=None, run_layers=None):
         super().__init__()
         self.qml, self.style = qml, style
+        self.run_layers = run_layers if run_layers is not None else []
 
     def postProcessLayer(self, layer, context, feedback):  # noqa: N802 (QGIS API)
         if layer is None:
@@ -35,7 +38,36 @@ class StyleOnLoad(QgsProcessingLayerPostProcessorInterface):
             layer.loadNamedStyle(self.qml)
         if self.style is not None:
             self.style(layer)
+        _below_the_runs_lines_and_points(layer, self.run_layers, context.project())
+        self.run_layers.append(layer.id())
         layer.triggerRepaint()
+
+
+def _covers(layer) -> bool:
+    return layer.type() == QgsMapLayerType.RasterLayer or (
+        layer.type() == QgsMapLayerType.VectorLayer and layer.geometryType() == QgsWkbTypes.PolygonGeometry)
+
+
+def _below_the_runs_lines_and_points(layer, loaded, project):
+    """Processing loads a run's outputs one by one in the order of their paths, each on top of the
+    legend: a polygon or raster output loaded after the run's sidewalk network or event points would
+    hide them. Such a layer goes below the lowest line or point layer this run has loaded."""
+    if project is None or not _covers(layer):
+        return
+    root = project.layerTreeRoot()
+    node = root.findLayer(layer.id())
+    parent = node.parent() if node is not None else None
+    if parent is None:
+        return
+    siblings = parent.children()
+    others = [project.mapLayer(i) for i in loaded]
+    nodes = [root.findLayer(other.id()) for other in others if other is not None and not _covers(other)]
+    marks = [siblings.index(n) for n in nodes if n is not None and n.parent() is parent]
+    if not marks or siblings.index(node) > max(marks):
+        return
+    clone = node.clone()
+    parent.insertChildNode(max(marks) + 1, clone)
+    parent.removeChildNode(node)
 
 
 def sidecar_qml(path: str) -> str | None:
@@ -45,7 +77,9 @@ def sidecar_qml(path: str) -> str | None:
 
 
 def _attach(context: QgsProcessingContext, path: str, qml, style):
-    post = StyleOnLoad(qml=qml, style=style)
+    if len(_RUNS) > 32:
+        _RUNS.clear()
+    post = StyleOnLoad(qml=qml, style=style, run_layers=_RUNS.setdefault(id(context), []))
     _KEEP[path] = post
     context.layerToLoadOnCompletionDetails(path).setPostProcessor(post)
 

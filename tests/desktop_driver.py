@@ -132,6 +132,51 @@ def frame_viewer():
             "screenshot": shot(None, "desktop_panel.png")}
 
 
+def mapped_layers():
+    """The class raster turned into polygons and a sidewalk network from the toolbox, loaded as Processing
+    loads them (styled from the QML beside each output), then the canvas zoomed to the network."""
+    import processing
+    out = CONFIG["out"]
+    result = processing.runAndLoadResults("street2gis:raster_to_polygons", {
+        "INPUT": os.path.join(out, "classes.tif"), "OUTPUT": os.path.join(out, "polygons_desktop.gpkg"),
+        "OUTPUT_SIDEWALK_NETWORK": os.path.join(out, "network.gpkg")})
+    settle(1.0)
+    layers = {lyr.name(): lyr for lyr in QgsProject.instance().mapLayers().values()}
+    network = next(lyr for lyr in layers.values() if lyr.source().split("|")[0] == result["OUTPUT_SIDEWALK_NETWORK"])
+    polygons = next(lyr for lyr in layers.values() if lyr.source().split("|")[0] == result["OUTPUT"])
+    for name, layer in layers.items():      # the session's points would hide the network
+        if layer not in (network, polygons) and name != "orthophoto":
+            QgsProject.instance().layerTreeRoot().findLayer(layer.id()).setItemVisibilityChecked(False)
+    canvas = iface.mapCanvas()
+    canvas.setExtent(network.extent().buffered(5))
+    canvas.refresh()
+    end = time.time() + 10
+    settle(0.5)
+    while canvas.isDrawing() and time.time() < end:
+        settle(0.1)
+    return {"network_renderer": network.renderer().type(), "polygons_renderer": polygons.renderer().type(),
+            "network_features": network.featureCount(), "network_crs": network.crs().authid(),
+            "project_crs": QgsProject.instance().crs().authid(),
+            "network_fields": [f.name() for f in network.fields()],
+            "network_above_polygons": QgsProject.instance().layerTreeRoot().layerOrder().index(network)
+            < QgsProject.instance().layerTreeRoot().layerOrder().index(polygons),
+            "screenshot": shot(None, "desktop_sidewalk_network.png")}
+
+
+def segment_sidewalks_dialog():
+    """The algorithm's dialog as the toolbox opens it, for the screenshot and its parameters."""
+    import processing
+    dialog = processing.createAlgorithmDialog("street2gis:segment_sidewalks", {"INPUT": CONFIG["session"]})
+    dialog.show()
+    dialog.resize(900, 700)
+    path = shot(dialog, "desktop_segment_sidewalks_dialog.png")
+    algorithm = dialog.algorithm()
+    names = [p.name() for p in algorithm.parameterDefinitions()]
+    help_text = algorithm.shortHelpString()
+    dialog.close()
+    return {"parameters": names, "help_chars": len(help_text), "screenshot": path}
+
+
 def dependency_dialog():
     from street2gis.plugin.dependency_dialog import DependencyDialog
     fake_root = CONFIG["fake_plugin_root"]
@@ -157,7 +202,7 @@ def main():
     iface.mainWindow().setGeometry(QGuiApplication.primaryScreen().geometry())  # no window manager to maximize
     settle(1.0)
     for function in (environment, street_to_gis, calibrate, panel, sync_review, calibration_review,
-                     frame_viewer, dependency_dialog):
+                     frame_viewer, mapped_layers, segment_sidewalks_dialog, dependency_dialog):
         step(function)
     RESULTS.pop("panel", None)
     with open(CONFIG["messages"]) as f:

@@ -126,6 +126,21 @@ def test_calibration_review_sliders_change_rms_and_save(desktop):
     assert step["saved_reviewed"] and step["saved_rms"] > step["base_rms"]
 
 
+def test_polygons_and_sidewalk_network_load_styled_in_the_map_crs(desktop):
+    step = _step(desktop, "mapped_layers")
+    assert step["network_renderer"] == "categorizedSymbol" and step["polygons_renderer"] == "categorizedSymbol"
+    assert step["network_features"] > 0 and step["network_crs"] == step["project_crs"]
+    assert {"width_m", "length_m", "from_node", "to_node"} <= set(step["network_fields"])
+    assert step["network_above_polygons"]      # loaded first (its path sorts first), still drawn on top
+    assert os.path.getsize(step["screenshot"]) > 20_000
+
+
+def test_segment_sidewalks_dialog_opens_with_its_parameters(desktop):
+    step = _step(desktop, "segment_sidewalks_dialog")
+    assert {"INPUT", "SENSOR", "DEPTH_SOURCE", "OUTPUT", "OUTPUT_COVERAGE", "REPORT"} <= set(step["parameters"])
+    assert step["help_chars"] > 300 and os.path.getsize(step["screenshot"]) > 10_000
+
+
 def test_install_dialog_installs_only_on_consent(desktop):
     step = _step(desktop, "dependency_dialog")
     assert not step["target_existed_before_click"]
