@@ -97,7 +97,7 @@ def run():
             two_stage = best_time(lambda: [m2.candidates(v, [h]) for v, h in zip(views, heads)],
                                   repeat=3) / len(views)
         del big, desc
-    ground = _ground_figures(tm, opt, q.paths[10:16], heads)
+    ground = _ground_figures(tm, opt, q.paths[10:16], heads, stitched=_frames_of(q, slice(10, 26)))
     figures += _load_figures(tm_path, tm)
     per1600, kind = timings[1600]
     figures.append(_landmark_map50())
@@ -164,19 +164,40 @@ def _with_distractors(search, n_anchors, seed=0):
     return big
 
 
-def _ground_figures(tm, opt, paths, heads):
+def _frames_of(q, part):
+    """The frames ``part`` of the query frames ``q`` (frames.StreetFrames) as a query of their own."""
+    from street2gis.algorithms.street2sat.frames import StreetFrames
+    return StreetFrames(paths=q.paths[part], frame=q.frame[part], time_ns=q.time_ns[part], heading=q.heading[part],
+                        lat=q.lat[part], lon=q.lon[part], speed=None if q.speed is None else q.speed[part])
+
+
+def _ground_figures(tm, opt, paths, heads, stitched=None):
     """Time per query of the ground path (improved default), projection included:
     two-stage search on the held-out map, on a 1,600-tile map and with the shortlist
-    index grown to 10,000 and 100,000 tiles; the whole-map FFT matcher for comparison."""
+    index grown to 10,000 and 100,000 tiles; the whole-map FFT matcher for comparison.
+    ``stitched``: consecutive query frames (frames.StreetFrames), timed as multi-frame queries
+    too (stitch.py; every frame's projection made once, its square pooled and matched)."""
     from street2gis.algorithms.street2sat.ground_candidates import GroundCandidates
     from street2gis.algorithms.street2sat.ground_search import GroundSearch
+    from street2gis.algorithms.street2sat.localize import _stitched_queries
     out = []
     search = GroundCandidates(tm, top_k=opt.top_k, landmark_weight=opt.landmark_weight)
     exhaustive = GroundCandidates(tm, top_k=opt.top_k, landmark_weight=opt.landmark_weight, exhaustive=True)
     items = search.query_items(paths)
+    block = search.query_items(stitched.paths) if stitched is not None else None
 
     def per_query(gc, n=len(items), repeat=5):
         return best_time(lambda: [gc.candidates(it, [h]) for it, h in zip(items[:n], heads[:n])], repeat) / n * 1e3
+
+    def per_stitched_query(gc, repeat=5):
+        usable = np.isfinite(stitched.heading)
+
+        def run():   # the projections are made afresh on every repeat, once per frame
+            squares = _stitched_queries(gc, block, stitched, usable, opt)
+            return [gc.candidates_of([sq()]) for sq in squares if sq is not None]
+        if _stitched_queries(gc, block, stitched, usable, opt) is None:
+            return None
+        return best_time(run, repeat) / int(usable.sum()) * 1e3
 
     px = tm.ground.count.size / 1e6
     out.append((f"time per query, held-out map of {tm.count} tiles (improved, ground: shortlist + windowed "
@@ -191,6 +212,12 @@ def _ground_figures(tm, opt, paths, heads):
     out.append((f"time per query, 1,600 tiles (improved, ground: {kind} shortlist of "
                 f"{len(search.matcher.anchor_rc):,} anchors + windowed masked NCC, projection included)",
                 ms_1600, None, "<= 5 ms (thesis 6.7 ms)"))
+    if stitched is not None:
+        ms = per_stitched_query(search)
+        if ms is not None:
+            out.append((f"time per query, 1,600 tiles (improved, ground, multi-frame queries of "
+                        f"{opt.stitch_back} + 1 + {opt.stitch_ahead} frames: the default for a session; projection "
+                        f"and pooling included)", ms, ("single-frame query", ms_1600), "<= 5 ms"))
     exhaustive.matcher = type(exhaustive.matcher)(big_map, exhaustive.projector.half_m)
     out.append((f"time per query, 1,600 tiles (improved, ground: masked NCC over the whole "
                 f"{big_map.count.size / 1e6:.1f} M px map)", per_query(exhaustive, n=2, repeat=1), None,

@@ -61,6 +61,10 @@ def _worlds():
 VARIANTS = {"thesis": dict(method="thesis"),
             "improved": dict(method="improved", smooth=False),
             "improved + smoothing": dict(method="improved", smooth=True),
+            # before/after of the multi-frame queries (stitch.py) on the same worlds
+            "improved, single-frame queries": dict(method="improved", smooth=False, stitch_back=0, stitch_ahead=0),
+            "improved + smoothing, single-frame queries": dict(method="improved", smooth=True, stitch_back=0,
+                                                               stitch_ahead=0),
             "improved + smoothing, straight interpolation": dict(method="improved", smooth=True,
                                                                  dead_reckoning=False),
             "improved + smoothing, speed limit only": dict(method="improved", smooth=True, lateral_sigma_m=0.0),
@@ -98,8 +102,8 @@ def markdown(results, summary, variants):
     """The figures as the tables of docs/street2sat.md."""
     lines = []
     for name in variants:
-        lines += [f"\n**{name}**\n", "| world | queries | mean | median | p95 | > 25 m | conf >= 0.9 | of them < 10 m |",
-                  "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+        lines += [f"\n**{name}**\n", "| world | queries | mean | median | p95 | > 25 m | conf >= 0.9 | of them < 10 m "
+                  "| candidate within 5 m | best within 5 m |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
         rows = [(w, results[w][name]) for w in results] + [("**pooled**", summary[name]["pooled"])]
         for w, r in rows:
             def m(k):
@@ -108,7 +112,8 @@ def markdown(results, summary, variants):
             def pct(k):
                 return f"{100 * r[k]:.0f} %" if isinstance(r.get(k), (int, float)) else "-"
             lines.append(f"| {w} | {r.get('queries')} | {m('mean_m')} | {m('median_m')} | {m('p95_m')} | "
-                         f"{pct('share_over_25m')} | {pct('confident_share')} | {pct('confident_within_10m')} |")
+                         f"{pct('share_over_25m')} | {pct('confident_share')} | {pct('confident_within_10m')} | "
+                         f"{pct('recall_any')} | {pct('recall_top1')} |")
         lines.append(f"\nworst: {summary[name]['worst']}; worlds meeting the target: "
                      f"{summary[name]['worlds_meeting_target']}")
     return "\n".join(lines)
@@ -166,7 +171,7 @@ def candidate_recall(res, truth, within_m=5.0):
     if not len(rank):
         return {}
     return {"recall_any": float((rank < 10 ** 6).mean()), "recall_top1": float((rank < 1).mean()),
-            "recall_top3": float((rank < 3).mean())}
+            "recall_top3": float((rank < 3).mean()), "recall_queries": int(len(rank))}
 
 
 def _model_tag(landmarks):
@@ -246,7 +251,7 @@ def main():
         if any(w not in tuning for w in chosen):
             raise SystemExit("--stitch is a tuning experiment: tuning worlds only")
         for v in VARIANTS.values():
-            if v["method"] == "improved":
+            if v["method"] == "improved" and "stitch_back" not in v:
                 v.update(stitch_back=args.stitch[0], stitch_ahead=args.stitch[1])
     cache = Path(args.cache)
     cache.mkdir(parents=True, exist_ok=True)
@@ -288,6 +293,11 @@ def main():
         conf = np.concatenate([np.asarray([np.nan if v is None else v for v in results[w][name]["confidence"]],
                                           float) for w in results])
         pooled = figures(errs, conf)
+        with_recall = [results[w][name] for w in results if "recall_queries" in results[w][name]]
+        if with_recall:
+            total = sum(r["recall_queries"] for r in with_recall)
+            pooled.update({k: sum(r[k] * r["recall_queries"] for r in with_recall) / total
+                           for k in ("recall_any", "recall_top1", "recall_top3")})
         if np.isfinite(conf).any():
             ok = np.isfinite(conf) & np.isfinite(errs)
             pooled["reliability"] = reliability(conf[ok], errs[ok] < WITHIN_M)

@@ -426,3 +426,44 @@ def test_pooled_square_places_each_frame_at_its_offset():
     usable = np.array([True, False, True, True, True, True])
     assert neighbours(3, t, usable, back=8, ahead=2) == [3, 2, 0]      # frame 1 unusable, gap after 3
     assert neighbours(4, t, usable, back=1, ahead=2) == [4, 5]
+
+
+def test_multi_frame_queries_only_for_a_timed_session_with_headings_and_speed():
+    """localize._stitched_queries: each frame's square pools its neighbours' projections at their
+    dead-reckoned offsets (east at 2 m/s, 0.5 s apart: 1 m, 2 cells, per frame); a folder of loose
+    images, a session without speeds, and stitching switched off get single-frame queries."""
+    from street2gis.algorithms.street2sat.frames import StreetFrames
+    from street2gis.algorithms.street2sat.ground_candidates import GroundCandidates
+    from street2gis.algorithms.street2sat.localize import _stitched_queries
+    n, size = 6, 40
+
+    class Projector:
+        calls = 0
+
+        def project(self, img, depth, heading):
+            Projector.calls += 1
+            rgb, seen = np.zeros((3, size, size), np.float32), np.zeros((size, size), bool)
+            seen[10, 20] = True              # the cell 5 m ahead (north-up: heading east -> right)
+            rgb[:, 10, 20] = img
+            return rgb, seen
+    gc = GroundCandidates.__new__(GroundCandidates)
+    gc.projector = Projector()
+    items = [(float(i), None) for i in range(n)]
+    t = (np.arange(n) * 0.5 + 100) * 1e9
+    q = StreetFrames(paths=[f"{i}.png" for i in range(n)], frame=np.arange(n), time_ns=t.astype(np.int64),
+                     heading=np.full(n, 90.0), lat=np.full(n, np.nan), lon=np.full(n, np.nan), speed=np.full(n, 2.0))
+    usable = np.ones(n, bool)
+    sq = _stitched_queries(gc, items, q, usable, Options(stitch_back=2, stitch_ahead=1))
+    rgb, seen = sq[3]()
+    # frames 1, 2 lie 2 m and 1 m behind (west of) frame 3, frame 4 1 m ahead: 4 and 2 cells left, 2 right
+    assert np.array_equal(np.nonzero(seen[10])[0], [16, 18, 20, 22])
+    assert list(rgb[0, 10, [16, 18, 20, 22]]) == [1.0, 2.0, 3.0, 4.0]
+    for i in range(n):
+        sq[i]()
+    assert Projector.calls == n                       # every frame projected once
+    assert _stitched_queries(gc, items, q, usable, Options(stitch_back=0, stitch_ahead=0)) is None
+    loose = StreetFrames(paths=q.paths, frame=q.frame, time_ns=np.full(n, -1, np.int64), heading=q.heading,
+                         lat=q.lat, lon=q.lon, speed=q.speed)
+    assert _stitched_queries(gc, items, loose, usable, Options()) is None
+    q.speed = np.full(n, np.nan)
+    assert _stitched_queries(gc, items, q, usable, Options()) is None
