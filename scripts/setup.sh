@@ -47,6 +47,7 @@ if [ "$(readlink -f .build/pkg/street2gis 2>/dev/null)" != "$ROOT" ]; then
 fi
 
 # Install into the QGIS default profile (a link to this checkout) and enable.
+# QGIS_PROFILE_DIR (optional, another <base>/profiles/default): a fresh profile, e.g. to prove setup
 PROFILE="${QGIS_PROFILE_DIR:-$HOME/.local/share/QGIS/QGIS3/profiles/default}"
 PLUGINS="$PROFILE/python/plugins"
 mkdir -p "$PLUGINS"
@@ -58,6 +59,8 @@ fi
 INI="$PROFILE/QGIS/QGIS3.ini"
 if ! grep -qs '^street2gis=true' "$INI"; then
   say "enabling the plugin in QGIS"
+  # qgis_process reads the default profile under QGIS_CUSTOM_CONFIG_PATH (<base>/profiles/default)
+  if [ -n "${QGIS_PROFILE_DIR:-}" ]; then export QGIS_CUSTOM_CONFIG_PATH="$(dirname "$(dirname "$PROFILE")")"; fi
   "$ROOT/scripts/qgis_process" plugins enable street2gis >/dev/null
 fi
 say "ready: $ROOT/scripts/qgis_process run street2gis:<algorithm> -- NAME=VALUE ..."
