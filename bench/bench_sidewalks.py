@@ -32,7 +32,7 @@ def evaluation_session(seed, traffic, season, irregular, folder, fps=0.5, route_
     folder = Path(folder)
     gpkg = folder / "session.gpkg"
     if gpkg.is_file():
-        return calibrated(gpkg)
+        return calibrated(with_mount_heights(gpkg))
     simulate_recording(folder, SimulationOptions(
         seed=seed, route_length_m=route_m, direction="clockwise", season=season, traffic=traffic,
         camera_effects=True, irregular=irregular, stereo_fps=fps, camera_fps=fps, lidar_hz=fps))
@@ -41,6 +41,33 @@ def evaluation_session(seed, traffic, season, irregular, folder, fps=0.5, route_
     sync_streams(tmp)
     tmp.replace(gpkg)
     return calibrated(gpkg)
+
+
+def with_mount_heights(gpkg):
+    """A simulated session recorded before the recorder wrote the cameras' ``mount_height_m``: the
+    values it writes now (stereo camera at the rig's camera height, the wide camera 0.15 m lower:
+    algorithms/simulation/recording.py) put into the session's manifest and the recording's; the
+    images are those the recorder makes now."""
+    from street2gis.algorithms import session as S
+    info = S.read_info(gpkg)
+    manifest = info.get("manifest") or {}
+    sensors = manifest.get("sensors", {})
+    want = {"stereo": 0.0, "camera": 0.15}
+    if all("mount_height_m" in sensors.get(s, {}) for s in want if s in sensors):
+        return gpkg
+    truth = json.loads((Path(info["recording"]).parent / "world" / "truth.json").read_text())
+    height = float(truth["options"]["camera_height_m"])
+    for s, below in want.items():
+        if s in sensors:
+            sensors[s]["mount_height_m"] = round(height - below, 3)
+    rec_json = Path(info["recording"]) / "recording.json"
+    on_disk = json.loads(rec_json.read_text())
+    for s in want:
+        if s in on_disk.get("sensors", {}) and s in sensors:
+            on_disk["sensors"][s]["mount_height_m"] = sensors[s]["mount_height_m"]
+    rec_json.write_text(json.dumps(on_disk, indent=1))
+    S.update_session(gpkg, info={"manifest": manifest})
+    return gpkg
 
 
 def calibrated(gpkg):
@@ -122,8 +149,9 @@ def evaluate(sessions, output=ROOT / "docs" / "sidewalks_eval.json"):
     from street2gis.algorithms.simulation.sidewalk_truth import SimulatedTruth
     worlds = []
     for name, gpkg in sessions:
-        done = gpkg.parent / "sidewalks_world.json"       # a world scored before with these models
-        if done.is_file() and done.stat().st_mtime > max(p.stat().st_mtime for p in (ROOT / "models").glob("sidewalk_*.onnx")):
+        done = gpkg.parent / "sidewalks_world.json"       # a world scored before with these models and code
+        inputs = list((ROOT / "models").glob("sidewalk_*.onnx")) + list((ROOT / "algorithms" / "sidewalks").glob("*.py"))
+        if done.is_file() and done.stat().st_mtime > max(p.stat().st_mtime for p in inputs):
             worlds.append(json.loads(done.read_text()))
             continue
         truth = SimulatedTruth.of(gpkg)

@@ -6,9 +6,14 @@ contract (algorithms/sidewalks/masks.py). A small U-Net per sensor
 (models/street2gis_nets.py), BCE + soft Dice loss on random crops, one torch
 thread, a wall-clock budget per model (BUDGET_MINUTES; STREET2GIS_SIDEWALK_MINUTES
 sets one for all). STREET2GIS_SIDEWALK_CACHE: an .npz of the rendered samples, made once
-and reused; STREET2GIS_SIDEWALK_SENSORS: a comma list of the sensors to train."""
+and reused; STREET2GIS_SIDEWALK_SENSORS: a comma list of the sensors to train.
+A model already in the output folder is the start (STREET2GIS_SIDEWALK_INIT=scratch
+starts afresh): its weights are loaded (models/onnx_weights.py, norms kept as
+exported), and the new model replaces it only when its validation Dice is higher;
+the state with the best validation Dice along the run is the one exported."""
 from __future__ import annotations
 
+import copy
 import os
 import time
 from pathlib import Path
@@ -83,25 +88,56 @@ def load_data(seeds, val_seeds, frames, cache):
     return train, val, rides
 
 
-def train_one(sensor, train, val, budget_s, quick, rng):
+def previous_model(path):
+    """(the contract's normalisation, its validation Dice from training_data) of a shipped model, or None."""
+    import re
+    import onnx
+    try:
+        meta = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
+        c = ModelContract.from_metadata(meta, source=str(path))
+    except Exception:       # not a model of this contract: trained afresh
+        return None
+    m = re.search(r"validation Dice ([0-9.]+)", c.training_data or "")
+    return c.inputs[0]["normalisation"], (float(m.group(1)) if m else None)
+
+
+def train_one(sensor, train, val, budget_s, quick, rng, previous=None):
     torch = torch_single_thread(0)
+    from .onnx_weights import freeze_norms, load_onnx_weights
     from .sidewalk_nets import SidewalkNet
     x, y = train
-    norm = normalisation(sensor, x)
+    start = previous_model(previous) if previous is not None and previous.is_file() else None
+    norm = start[0] if start else normalisation(sensor, x)
     xt = torch.from_numpy(to_input(sensor, x, norm))
     yt = torch.from_numpy(y.astype(np.float32))[:, None]
     xv = torch.from_numpy(to_input(sensor, val[0], norm))
     model = SidewalkNet(xt.shape[1], WIDTHS[sensor], half=HALF[sensor])
-    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
-    sched = WallClockSchedule(opt, 3e-3, budget_s, 20 if quick else 100000)
+    if start:
+        load_onnx_weights(model, previous, [xt[:1]])
+    lr = 1e-3 if start else 3e-3
+    opt = torch.optim.Adam(model.parameters(), lr=lr)
+    sched = WallClockSchedule(opt, lr, budget_s, 20 if quick else 1000000)
     curve = Curve(f"sidewalk_{sensor}")
     ch, cw = CROPS[sensor]
     n, _, h, w = xt.shape
     step, running = 0, []
     log_every = 5 if quick else 100
+
+    def val_dice():
+        model.eval()
+        with torch.no_grad():
+            pv = torch.sigmoid(torch.cat([model(xv[i:i + 4]) for i in range(0, len(xv), 4)])).numpy()[:, 0]
+        return dice(pv, val[1])
+
+    best = (val_dice(), 0, copy.deepcopy(model.state_dict())) if start else (-1.0, 0, None)
+    initial = best[0]
+    if start:
+        curve.add(0, val_dice=initial)
     while not sched.done():
         step += 1
         model.train()
+        if start:
+            freeze_norms(model)     # the exported model's norms are folded: kept as they are
         idx = rng.integers(0, n, BATCH)
         r0 = rng.integers(0, h - ch + 1, BATCH)
         c0 = rng.integers(0, w - cw + 1, BATCH)
@@ -120,13 +156,15 @@ def train_one(sensor, train, val, budget_s, quick, rng):
         sched.step()
         running.append(loss.item())
         if step % log_every == 0 or sched.done():
-            model.eval()
-            with torch.no_grad():
-                pv = torch.sigmoid(torch.cat([model(xv[i:i + 4]) for i in range(0, len(xv), 4)])).numpy()[:, 0]
-            curve.add(step, train_loss=np.mean(running), val_dice=dice(pv, val[1]))
+            d = val_dice()
+            curve.add(step, train_loss=np.mean(running), val_dice=d)
             running = []
+            if d > best[0]:
+                best = (d, step, copy.deepcopy(model.state_dict()))
     curve.save(quick)
-    return model, norm, step, curve
+    model.load_state_dict(best[2])
+    model.eval()
+    return model, norm, step, curve, best[0], best[1], initial
 
 
 def main(output_dir: Path, quick: bool = False) -> Path:
@@ -145,17 +183,28 @@ def main(output_dir: Path, quick: bool = False) -> Path:
     output_dir.mkdir(parents=True, exist_ok=True)
     path = None
     import torch
+    scratch = os.environ.get("STREET2GIS_SIDEWALK_INIT", "previous") == "scratch"
     for sensor in [s for s in SENSORS if s in wanted]:
-        model, norm, steps, curve = train_one(sensor, train[sensor], val[sensor], 10.0 if quick else
-                                              float(minutes or BUDGET_MINUTES[sensor]) * 60, quick, rng)
+        previous = None if scratch else output_dir / shipped_name(sensor)
+        model, norm, steps, curve, best, best_step, initial = train_one(
+            sensor, train[sensor], val[sensor], 10.0 if quick else
+            float(minutes or BUDGET_MINUTES[sensor]) * 60, quick, rng, previous)
+        if best_step == 0:
+            print(f"   {sensor}: validation Dice {best:.4f} not above the model in {output_dir} "
+                  f"({initial:.4f}, seed {VAL_SEEDS[0]}) after {steps} steps: it is kept", flush=True)
+            path = output_dir / shipped_name(sensor)
+            continue
+        prior = previous_model(previous) if previous is not None and previous.is_file() else None
+        before = (f"; from the previous model (its training: {prior[1]:.4f}), "
+                  f"{initial:.4f} at the start" if prior and prior[1] else "")
         traffic = sorted({r["traffic"] for r in rides})
         info = (f"simulated rides, worlds {seeds.start}-{seeds.stop - 1} (grid and irregular cities, "
                 f"traffic {'/'.join(traffic)}, furniture on some, camera effects), {len(train[sensor][0])} "
                 f"{sensor} frames; {steps} steps Adam batch {BATCH} on {CROPS[sensor][0]}x{CROPS[sensor][1]} crops; "
-                f"validation Dice {curve.rows[-1]['val_dice']:.4f} (seed {VAL_SEEDS[0]})")
+                f"validation Dice {best:.4f} (seed {VAL_SEEDS[0]}, step {best_step}){before}")
         c = 2 if sensor == "lidar" else 3
         example = torch.zeros(1, c, *train[sensor][1].shape[1:])
         path = export_onnx(model, example_inputs=[example], path=output_dir / shipped_name(sensor),
                            contract=contract(sensor, norm, info), dynamic_hw=True)
-        print(f"   {sensor}: {path} ({steps} steps, validation Dice {curve.rows[-1]['val_dice']:.4f})", flush=True)
+        print(f"   {sensor}: {path} ({steps} steps, validation Dice {best:.4f} at step {best_step})", flush=True)
     return path

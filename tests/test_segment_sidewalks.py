@@ -13,7 +13,8 @@ from street2gis.algorithms.onnx_runner import SHIPPED
 from street2gis.algorithms.progress import UserError
 from street2gis.algorithms.sidewalks import evaluate as E
 from street2gis.algorithms.sidewalks.masks import SENSORS, SidewalkModel, shipped_name, walkable
-from street2gis.algorithms.sidewalks.project import Fusion, camera_ground, ground_depth, track_headings
+from street2gis.algorithms.sidewalks.project import (KERB_HEIGHT_M, Fusion, camera_ground, ground_depth,
+                                                      track_headings, track_positions, walkable_ground_depth)
 
 # the thesis's Dice (METHOD.md §4): wide camera, ZED stereo, LiDAR reflectivity
 DICE_MIN = {"camera": 0.9676, "stereo": 0.9384, "lidar": 0.8452}
@@ -73,6 +74,8 @@ def test_outputs_masks_layer_and_report(run, session):
         seen, share = ds.read(1), ds.read(2)
         assert ds.count == 2 and ds.crs.to_epsg() == int(result.crs.split(":")[1])
     assert seen.max() >= 2 and share[seen > 0].max() == 100
+    rig = S.read_info(session)["manifest"]["sensors"]     # the recorder writes the cameras' mount heights
+    assert rig["camera"]["mount_height_m"] == pytest.approx(1.05) and rig["stereo"]["mount_height_m"] == 1.2
     for s in SENSORS:
         layer = S.read_layer(session, f"sidewalk_masks_{s}")
         assert len(layer["frame"]) == len(result.runs[[r.sensor for r in result.runs].index(s)].frames)
@@ -122,6 +125,46 @@ def test_ground_projection_lands_where_the_ground_is():
     f.add(e, n, np.zeros_like(p))            # a second frame that saw it as not walkable: 1/2 still walkable
     r, c = int((1020.0 - n[k]) // 0.25), int((e[k] - 480.0) // 0.25)
     assert f.seen[r, c] == 2 and f.walkable()[r, c]
+
+
+def test_walkable_pixels_lie_on_the_kerb_plane_the_others_on_the_road():
+    """A sidewalk is a kerb's height above the road: a camera 1.2 m over the road is 1.05 m over it, so a
+    walkable pixel at row v lies (h - kerb) fy / (v - cy) ahead, a road pixel of the same row h fy / (v - cy)."""
+    intr = (100.0, 100.0, 63.5, 63.5)
+    prob = np.zeros((128, 128), np.float32)
+    prob[100, :64] = 1.0
+    depth = walkable_ground_depth(prob, intr, 1.2)
+    assert depth[100, 10] == pytest.approx((1.2 - KERB_HEIGHT_M) * 100 / (100 - 63.5))
+    assert depth[100, 100] == pytest.approx(1.2 * 100 / (100 - 63.5))
+    assert (depth[:64] == 0).all()
+    e, n, p = camera_ground(prob, depth, intr, 0.0, 0.0, 1.2, 0.0)     # looking north
+    on_kerb = (p == 1) & (np.abs(n - depth[100, 10]) < 1e-3)
+    assert on_kerb.sum() == 64                      # the kerb-plane points are kept as ground
+
+
+def test_track_positions_average_the_fixes_noise():
+    """A straight 4 m/s ride with 0.3 m white noise on 10 Hz fixes: the line fitted to the fixes within
+    1 s of each frame is nearer the truth than the fix interpolated at its time."""
+    rng = np.random.default_rng(1)
+    t = np.arange(0, 60, 0.1) * 1e9
+    east_true, north_true = 4.0 * t / 1e9, np.zeros(t.size)
+    east, north = east_true + rng.normal(0, 0.3, t.size), north_true + rng.normal(0, 0.3, t.size)
+    q = np.arange(2.05, 58, 0.5) * 1e9
+    raw = track_positions(t, east, north, q, 0.0)
+    fit = track_positions(t, east, north, q, 1.0)
+    err = lambda e, n: np.sqrt(np.mean((e - 4.0 * q / 1e9) ** 2 + n ** 2))
+    assert err(*fit) < 0.5 * err(*raw)
+    np.testing.assert_allclose(raw[0], np.interp(q, t, east))
+    sparse = track_positions(t[::20], east[::20], north[::20], q, 1.0)     # 2 s apart: interpolated
+    np.testing.assert_allclose(sparse[0], np.interp(q, t[::20], east[::20]))
+
+
+def test_mount_height_from_the_rig_manifest():
+    from street2gis.algorithms.sidewalks.pipeline import mount_height
+    assert mount_height({"camera": {"mount_height_m": 1.05}}, "camera", 1.2) == 1.05
+    assert mount_height({"camera": {}}, "camera", 1.2) == 1.2
+    assert mount_height({}, "stereo", 1.2) == 1.2
+    assert mount_height({"stereo": {"mount_height_m": "n/a"}}, "stereo", 1.2) == 1.2
 
 
 def test_track_heading_standing_still_takes_the_heading_of_leaving():

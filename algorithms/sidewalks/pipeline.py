@@ -20,7 +20,10 @@ from ..outputs import check_output_path
 from ..progress import SILENT, UserError
 from .evaluate import confusion, scores
 from .masks import SENSORS, SidewalkModel
-from .project import Fusion, camera_ground, ground_depth, lidar_ground, track_headings
+from .project import Fusion, camera_ground, lidar_ground, track_headings, track_positions, walkable_ground_depth
+
+FUSION_ORDER = ("lidar", "stereo", "camera")     # the most exact geometry first (Fusion.combined)
+TRACK_SMOOTHING_S = 1.0      # s either side: the fixes a frame's position is fitted to (track_positions)
 
 SENSOR_CHOICES = SENSORS + ("all",)
 DEPTH_CHOICES = ("ground", "mono", "stereo", "lidar")
@@ -87,6 +90,16 @@ def _sensors(gpkg, sensor):
     return [sensor]
 
 
+def mount_height(manifest_sensors, sensor, default):
+    """The camera's height above the road: the rig manifest's ``mount_height_m`` of the sensor
+    (the recorder writes it), else ``default`` (the rig's usual 1.2 m)."""
+    try:
+        value = float((manifest_sensors.get(sensor) or {}).get("mount_height_m") or default)
+    except (TypeError, ValueError):
+        return default
+    return value if 0.3 <= value <= 5.0 else default
+
+
 def _frame_id(frame):
     return int(str(frame.name).split()[-1])
 
@@ -142,11 +155,12 @@ def lidar_image(scan):
 
 def segment_sidewalks(session, sensor="all", depth_source="ground", output=None, coverage=None, masks=None,
                       report=None, models=None, truth=None, update_session=True, max_frames=None,
-                      progress=SILENT):
+                      truth_masks=False, progress=SILENT):
     """Masks, projection, fusion, polygons (module doc). ``models``: {sensor: ONNX path} (default the
     shipped ones); ``masks``: the folder of the PNG masks (default ``<session>_sidewalks`` beside it);
     ``max_frames``: at most this many frames per sensor, evenly spaced (None: all); ``truth``: a
-    simulated session's truth (algorithms/simulation/sidewalk_truth.py SimulatedTruth) to score against."""
+    simulated session's truth (algorithms/simulation/sidewalk_truth.py SimulatedTruth) to score against;
+    ``truth_masks``: the truth's labels instead of the models' masks (the geometry's ceiling, bench only)."""
     from .. import session as S
 
     if not session or not Path(session).is_file():
@@ -162,6 +176,8 @@ def segment_sidewalks(session, sensor="all", depth_source="ground", output=None,
             raise UserError(f"OUTPUT_COVERAGE must be a GeoTIFF (.tif), not {Path(coverage).name}.")
         coverage = check_output_path(coverage, parameter="OUTPUT_COVERAGE")
     sensors = _sensors(session, sensor)
+    if truth_masks and truth is None:
+        raise UserError("truth_masks needs the simulated session's truth.")
     models = dict(models or {})
     if depth_source in ("stereo", "lidar") and sensor == "camera":
         raise UserError(f"DEPTH_SOURCE {depth_source} is the stereo camera's (its pair, or the LiDAR through the "
@@ -171,7 +187,7 @@ def segment_sidewalks(session, sensor="all", depth_source="ground", output=None,
     check_output_path(masks, parameter="OUTPUT_MASKS", folder=True)
     with scratch_dir(masks, "street2gis-masks") as stage:
         result, layers = _segment(session, sensors, depth_source, output, coverage, masks, Path(stage), nets,
-                                  truth, max_frames, progress)
+                                  truth, max_frames, truth_masks, progress)
         for s in sensors:        # the masks go into place once everything else is written
             (masks / s).mkdir(exist_ok=True)
             for png in sorted((Path(stage) / s).glob("*.png")):
@@ -184,7 +200,8 @@ def segment_sidewalks(session, sensor="all", depth_source="ground", output=None,
     return result
 
 
-def _segment(session, sensors, depth_source, output, coverage, masks, stage, nets, truth, max_frames, progress):
+def _segment(session, sensors, depth_source, output, coverage, masks, stage, nets, truth, max_frames, truth_masks,
+             progress):
     from pyproj import Transformer
 
     from .. import session as S
@@ -229,6 +246,8 @@ def _segment(session, sensors, depth_source, output, coverage, masks, stage, net
             items = [items[i] for i in np.linspace(0, len(items) - 1, max_frames).round().astype(int)]
         # headings from the track itself (standing still, GNSS course over ground is noise)
         course = track_headings(track_ns, east, north, [it[1] for it in items])
+        # positions from the track's fixes near the frame's time, their noise averaged out
+        place = track_positions(track_ns, east, north, [it[1] for it in items], TRACK_SMOOTHING_S)
         undistort = Undistorter(manifest_sensors.get(s, {})) if s == "camera" else None
         rows = {"frame": [], "host_time_ns": [], "file": [], "walkable_percent": [], "dice": []}
         lonlat = ([], [])
@@ -242,15 +261,27 @@ def _segment(session, sensors, depth_source, output, coverage, masks, stage, net
             else:
                 frame, host = item
                 fid, lon, lat, heading, path = _frame_id(frame), frame.lon, frame.lat, frame.heading_deg, frame.image
+                height = mount_height(manifest_sensors, s, frame.camera_height_m)
                 rgb = read_rgb(path)
                 x_in = rgb
             t1 = time.perf_counter()
-            prob = nets[s](x_in[None])[0]
+            true = None
+            if truth is not None:
+                true = truth.lidar_labels(fid) if s == "lidar" else truth.camera_labels(s, path)
+            if truth_masks:
+                if true is None:
+                    continue
+                prob = true.astype(np.float32)
+            t1 = time.perf_counter()        # the truth's labels are not the step's time
+            if not truth_masks:
+                prob = nets[s](x_in[None])[0]
             t2 = time.perf_counter()
             mask = prob >= 0.5
             name = f"{fid:06d}.png"
             _write_png(folder / name, mask)
             x, y = to_map.transform(lon, lat)
+            if track_ns[0] <= host <= track_ns[-1]:
+                x, y = float(place[0][k]), float(place[1][k])
             if np.isfinite(course[k]):
                 heading = float(course[k])
             if s == "lidar":
@@ -259,7 +290,7 @@ def _segment(session, sensors, depth_source, output, coverage, masks, stage, net
                 pinhole_prob, pinhole_rgb = (undistort(prob), undistort(rgb)) if undistort is not None else (prob, rgb)
                 h, w = prob.shape
                 if depth == "ground":
-                    z = ground_depth((h, w), frame.intrinsics, frame.camera_height_m)
+                    z = walkable_ground_depth(pinhole_prob, frame.intrinsics, height)
                 elif depth == "mono":
                     import cv2
                     z = cv2.resize(mono(pinhole_rgb[None])[0], (w, h), interpolation=cv2.INTER_NEAREST)
@@ -270,17 +301,15 @@ def _segment(session, sensors, depth_source, output, coverage, masks, stage, net
                     R, tr = frame.lidar_to_camera
                     z = lidar_depth(read_scan(frame.lidar)["xyz"], R, tr,
                                         np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]]), (h, w))
-                pe, pn, pp = camera_ground(pinhole_prob, z, frame.intrinsics, x, y, frame.camera_height_m,
-                                           heading)
+                pe, pn, pp = camera_ground(pinhole_prob, z, frame.intrinsics, x, y, height, heading)
             fusion.add(pe, pn, pp)
             t3 = time.perf_counter()
             run.seconds["read"] += t1 - t0
             run.seconds["mask"] += t2 - t1
             run.seconds["projection"] += t3 - t2
             entry = {"frame": fid, "file": str(masks / s / name), "walkable_percent": float(100 * mask.mean())}
-            if truth is not None:
-                true = truth.lidar_labels(fid) if s == "lidar" else truth.camera_labels(s, path)
-                if true is not None and true.shape == mask.shape:
+            if true is not None:
+                if true.shape == mask.shape:
                     c = confusion(mask, true)
                     run.confusion = [a + b for a, b in zip(run.confusion, c)]
                     entry.update(scores(*c))
@@ -305,7 +334,7 @@ def _segment(session, sensors, depth_source, output, coverage, masks, stage, net
                      f"{summ['worst_frame']['dice']:.4f})")
         log.append(line)
     # the most exact geometry first: the LiDAR's own points, then the stereo camera, then the wide camera
-    fusion = Fusion.combined([fusions[s] for s in ("lidar", "stereo", "camera") if s in fusions])
+    fusion = Fusion.combined([fusions[s] for s in FUSION_ORDER if s in fusions])
     if not int(fusion.seen.max()):
         raise UserError("No frame's walkable surface reached the map (no ground pixels in range); nothing to fuse.")
     n_poly, area = _write_outputs(fusion, epsg, output, coverage)

@@ -20,11 +20,14 @@ from ..camera.projection import GROUND_MAX_Z, camera_points
 
 GROUND_RANGE_M = 20.0       # m: farther ground points are too few and too uncertain per cell
 CELL_M = 0.25
+KERB_HEIGHT_M = 0.15        # m: a sidewalk's top above the road (a common kerb; the simulated cities' too)
 LIDAR_GROUND_TOLERANCE_M = 0.35
 
 
-def ground_depth(shape, intrinsics, height_m, max_range=GROUND_RANGE_M):
-    """z-depth (h, w) of the flat ground seen by a level pinhole camera ``height_m`` above it (0 above the horizon)."""
+def ground_depth(shape, intrinsics, height_m, max_range=None):
+    """z-depth (h, w) of the flat ground seen by a level pinhole camera ``height_m`` above it (0 above the
+    horizon and beyond ``max_range``, default GROUND_RANGE_M)."""
+    max_range = GROUND_RANGE_M if max_range is None else max_range
     h, w = shape
     fx, fy, cx, cy = intrinsics
     dv = np.arange(h, dtype=np.float32)[:, None] - np.float32(cy)
@@ -33,11 +36,24 @@ def ground_depth(shape, intrinsics, height_m, max_range=GROUND_RANGE_M):
     return np.broadcast_to(z, (h, w)).copy()
 
 
-def camera_ground(prob, depth, intrinsics, x, y, height_m, heading_deg):
-    """Map points (E, N) of the ground pixels of one camera frame and their walkable probability."""
+def walkable_ground_depth(prob, intrinsics, height_m, max_range=None, kerb_m=KERB_HEIGHT_M):
+    """z-depth (h, w) of the flat ground under a level camera ``height_m`` above the road, the walkable
+    pixels (probability at least one half: sidewalks, raised a kerb's height) on the plane ``kerb_m``
+    higher, the others on the road's."""
+    road = ground_depth(prob.shape, intrinsics, height_m, max_range)
+    if not kerb_m:
+        return road
+    kerb = ground_depth(prob.shape, intrinsics, height_m - kerb_m, max_range)
+    return np.where(prob >= 0.5, kerb, road)
+
+
+def camera_ground(prob, depth, intrinsics, x, y, height_m, heading_deg, max_range=None):
+    """Map points (E, N) of the ground pixels of one camera frame (within ``max_range``, default
+    GROUND_RANGE_M) and their walkable probability."""
+    max_range = GROUND_RANGE_M if max_range is None else max_range
     pts, keep = camera_points(depth, *intrinsics, x, y, height_m, heading_deg)
     rng = np.hypot(pts[:, 0] - x, pts[:, 1] - y)
-    ok = (pts[:, 2] < GROUND_MAX_Z) & (rng < GROUND_RANGE_M)
+    ok = (pts[:, 2] < GROUND_MAX_Z) & (rng < max_range)
     return pts[ok, 0], pts[ok, 1], prob.ravel()[keep[ok]]
 
 
@@ -86,6 +102,33 @@ def track_headings(track_ns, east, north, query_ns, chord_m=4.0):
         out[hit] = np.degrees(np.arctan2(de[hit], dn[hit])) % 360.0
         todo &= ~hit
     return out
+
+
+def track_positions(track_ns, east, north, query_ns, half_s=1.0):
+    """Positions (E, N) at ``query_ns`` from the track's fixes: a straight line fitted by least squares
+    to the fixes within ``half_s`` of the time (weights falling linearly to the window's ends), so
+    each fix's own noise is averaged out; where fewer than three fixes are that near, the track
+    interpolated. ``half_s`` 0: interpolated."""
+    t = np.asarray(track_ns, np.float64)
+    e, n = np.asarray(east, np.float64), np.asarray(north, np.float64)
+    ok = np.isfinite(t) & np.isfinite(e) & np.isfinite(n)
+    t, e, n = t[ok], e[ok], n[ok]
+    q = np.atleast_1d(np.asarray(query_ns, np.float64))
+    out_e, out_n = np.interp(q, t, e), np.interp(q, t, n)
+    if half_s <= 0:
+        return out_e, out_n
+    lo = np.searchsorted(t, q - half_s * 1e9)
+    hi = np.searchsorted(t, q + half_s * 1e9, side="right")
+    for k in range(len(q)):
+        if hi[k] - lo[k] < 3:
+            continue
+        dt = (t[lo[k]:hi[k]] - q[k]) / 1e9
+        w = np.maximum(1.0 - np.abs(dt) / half_s, 0.0) + 1e-6
+        A = np.column_stack([np.ones_like(dt), dt]) * np.sqrt(w)[:, None]
+        for out, v in ((out_e, e), (out_n, n)):
+            coef, *_ = np.linalg.lstsq(A, v[lo[k]:hi[k]] * np.sqrt(w), rcond=None)
+            out[k] = coef[0]
+    return out_e, out_n
 
 
 class Fusion:

@@ -328,7 +328,7 @@ def _write_stereo(rec, world_dir, manifest, truth, scene, albedo, traj, k, opt, 
     manifest["sensors"]["stereo"] = {
         "model": "ZED2i-style pinhole stereo pair (simulated)", "serial": f"SIM-ZED-{opt.seed:04d}",
         "fps": opt.stereo_fps, "width": k.width, "height": k.height, "baseline_m": 0.12,
-        "intrinsics": asdict(k), "files": ["stereo/index.csv"]}
+        "mount_height_m": opt.camera_height_m, "intrinsics": asdict(k), "files": ["stereo/index.csv"]}
     truth["frames_stereo"] = frames
 
 
@@ -361,6 +361,7 @@ def _write_camera(rec, world_dir, manifest, truth, scene, albedo, traj, k, opt,
     manifest["sensors"]["camera"] = {
         "model": "wide-angle action camera (simulated)", "serial": f"SIM-CAM-{opt.seed:04d}",
         "clock": "own", "fps": opt.camera_fps, "width": k.width, "height": k.height,
+        "mount_height_m": round(opt.camera_height_m - 0.15, 3),     # 0.15 m below the stereo camera (above)
         "intrinsics": asdict(k), "files": ["camera/index.csv", "camera/audio.wav"]}
     if scene.lens is not None:
         manifest["sensors"]["camera"]["distortion"] = scene.lens_metadata()
