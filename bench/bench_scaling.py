@@ -1,13 +1,13 @@
 """Many sessions at once (issue 19): street_to_gis of 4 simulated rides
-in-process (WORKERS=1, as before; ONNX on its default threads, and on one
-thread), on a LocalCluster of 1 worker (what Dask itself costs) and of 2
-workers (the speed-up; target >= 1.7x on two cores), the per-task overhead
-against the per-frame work, and a check that the class raster is the same
-cell for cell. The rides (one simulated ride of seed 3 cut into four
+in-process (WORKERS=1 as shipped: ONNX on one thread; and on ONNX's default
+threads, every core), on a LocalCluster of 1 worker (what Dask itself costs)
+and of 2 workers (the speed-up, against the faster of the two in-process runs;
+target >= 1.7x on two cores), the per-task overhead against the per-frame
+work, and a check that the class raster is the same cell for cell. The rides (one simulated ride of seed 3 cut into four
 sessions) are kept in .build/bench_scaling/ for the next run.
 
 The machine is shared: the runs are alternated (in-process, 2 workers,
-in-process on 1 thread, twice over) and each time is the best of its runs;
+in-process on every core, twice over) and each time is the best of its runs;
 besides the wall times, the CPU seconds per frame of every process of a run
 (this one and its workers) show what Dask adds whatever the load, and the
 load average is printed. Results also go to .build/bench_scaling.json."""
@@ -68,9 +68,10 @@ def _cpu():
 
 
 def _run(sessions, ortho, mode, out):
-    """street_to_gis of the sessions: mode 'in_process' (ONNX on its default threads), 'in_process_1_thread',
-    'one_worker' (a LocalCluster of one worker, ONNX on the 2 threads in-process has) or 'two_workers'
-    (WORKERS=2: votes.run_street_to_gis, its cluster kept open until the CPU seconds are read)."""
+    """street_to_gis of the sessions: mode 'in_process' (WORKERS=1 as shipped: votes.run_street_to_gis, ONNX on
+    1 thread), 'in_process_all_threads' (pipeline.street_to_gis with ONNX on its default threads, every core),
+    'one_worker' (a LocalCluster of one worker, ONNX on every core) or 'two_workers' (WORKERS=2:
+    votes.run_street_to_gis's steps, its cluster kept open until the CPU seconds are read)."""
     import contextlib
     from street2gis.algorithms.scaling import cluster, votes
     from street2gis.algorithms.street2gis.frames import frames_from_sessions
@@ -81,9 +82,9 @@ def _run(sessions, ortho, mode, out):
     start, cpu = time.perf_counter(), _cpu()
     with contextlib.ExitStack() as stack:
         if mode == "in_process":
-            result = street_to_gis(**options)
-        elif mode == "in_process_1_thread":
-            result = street_to_gis(models=Models(threads=1), **options)
+            result = votes.run_street_to_gis(settings=cluster.DaskSettings(), **options)
+        elif mode == "in_process_all_threads":
+            result = street_to_gis(models=Models(), **options)
         else:
             settings = cluster.DaskSettings(workers=2 if mode == "two_workers" else 1)
             if mode == "two_workers":
@@ -118,7 +119,7 @@ def measure():
     import rasterio
     sessions, ortho = rides()
     runs, loads = {}, [os.getloadavg()[0]]
-    plan = ["in_process", "two_workers", "in_process_1_thread"] * ROUNDS + ["one_worker"]
+    plan = ["in_process", "two_workers", "in_process_all_threads"] * ROUNDS + ["one_worker"]
     for mode in plan:
         folder = WORK / f"out_{mode}"
         folder.mkdir(exist_ok=True)
@@ -147,41 +148,44 @@ def measure():
 def run():
     r = measure()
     n = r["in_process"]["frames"]
-    local, single = r["in_process"]["seconds"], r["in_process_1_thread"]["seconds"]
+    single, every = r["in_process"]["seconds"], r["in_process_all_threads"]["seconds"]
     one, two, start = r["one_worker"]["seconds"], r["two_workers"]["seconds"], r["cluster_start_s"]
-    per_frame = local / n
-    cpu = {k: r[k]["cpu_s"] / n for k in ("in_process", "in_process_1_thread", "one_worker", "two_workers")}
-    threads = single / local        # what the in-process run's second ONNX thread gives
+    best = min(single, every)
+    best_name = "1 ONNX thread" if single <= every else f"ONNX on {os.cpu_count()} threads"
+    cpu = {k: r[k]["cpu_s"] / n for k in ("in_process", "in_process_all_threads", "one_worker", "two_workers")}
+    threads = single / every        # what ONNX's second thread gives in-process
     loads = r["load_average"]["1_min_after_each_run"]
     return [
-        Figure(f"4 sessions ({n} frames), WORKERS=1 (in-process, ONNX on its default {os.cpu_count()} threads)",
-               local, "s"),
-        Figure("4 sessions, WORKERS=1 with ONNX on 1 thread", single, "s", "in-process", local),
-        Figure("4 sessions, LocalCluster of 1 worker", one, "s", "in-process", local),
-        Figure("4 sessions, WORKERS=2", two, "s", "in-process", local),
+        Figure(f"4 sessions ({n} frames), WORKERS=1 (in-process as shipped, ONNX on 1 thread)", single, "s"),
+        Figure(f"4 sessions, WORKERS=1 with ONNX on its default {os.cpu_count()} threads", every, "s",
+               "1 thread", single),
+        Figure("4 sessions, LocalCluster of 1 worker", one, "s", "in-process, faster", best),
+        Figure("4 sessions, WORKERS=2", two, "s", "in-process, faster", best),
         Figure("4 sessions, WORKERS=2, the first run in this process (the workers' fork server starts)",
-               r["two_workers_first_s"], "s", "in-process", local),
-        Figure("speed-up WORKERS=2 over in-process", local / two, "x", target=">= 1.7", lower_is_better=False),
-        Figure("speed-up WORKERS=2 over in-process on 1 ONNX thread", single / two, "x", lower_is_better=False),
-        Figure("speed-up WORKERS=2 over a 1-worker cluster", one / two, "x", target=">= 1.7", lower_is_better=False),
-        Figure(f"speed-up of in-process from ONNX's 2nd thread (1 thread / {os.cpu_count()} threads)", threads, "x",
+               r["two_workers_first_s"], "s", "in-process, faster", best),
+        Figure(f"speed-up WORKERS=2 over the faster in-process run ({best_name})", best / two, "x",
+               target=">= 1.7", lower_is_better=False),
+        Figure("speed-up WORKERS=2 over in-process on 1 ONNX thread (WORKERS=1 as shipped)", single / two, "x",
                lower_is_better=False),
-        Figure("most 2 single-threaded workers can give over in-process, the cluster start aside (2 / that)",
-               2 / threads, "x", lower_is_better=False),
-        Figure("Dask overhead per frame task (1-worker cluster - in-process - cluster start; wall, load-prone)",
-               max(one - local - start, 0.0) / n, "s", "per-frame work (in-process)", per_frame),
+        Figure(f"speed-up WORKERS=2 over in-process on ONNX's {os.cpu_count()} threads", every / two, "x",
+               lower_is_better=False),
+        Figure("speed-up WORKERS=2 over a 1-worker cluster", one / two, "x", lower_is_better=False),
+        Figure(f"speed-up of in-process from ONNX's default threads ({os.cpu_count()} threads / 1)", threads, "x",
+               lower_is_better=False),
+        Figure("Dask overhead per frame task (1-worker cluster - in-process, faster - cluster start; wall, "
+               "load-prone)", max(one - best - start, 0.0) / n, "s", "per-frame work (in-process, faster)", best / n),
         Figure("Dask's CPU per frame (WORKERS=2, all processes, - in-process on 1 ONNX thread; load-proof)",
-               cpu["two_workers"] - cpu["in_process_1_thread"], "s", "per-frame CPU (in-process, 1 thread)",
-               cpu["in_process_1_thread"]),
+               cpu["two_workers"] - cpu["in_process"], "s", "per-frame CPU (in-process, 1 thread)",
+               cpu["in_process"]),
         Figure("CPU s per frame, all processes, WORKERS=2", cpu["two_workers"], "s",
-               "in-process on 1 ONNX thread", cpu["in_process_1_thread"]),
+               "in-process on 1 ONNX thread", cpu["in_process"]),
         Figure("most WORKERS=2 can give over in-process on 1 thread on 2 idle cores, by CPU seconds "
-               "(2 x their ratio; serial parts aside)", 2 * cpu["in_process_1_thread"] / cpu["two_workers"], "x",
+               "(2 x their ratio; serial parts aside)", 2 * cpu["in_process"] / cpu["two_workers"], "x",
                lower_is_better=False),
-        Figure("CPU s per frame, all processes, in-process on ONNX's default threads (they spin)",
-               cpu["in_process"], "s", "in-process on 1 ONNX thread", cpu["in_process_1_thread"]),
+        Figure(f"CPU s per frame, all processes, in-process on ONNX's {os.cpu_count()} threads (they spin)",
+               cpu["in_process_all_threads"], "s", "in-process on 1 ONNX thread", cpu["in_process"]),
         Figure("no-op task returning one frame's votes (2.7 MB), round trip", r["round_trip_s"], "s",
-               "per-frame work (in-process)", per_frame),
+               "per-frame work (in-process, faster)", best / n),
         Figure("LocalCluster start (2 workers)", start, "s", "WORKERS=2 run", two),
         Figure("class cells differing from in-process (every other run)", sum(r["cells_differing"].values()),
                "cells", target="0"),

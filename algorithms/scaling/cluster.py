@@ -7,10 +7,10 @@ existing cluster. Before any task, every worker is asked to import what the
 tasks need, so a worker without the packages is named up front."""
 from __future__ import annotations
 
-import concurrent.futures
 import contextlib
 import multiprocessing
 import os
+import queue
 import sys
 from dataclasses import dataclass
 
@@ -27,10 +27,20 @@ WORKER_MODULES = (__name__.rsplit(".", 1)[0] + ".tasks", "numpy", "onnxruntime",
 # - No dashboard here, so no statistical profiler sampling each worker's stack every 10 ms and no 20 ms event-loop
 #   tick or 0.5 s system monitor in each process: idle, these took 16 % of a core (client and two workers), 4.5 %
 #   without; a run pays that for every second it lasts, more so on a loaded machine.
+# - No work stealing and no active memory manager: tasks are queued on the scheduler and handed to a worker when it
+#   has a free thread (distributed.scheduler.worker-saturation), so there is nothing to steal, and no result is
+#   replicated; both are periodic scheduler callbacks. With them and the memory monitors below off, a cluster of
+#   two idle workers and its client take 0.018-0.026 CPU s a second instead of 0.041-0.045 (measured at load 6).
 LOCAL_CLUSTER_CONFIG = {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
                         "distributed.worker.profile.enabled": False,
                         "distributed.admin.tick.interval": "1s",
-                        "distributed.admin.system-monitor.interval": "2s"}
+                        "distributed.admin.system-monitor.interval": "2s",
+                        "distributed.scheduler.work-stealing": False,
+                        "distributed.scheduler.active-memory-manager.start": False}
+# A LocalCluster's workers get no memory limit: with one, the nanny (in this process) and each worker poll the
+# worker's memory every 100 ms (distributed.worker.memory.monitor-interval), half of an idle cluster's CPU. The
+# tasks' memory is bounded by the run itself (votes.FRAMES_AHEAD); a cluster's workers: `--memory-limit 0`.
+LOCAL_MEMORY_LIMIT = 0
 
 
 @dataclass(frozen=True)
@@ -91,7 +101,8 @@ def local_cluster_client(workers):
     # a frame whose worker died twice is given up (and named), not retried forever
     with dask.config.set({"distributed.scheduler.allowed-failures": 1, **LOCAL_CLUSTER_CONFIG}), \
             dask.config.set({"distributed.worker.multiprocessing-method": _start_method()}), \
-            LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
+            LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                         memory_limit=LOCAL_MEMORY_LIMIT) as cluster, \
             Client(cluster) as client:
         yield client
 
@@ -125,15 +136,27 @@ def check_workers(client, modules=WORKER_MODULES):
                         "folder on the workers' PYTHONPATH (docs/scaling.md).")
 
 
-def wait_a_little(futures):
-    """Until one of ``futures`` ends, or POLL_S passes (the caller looks at cancel between)."""
-    from distributed import wait
-    if not futures:
-        return
-    try:
-        wait(futures, timeout=POLL_S, return_when="FIRST_COMPLETED")
-    except (TimeoutError, concurrent.futures.TimeoutError):
-        pass
+class Ends:
+    """The ends of the futures given to ``watch``, as they come (each future's done-callback puts it here), so
+    that a loop can sleep until one ends, or POLL_S passes to look at cancel. Waiting costs Dask's event loop
+    nothing: distributed.wait on the pending futures, each turn of such a loop, made the loop register a waiter
+    per future with Dask's event loop every time."""
+    def __init__(self):
+        self._ended = queue.SimpleQueue()
+
+    def watch(self, future):
+        future.add_done_callback(self._ended.put)
+        return future
+
+    def wait(self):
+        """Until a watched future ends (at once if one has since the last wait), or POLL_S passes."""
+        try:
+            self._ended.get(timeout=POLL_S)
+        except queue.Empty:
+            return
+        with contextlib.suppress(queue.Empty):
+            while True:
+                self._ended.get_nowait()
 
 
 def _start_method():

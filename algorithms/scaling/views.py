@@ -12,7 +12,7 @@ from ..street2sat.build import build_tilemap
 from ..street2sat.localize import run_localization
 from ..street2sat.frames import GeneratedViews
 from . import tasks
-from .cluster import check_workers, dask_client, wait_a_little
+from .cluster import Ends, check_workers, dask_client
 
 BATCH = 32   # frames.generate_views's default batch
 # what tasks.generated_views imports besides the worker's usual modules (asked for before any batch)
@@ -28,14 +28,16 @@ class DaskViews:
     def __call__(self, paths, *, generator, landmarks, progress):
         n = len(paths)
         starts = list(range(0, n, BATCH))
-        futures = [self.client.submit(tasks.generated_views, [str(p) for p in paths[s:s + BATCH]],
-                                      generator=str(generator.model.path), landmarks=str(landmarks.model.path),
-                                      retries=1, pure=False) for s in starts]
+        ends = Ends()
+        futures = [ends.watch(self.client.submit(tasks.generated_views, [str(p) for p in paths[s:s + BATCH]],
+                                                 generator=str(generator.model.path),
+                                                 landmarks=str(landmarks.model.path), retries=1, pure=False))
+                   for s in starts]
         try:
             while not all(f.done() for f in futures):
                 done = sum(f.done() for f in futures)
                 progress(done / len(futures), f"generated views: batch {done}/{len(futures)}")
-                wait_a_little([f for f in futures if not f.done()])
+                ends.wait()
             parts = self.client.gather(futures)   # a batch that failed twice raises here
         except BaseException:
             self.client.cancel(futures)

@@ -30,7 +30,12 @@ from ..progress import UserError
 from ..street2gis.models import Models
 from ..street2gis.pipeline import Accumulated, street_to_gis
 from . import tasks
-from .cluster import dask_client, onnx_threads, wait_a_little
+from .cluster import Ends, dask_client, onnx_threads
+
+# WORKERS=1 maps the frames in this process with ONNX on one thread: a second thread (ONNX's default: every core)
+# made the bench's 91 frames 0.95-1.01x as fast on a quiet machine and 2-2.2x slower on a loaded one, its spinning
+# threads doubling the CPU a frame costs (docs/scaling.md).
+IN_PROCESS_ONNX_THREADS = 1
 
 FRAMES_AHEAD = 8            # frames queued per worker thread ahead of the results
 FOLD_FRAMES = 8             # frames one merge adds to a tile's sums (fewer for the tile's last)
@@ -43,10 +48,22 @@ def run_street_to_gis(*, frames, settings, **options):
     in-process for one worker and no scheduler, else on Dask. ``options``: street_to_gis's other arguments."""
     with dask_client(settings) as client:
         accumulate = None
-        if client is not None:
+        if client is None:
+            options["models"] = in_process_models(options.get("models"))
+        else:
             accumulate = DaskVotes(client, settings)
             warm_up(client, settings, **options)
         return street_to_gis(frames=frames, accumulate=accumulate, **options)
+
+
+def in_process_models(models):
+    """``models`` (street2gis.models.Models, None: the shipped ones) with ONNX on IN_PROCESS_ONNX_THREADS threads
+    unless they name a number of threads (or are loaded already)."""
+    models = models or Models()
+    if models.threads is not None or models._loaded:
+        return models
+    return Models(depth=models.depth, cross_view=models.cross_view, features=models.features,
+                  threads=IN_PROCESS_ONNX_THREADS)
 
 
 def warm_up(client, settings, *, orthophoto, models=None, **_):
@@ -124,14 +141,15 @@ class DaskVotes:
                 run.users[where[j][0]] = run.users.get(where[j][0], 0) + 1
         ahead = max(math.ceil(FRAMES_AHEAD * threads / per_task), 2 * threads)
         seconds = dict.fromkeys(tasks.SECONDS, 0.0)
+        self.ends = Ends()
         submitted, merged = 0, 0
         try:
             while merged < len(tiles):
                 progress.check()
                 while submitted < len(run.batches) and submitted - len(run.finished) < ahead:
-                    run.futures[submitted] = client.submit(
+                    run.futures[submitted] = self.ends.watch(client.submit(
                         tasks.frame_votes, [jobs[j] for j in run.batches[submitted]], grid=grid,
-                        orthophoto=ortho.path, models=spec, retries=1, pure=False)
+                        orthophoto=ortho.path, models=spec, retries=1, pure=False))
                     submitted += 1
                 changed = self._collect_batches(run, jobs, progress)
                 for k, tile in enumerate(tiles):
@@ -145,9 +163,7 @@ class DaskVotes:
                 if changed:
                     progress((run.frames_done + merged) / (len(jobs) + len(tiles)),
                              f"frame {run.frames_done}/{len(jobs)}, map tile {merged}/{len(tiles)}")
-                pending = [f for b, f in run.futures.items() if b not in run.finished]
-                wait_a_little(pending + [t.last for t in tiles if not t.done and t.folded == len(t.frames)
-                                         and t.last is not None])
+                self.ends.wait()
         except BaseException:
             client.cancel(list(run.futures.values()) + [t.last for t in tiles if t.last is not None])
             raise
@@ -187,9 +203,9 @@ class DaskVotes:
         used = list(dict.fromkeys(where[j][0] for j in ok))
         if ok:
             picks = [(used.index(where[j][0]), where[j][1], j, home[j] == k) for j in ok]
-            tile.last = self.client.submit(tasks.merge_tile, tile.window, tile.last,
-                                           [run.futures[b] for b in used], picks,
-                                           retries=1, pure=False, priority=1)
+            tile.last = self.ends.watch(self.client.submit(tasks.merge_tile, tile.window, tile.last,
+                                                           [run.futures[b] for b in used], picks,
+                                                           retries=1, pure=False, priority=1))
         for j in new:
             b = where[j][0]
             run.users[b] -= 1
