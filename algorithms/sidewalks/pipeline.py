@@ -341,9 +341,11 @@ def _segment(session, sensors, depth_source, output, coverage, masks, stage, net
     result = SidewalkResult(output=output, coverage=coverage, masks=str(masks), runs=runs, n_polygons=n_poly,
                             area_m2=area, crs=f"EPSG:{epsg}", truth=truth.name() if truth else None, log=log)
     if truth is not None:
-        result.polygon_iou = truth.polygon_iou(output)
+        result.polygon_iou = truth.polygon_iou(output, coverage=coverage)
         log.append(f"polygons: IoU {result.polygon_iou['iou']:.3f} with the world's sidewalks and crosswalks "
-                   f"within {result.polygon_iou['corridor_m']:.0f} m of the route")
+                   f"within {result.polygon_iou['corridor_m']:.0f} m of the route"
+                   + (f" ({100 * result.polygon_iou['reference_seen_share']:.0f} % of them seen by a frame)"
+                      if "reference_seen_share" in result.polygon_iou else ""))
     return result, layers
 
 

@@ -83,9 +83,11 @@ class SimulatedTruth:
                            furniture=bool(o.get("furniture")), orthophoto_changes=float(o.get("orthophoto_changes", 0)),
                            camera_effects=bool(o.get("camera_effects")), route_xy=route)
 
-    def polygon_iou(self, polygons_gpkg, corridor_m=CORRIDOR_M):
+    def polygon_iou(self, polygons_gpkg, corridor_m=CORRIDOR_M, coverage=None):
         """IoU of the walkable polygons with the world's sidewalks and crosswalks within
-        ``corridor_m`` of the true route (on the world's class raster), and its parts."""
+        ``corridor_m`` of the true route (on the world's class raster), and its parts; with
+        ``coverage`` (segment_sidewalks' coverage GeoTIFF) also the share of that reference
+        that any frame saw."""
         import rasterio
         from rasterio import features
         from shapely import wkb
@@ -123,7 +125,16 @@ class SimulatedTruth:
         inter = int(np.count_nonzero(mine & ref & corridor))
         union = int(np.count_nonzero((mine | ref) & corridor))
         cell_area = abs(tr.a * tr.e)
-        return {"iou": inter / union if union else 1.0, "corridor_m": corridor_m,
+        extra = {}
+        if coverage:
+            from rasterio.warp import Resampling, reproject
+            seen = np.zeros(classes.shape, np.float32)
+            with rasterio.open(coverage) as cov:
+                reproject(rasterio.band(cov, 1), seen, dst_transform=tr, dst_crs=crs, dst_nodata=0,
+                          resampling=Resampling.nearest)
+            refc = ref & corridor
+            extra["reference_seen_share"] = float(np.count_nonzero(refc & (seen > 0)) / max(np.count_nonzero(refc), 1))
+        return {**extra, "iou": inter / union if union else 1.0, "corridor_m": corridor_m,
                 "reference_m2": float(np.count_nonzero(ref & corridor) * cell_area),
                 "polygons_m2": float(np.count_nonzero(mine & corridor) * cell_area),
                 "intersection_m2": float(inter * cell_area)}
