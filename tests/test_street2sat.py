@@ -438,7 +438,7 @@ def test_multi_frame_queries_only_for_a_timed_session_with_headings_and_speed():
     n, size = 6, 40
 
     class Projector:
-        calls = 0
+        calls, half_m = 0, 10.0          # 40 cells of 0.5 m
 
         def project(self, img, depth, heading):
             Projector.calls += 1
@@ -467,3 +467,22 @@ def test_multi_frame_queries_only_for_a_timed_session_with_headings_and_speed():
     assert _stitched_queries(gc, items, loose, usable, Options()) is None
     q.speed = np.full(n, np.nan)
     assert _stitched_queries(gc, items, q, usable, Options()) is None
+
+
+def test_sliding_pool_equals_pooling_each_square_on_its_own():
+    """stitch.SlidingPool (one canvas, frames added and taken away) gives the squares of stitch.pooled."""
+    from street2gis.algorithms.street2sat import stitch
+    rng = np.random.default_rng(3)
+    n, size = 30, 24
+    proj = [((rng.random((3, size, size)) - 0.5).astype(np.float32), rng.random((size, size)) > 0.7)
+            for _ in range(n)]
+    walk = np.cumsum(rng.integers(-3, 4, (n, 2)) * 0.5, axis=0)       # whole cells: no rounding apart
+    t = (np.arange(n) * 0.5 + 1) * 1e9
+    t[17:] += 5e9                                                       # a gap: windows stop there
+    usable = rng.random(n) > 0.1
+    pool = stitch.SlidingPool(walk, size, 0.5, lambda j: proj[j], t, usable, back=6, ahead=2)
+    for i in list(range(n)) + [3, 25, 4]:                               # in order, then jumping about
+        near = stitch.neighbours(i, t, usable, 6, 2)
+        rgb, seen = stitch.pooled([proj[j] for j in near], walk[near] - walk[i], 0.5)
+        rgb2, seen2 = pool.square(i)
+        assert np.array_equal(seen, seen2) and np.allclose(rgb[:, seen], rgb2[:, seen], atol=1e-5), i

@@ -32,7 +32,7 @@ from .models import Generator, LandmarkModel
 from .report import (Evaluation, Reference, confidence_figures, evaluate, reference_positions, write_points,
                      write_report)
 from .smoothing import interpolate_skipped, viterbi
-from .stitch import STITCH_AHEAD, STITCH_BACK, neighbours, pooled, walk_positions
+from .stitch import STITCH_AHEAD, STITCH_BACK, SlidingPool, walk_positions
 from .thesis import thesis_match
 from .tilemap import load_tilemap
 
@@ -241,18 +241,10 @@ def _stitched_queries(matcher, items, query, usable, opt):
     walk = walk_positions(query.time_ns, query.heading, query.speed)
     if walk is None:
         return None
-    projections = {}
-
-    def projection(j):      # made once per frame, the first time a square needs it
-        if j not in projections:
-            img, depth = items[j]
-            projections[j] = matcher.projector.project(img, depth, query.heading[j])
-        return projections[j]
-
-    def square(i):
-        near = neighbours(i, query.time_ns, usable, opt.stitch_back, opt.stitch_ahead)
-        return pooled([projection(j) for j in near], walk[near] - walk[i], GROUND_RES)
-    return [(lambda i=i: square(i)) if usable[i] else None for i in range(len(query))]
+    n_px = int(round(2 * matcher.projector.half_m / GROUND_RES))
+    pool = SlidingPool(walk, n_px, GROUND_RES, lambda j: matcher.projector.project(*items[j], query.heading[j]),
+                       query.time_ns, usable, opt.stitch_back, opt.stitch_ahead)
+    return [(lambda i=i: pool.square(i)) if usable[i] else None for i in range(len(query))]
 
 
 def time_ordered(query):

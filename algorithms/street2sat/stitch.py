@@ -9,9 +9,12 @@ of it), and the wrong answers of the single-frame match are whole wrong
 places that look alike over that wedge. The frames before it saw the ground
 the camera has just passed, the frames after it what the vehicles hid: the
 pooled square holds about twice the seen ground, a longer stretch of the
-street, and matches the map by the same masked NCC (``ground_search``) at
-the same cost per query (the projections are made once per frame; pooling
-is a few array additions).
+street, and matches the map by the same masked NCC (``ground_search``). The
+projections are made once per frame and pooled on one canvas along the walk
+as a sliding window (``SlidingPool``: a frame is added when it enters a
+square's window and taken away when it leaves, two additions per frame
+whatever the number pooled); the verification's FFTs grow with the seen
+square's bounding box, about a full square instead of a half.
 
 The walk: the frames' own headings and the rig's speed (the session's GNSS
 track: course and speed over ground, never its position) integrated in time
@@ -28,6 +31,7 @@ from .smoothing import filled_headings
 STITCH_BACK = 8     # frames before the query frame pooled into its square
 STITCH_AHEAD = 2    # frames after it
 MAX_GAP_S = 2.0     # a longer gap between two frames ends the pooling there (the walk is unknown across it)
+MAX_CANVAS_PX = 2500   # SlidingPool's canvas side at most (longer walks: each square pooled on its own)
 
 
 def walk_positions(time_ns, heading_deg, speed_mps):
@@ -92,3 +96,53 @@ def pooled(projections, offsets_m, res):
         acc[:, dst_r, dst_c] += rgb[:, src_r, src_c] * m
         cnt[dst_r, dst_c] += m
     return (acc / np.maximum(cnt, 1e-6)).astype(np.float32), cnt > 0
+
+
+class SlidingPool:
+    """The pooled squares (``pooled``) of a session's frames, pooled on one north-up canvas along the
+    dead-reckoned walk ``walk`` (N, 2 m): frame j's projection (``project(j)`` -> (rgb, seen), made once,
+    the first time a square needs it) lies at its walk position, each square is the canvas around its
+    frame after the frames of its window (``neighbours``) were added and the others taken away. Within
+    half a cell of ``pooled`` (positions rounded on the canvas, not relative to the centre frame);
+    walks longer than MAX_CANVAS_PX pool each square on its own."""
+
+    def __init__(self, walk, n_px, res, project, time_ns, usable, back=None, ahead=None):
+        self.walk, self.n, self.res, self.project = np.asarray(walk, float), int(n_px), float(res), project
+        self.time_ns, self.usable, self.back, self.ahead = time_ns, usable, back, ahead
+        self.premultiplied, self.inside = {}, set()
+        col = np.round(self.walk[:, 0] / res).astype(int)
+        row = np.round(-self.walk[:, 1] / res).astype(int)
+        self.rc = np.column_stack([row - row.min(), col - col.min()])   # top-left of each frame's square
+        h, w = self.rc.max(0) + self.n
+        self.canvas = np.zeros((4, h, w), np.float32) if max(h, w) <= MAX_CANVAS_PX else None
+        self.projections = {}
+
+    def _projection(self, j):
+        if j not in self.projections:
+            self.projections[j] = self.project(j)
+        return self.projections[j]
+
+    def _add(self, j, sign):
+        if j not in self.premultiplied:
+            rgb, seen = self._projection(j)
+            m = seen.astype(np.float32)
+            self.premultiplied[j] = np.concatenate([rgb * m, m[None]])
+        r, c = self.rc[j]
+        self.canvas[:, r:r + self.n, c:c + self.n] += sign * self.premultiplied[j]
+
+    def square(self, i):
+        """(rgb (3, n, n), seen (n, n)) of frame i's pooled square."""
+        near = neighbours(i, self.time_ns, self.usable, self.back, self.ahead)
+        if self.canvas is None:
+            return pooled([self._projection(j) for j in near], self.walk[near] - self.walk[i], self.res)
+        want = set(near)
+        for j in self.inside - want:
+            self._add(j, -1.0)
+        for j in want - self.inside:
+            self._add(j, 1.0)
+        self.inside = want
+        r, c = self.rc[i]
+        acc = self.canvas[:, r:r + self.n, c:c + self.n]
+        # cells no frame of the window saw hold rounding residue (~1e-7) of frames taken away: the
+        # masked NCC reads a template only where it is seen
+        return acc[:3] / np.maximum(acc[3], 1.0), acc[3] > 0.5
