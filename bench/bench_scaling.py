@@ -52,49 +52,71 @@ def rides():
     return [str(p) for p in sessions], str(sim / "world" / "orthophoto.tif")
 
 
-def _cpu():
-    """CPU seconds of this process, its ended children and its live descendants (a LocalCluster's workers and
-    the server they are forked from: read while the cluster is open)."""
-    import psutil
-    own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
-    total = own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
-    for child in psutil.Process().children(recursive=True):
-        try:
-            times = child.cpu_times()
-            total += times.user + times.system
-        except psutil.Error:
-            pass
-    return total
+class _CpuMeter:
+    """CPU seconds of this process and of every process below it while it runs (a LocalCluster's workers, the
+    server they are forked from): the descendants are sampled every SAMPLE_S on a thread, so that a worker that
+    ended with its cluster counts with its last sample (its idle last fraction of a second is lost)."""
+    SAMPLE_S = 0.25
+
+    def __init__(self):
+        import threading
+        self._seen, self._base, self._stop = {}, {}, threading.Event()
+        self._sample(self._base)
+        self._own = self._own_cpu()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    @staticmethod
+    def _own_cpu():
+        own = resource.getrusage(resource.RUSAGE_SELF)
+        return own.ru_utime + own.ru_stime
+
+    @staticmethod
+    def _sample(into):
+        import psutil
+        for child in psutil.Process().children(recursive=True):
+            try:
+                times = child.cpu_times()
+                into[(child.pid, child.create_time())] = times.user + times.system
+            except psutil.Error:
+                pass
+
+    def _run(self):
+        while not self._stop.wait(self.SAMPLE_S):
+            self._sample(self._seen)
+
+    def stop(self):
+        """CPU seconds since the start, every process together."""
+        self._stop.set()
+        self._thread.join()
+        self._sample(self._seen)
+        return (self._own_cpu() - self._own
+                + sum(cpu - self._base.get(key, 0.0) for key, cpu in self._seen.items()))
 
 
 def _run(sessions, ortho, mode, out):
     """street_to_gis of the sessions: mode 'in_process' (WORKERS=1 as shipped: votes.run_street_to_gis, ONNX on
     1 thread), 'in_process_all_threads' (pipeline.street_to_gis with ONNX on its default threads, every core),
-    'one_worker' (a LocalCluster of one worker, ONNX on every core) or 'two_workers' (WORKERS=2:
-    votes.run_street_to_gis's steps, its cluster kept open until the CPU seconds are read)."""
-    import contextlib
+    'one_worker' (a LocalCluster of one worker, ONNX on every core) or 'two_workers' (WORKERS=2 as shipped:
+    votes.run_street_to_gis). Returns wall seconds, CPU seconds of every process, the result."""
     from street2gis.algorithms.scaling import cluster, votes
     from street2gis.algorithms.street2gis.frames import frames_from_sessions
     from street2gis.algorithms.street2gis.models import Models
     from street2gis.algorithms.street2gis.pipeline import street_to_gis
     frames = frames_from_sessions(gpkgs=sessions)
     options = dict(frames=frames, orthophoto=ortho, output_classes=str(out / "classes.tif"), **OPTIONS)
-    start, cpu = time.perf_counter(), _cpu()
-    with contextlib.ExitStack() as stack:
-        if mode == "in_process":
-            result = votes.run_street_to_gis(settings=cluster.DaskSettings(), **options)
-        elif mode == "in_process_all_threads":
-            result = street_to_gis(models=Models(), **options)
-        else:
-            settings = cluster.DaskSettings(workers=2 if mode == "two_workers" else 1)
-            if mode == "two_workers":
-                client = stack.enter_context(cluster.dask_client(settings))
-                votes.warm_up(client, settings, **options)
-            else:
-                client = stack.enter_context(cluster.local_cluster_client(1))
-                cluster.check_workers(client)
-            result = street_to_gis(accumulate=votes.DaskVotes(client, settings), **options)
-        cpu = _cpu() - cpu
+    start, meter = time.perf_counter(), _CpuMeter()
+    if mode == "in_process":
+        result = votes.run_street_to_gis(settings=cluster.DaskSettings(), **options)
+    elif mode == "in_process_all_threads":
+        result = street_to_gis(models=Models(), **options)
+    elif mode == "two_workers":
+        result = votes.run_street_to_gis(settings=cluster.DaskSettings(workers=2), **options)
+    else:
+        with cluster.local_cluster_client(1) as client:
+            cluster.check_workers(client)
+            result = street_to_gis(accumulate=votes.DaskVotes(client, cluster.DaskSettings(workers=1)), **options)
+    cpu = meter.stop()
     return time.perf_counter() - start, cpu, result
 
 

@@ -23,6 +23,8 @@ stops the run as it does in-process. Cancel stops the tasks; nothing is
 written before every tile is merged."""
 from __future__ import annotations
 
+import concurrent.futures
+import contextlib
 import math
 from dataclasses import dataclass, field
 
@@ -45,15 +47,45 @@ MAX_FRAMES_PER_TASK = 8     # ... but no more frames than this to a task
 
 def run_street_to_gis(*, frames, settings, **options):
     """pipeline.street_to_gis of ``frames`` (any number of sessions) with ``settings`` (cluster.DaskSettings):
-    in-process for one worker and no scheduler, else on Dask. ``options``: street_to_gis's other arguments."""
-    with dask_client(settings) as client:
-        accumulate = None
-        if client is None:
-            options["models"] = in_process_models(options.get("models"))
-        else:
-            accumulate = DaskVotes(client, settings)
-            warm_up(client, settings, **options)
-        return street_to_gis(frames=frames, accumulate=accumulate, **options)
+    in-process for one worker and no scheduler, else on Dask. ``options``: street_to_gis's other arguments.
+    On Dask, the cluster starts (and its workers load the models) on a thread while this one prepares the run;
+    a start that fails (no Dask, no scheduler, workers without the packages) raises before any frame is mapped."""
+    if not settings.distributed:
+        options["models"] = in_process_models(options.get("models"))
+        return street_to_gis(frames=frames, **options)
+    with ClientStart(settings, lambda client: warm_up(client, settings, **options)) as start:
+        return street_to_gis(frames=frames, accumulate=lambda **run: DaskVotes(start.client(), settings)(**run),
+                             **options)
+
+
+class ClientStart:
+    """dask_client(settings) entered on a thread, then ``ready(client)`` called there; ``client()`` waits for it
+    and raises what the start raised. Leaving the ``with`` waits for a start under way and closes the client, on
+    that thread.
+    Started so, the cluster's 0.3 s start (1.8 s at load 8; more for this process's first cluster, whose fork
+    server starts) overlaps this process's preparation of the run (frames, orthophoto, its model check)."""
+    def __init__(self, settings, ready):
+        self._stack = contextlib.ExitStack()
+        self._thread = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="street2gis-cluster-start")
+        self._started = self._thread.submit(self._start, settings, ready)
+
+    def _start(self, settings, ready):
+        client = self._stack.enter_context(dask_client(settings))
+        ready(client)
+        return client
+
+    def client(self):
+        return self._started.result()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        try:   # closed on the thread that entered it (Dask's client context is the thread's)
+            self._thread.submit(self._stack.close).result()
+        finally:
+            self._thread.shutdown()
+        return False
 
 
 def in_process_models(models):
