@@ -171,6 +171,27 @@ def test_unreachable_scheduler_is_a_clear_message():
             pass
 
 
+def test_unreachable_scheduler_stops_the_run_with_that_message(rides, tmp_path):
+    """The cluster starts on a thread while the run is prepared: its failure still stops the run, with its
+    message, before any frame is mapped or anything written."""
+    from street2gis.algorithms.progress import UserError
+    from street2gis.algorithms.scaling.cluster import DaskSettings
+    root, _, paths = rides
+    with pytest.raises(UserError, match="Cannot reach the Dask scheduler at tcp://127.0.0.1:9"):
+        _map(root, _frames(paths[:1]), tmp_path, DaskSettings(scheduler="tcp://127.0.0.1:9", connect_timeout_s=2))
+    assert not list(tmp_path.iterdir()), list(tmp_path.iterdir())
+
+
+def test_in_process_runs_onnx_on_one_thread_unless_told():
+    from street2gis.algorithms.scaling.votes import IN_PROCESS_ONNX_THREADS, in_process_models
+    from street2gis.algorithms.street2gis.models import Models
+    assert IN_PROCESS_ONNX_THREADS == 1
+    assert in_process_models(None).threads == 1
+    chosen = in_process_models(Models(cross_view="cv.onnx", features=""))
+    assert (chosen.threads, chosen.cross_view, chosen.features) == (1, "cv.onnx", "")
+    assert in_process_models(Models(threads=2)).threads == 2
+
+
 def test_workers_without_the_packages_are_named():
     from distributed import Client, LocalCluster
     from street2gis.algorithms.progress import UserError
@@ -194,11 +215,14 @@ def test_session_inputs(rides, tmp_path):
 
 
 def test_local_workers_keep_glibcs_malloc_settings():
-    """Dask's MALLOC_TRIM_THRESHOLD_ on its workers costs a frame 1.5x the CPU (docs/scaling.md): local workers go without."""
+    """Dask's MALLOC_TRIM_THRESHOLD_ on its workers costs a frame 1.5x the CPU (docs/scaling.md): local workers go
+    without it, and without a memory limit."""
     from street2gis.algorithms.scaling.cluster import DaskSettings, dask_client
     with dask_client(DaskSettings(workers=2)) as client:
         env = client.run(lambda: os.environ.get("MALLOC_TRIM_THRESHOLD_"))
+        limits = {w["memory_limit"] for w in client.scheduler_info(n_workers=-1)["workers"].values()}
     assert len(env) == 2 and set(env.values()) == {os.environ.get("MALLOC_TRIM_THRESHOLD_")}, env
+    assert limits == {0}, limits     # no memory monitor polling the workers every 100 ms (docs/scaling.md)
 
 
 def test_frames_per_task_grows_with_the_run():
