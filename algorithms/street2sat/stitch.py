@@ -27,9 +27,11 @@ import numpy as np
 
 from .smoothing import filled_headings
 
-# chosen on the tuning worlds (scripts/eval_street2sat.py --stitch; docs/street2sat.md)
-STITCH_BACK = 8     # frames before the query frame pooled into its square
-STITCH_AHEAD = 2    # frames after it
+# chosen on the three tuning worlds (docs/street2sat.md; 0/0, 8/2, 14/4, 20/4, 28/6 tried: pooled single-frame
+# mean 16.2 / 9.8 / 7.3 / 5.5 / 4.7 m, smoothed 5.6 / 5.2 / 5.1 / 4.0 / 3.6 m). At 2 frames a second and
+# 4.5 m/s, 28 frames are 63 m of walk: the farthest still see the back of the 64 m square
+STITCH_BACK = 28    # frames before the query frame pooled into its square
+STITCH_AHEAD = 6    # frames after it
 MAX_GAP_S = 2.0     # a longer gap between two frames ends the pooling there (the walk is unknown across it)
 MAX_CANVAS_PX = 2500   # SlidingPool's canvas side at most (longer walks: each square pooled on its own)
 
