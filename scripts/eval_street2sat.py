@@ -197,7 +197,8 @@ def calibrate(results, tuning_names):
                                                              fit_logistic)
     models = {}
     for mode, names in MODES.items():
-        variant = "improved + smoothing" if mode == "smoothed" else "improved"   # as shipped
+        # as shipped: loose images are matched one by one (no multi-frame queries without a session's walk)
+        variant = {"smoothed": "improved + smoothing", "loose": "improved, single-frame queries"}.get(mode, "improved")
         rows, right = [], []
         for w in tuning_names:
             r = results[w][variant]
@@ -233,6 +234,8 @@ def main():
                     help="tuning experiments: frames pooled before / after each query frame (tuning worlds only)")
     ap.add_argument("--landmarks", default=None, help="landmark model to use instead of the shipped one")
     args = ap.parse_args()
+    if args.calibrate:     # the variants the three confidence modes are fitted on
+        args.variants = ["improved", "improved + smoothing", "improved, single-frame queries"]
     if args.landmarks and not args.out:
         raise SystemExit("--landmarks needs --out (the shipped figures stay in docs/street2sat_eval_worlds.json)")
     if args.landmarks:
