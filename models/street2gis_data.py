@@ -37,8 +37,9 @@ def sample_poses(world, rng, count, jitter_m=0.6, jitter_deg=12.0):
     return poses
 
 
-def world_bundle(seed, season):
-    world = generate_world(seed)
+def world_bundle(seed, season, world=None):
+    """(world, its surface albedo in ``season``); ``world``: the seed's world when already generated."""
+    world = world if world is not None else generate_world(seed)
     albedo = surface_albedo(world, season)
     return world, albedo
 

@@ -8,6 +8,7 @@ RGB), the street frame projected into the tile with the *monocular depth
 model's* depth (models/street_depth.onnx, so training sees the depth errors
 inference will see), the class raster and the DSM as targets. One torch
 thread."""
+import os
 import time
 from pathlib import Path
 
@@ -41,8 +42,20 @@ CHANGED_WEIGHT = 4.0
 CANOPY_WEIGHT = 3.0
 UNDER_CAR_WEIGHT = 2.0
 STREET_ONLY = 0.1   # share of tiles whose orthophoto is blanked: a street-only auxiliary loss on the seen cells
-MIX_BUDGET_S = 480  # the mix stage's wall-clock seconds (one thread)
+MIX_BUDGET_S = 3000  # the mix stage's wall-clock seconds (one thread; STREET2GIS_CV_BUDGET_S overrides)
 MIX_LR = 5e-4       # peak learning rate of the mix stage, from the grid-city models
+# Replay of issue 5's grid-city samples in the mix stage (clean frames, no traffic, no changes, the orthophoto
+# hidden where the street view reaches on HIDE_SEEN of them): without them the mix alone made the model forget
+# the grid city, and its street branch under a hidden orthophoto with it (held-out seed 7: 0.868 -> 0.740
+# after 274 mix steps). GRID_REPLAY_SHARE of each batch is drawn from them.
+GRID_REPLAY_SEEDS = range(1100, 1104)
+GRID_REPLAY_PER_SEASON = 20
+GRID_REPLAY_SHARE = 0.4
+# The mix stage's result is blended in weight space with the grid-city models (choose_blend): the largest
+# share of the new weights that keeps the grid city's validation figures.
+BLEND_ALPHAS = (1.0, 0.9, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3, 0.2)
+GRID_F1_TOLERANCE = 0.005
+GRID_HIDDEN_TOLERANCE = 0.02
 # The feature models' outputs: per channel the classes it scores (channel 0: none of them). A
 # channel of several classes is shared among them by the cross-view probabilities at inference.
 FEATURE_GROUPS = {"road_sidewalk": [[], ["road", "crosswalk"], ["sidewalk"]],
@@ -90,8 +103,9 @@ def make_samples(seeds, per_world, depth_model, rng, seasons=("summer", "winter"
     scale = 128 / FRAME.width
     k = (FRAME.fx * scale, FRAME.fy * scale, (128 - 1) / 2.0, (128 - 1) / 2.0)
     for seed in seeds:
+        world = None
         for season in seasons:
-            world, albedo = world_bundle(seed, season)
+            world, albedo = world_bundle(seed, season, world)
             ortho, classes, dsm = map_layers(world, season, k=2)
             poses = sample_poses(world, rng, per_world)
             rgb, true_depth = render_frames(world, albedo, poses, rng, 128)
@@ -151,12 +165,15 @@ def validation_set(sat, street, labels, seed=7):
 
 
 def train_cross_view(model, feats, train, val, *, rng, budget_s, max_steps, log_every, curve, max_lr=3e-3,
-                     batch=8, freeze_norm=False, device="cpu", progress=None):
+                     batch=8, freeze_norm=False, device="cpu", progress=None, sample_p=None):
     """The training loop of the cross-view and feature models, shared by ``make train``
     (simulated worlds, from scratch) and fine-tuning (a user's tiles, from a model).
     ``train``: (satellite u8, street f16, classes u8 with NODATA = no label, elevation m);
     ``val``: validation_set(...). ``freeze_norm`` keeps BatchNorm statistics fixed.
     ``progress(fraction, step)`` is called each step (it may raise Cancelled).
+    ``sample_p``: the probability of drawing each training tile (None: uniform);
+    ``val[6]``, when given, marks the validation tiles whose hidden-orthophoto accuracy is also logged
+    on its own (``val_grid_hidden_accuracy``).
     Returns the number of steps run."""
     import torch
     import torch.nn.functional as F
@@ -165,6 +182,7 @@ def train_cross_view(model, feats, train, val, *, rng, budget_s, max_steps, log_
     flags = train[4] if len(train) > 4 else None
     vsat, vstreet, vlab, vsat_hidden, vhidden = val[:5]
     vflags = val[5] if len(val) > 5 else None
+    vgrid = val[6] if len(val) > 6 else None
     mean = torch.tensor(SAT_MEAN)[None, :, None, None]
     std = torch.tensor(SAT_STD)[None, :, None, None]
 
@@ -184,7 +202,7 @@ def train_cross_view(model, feats, train, val, *, rng, budget_s, max_steps, log_
         if freeze_norm:
             freeze_norms(model)
             freeze_norms(feats)
-        idx = rng.integers(0, len(sat), batch)
+        idx = rng.integers(0, len(sat), batch) if sample_p is None else rng.choice(len(sat), batch, p=sample_p)
         sb = sat[idx].copy()
         drop_np = rng.random(batch) < STREET_DROPOUT
         pixel_w = np.ones((batch, CROP, CROP), np.float32)
@@ -251,9 +269,13 @@ def train_cross_view(model, feats, train, val, *, rng, budget_s, max_steps, log_
             pred = predict(vsat)
             sc = scores(pred, vlab)
             seen = vhidden & (vlab != NODATA)
-            hidden_acc = float((predict(vsat_hidden)[seen] == vlab[seen]).mean()) if seen.any() else float("nan")
+            right = predict(vsat_hidden) == vlab
+            hidden_acc = float(right[seen].mean()) if seen.any() else float("nan")
             run = np.mean(running, axis=0)
             extra = {}
+            if vgrid is not None:
+                gseen = seen & vgrid[:, None, None]
+                extra["val_grid_hidden_accuracy"] = float(right[gseen].mean()) if gseen.any() else float("nan")
             if vflags is not None:
                 from .street2gis_data import CHANGED
                 ch = ((vflags & CHANGED) > 0) & (vstreet[:, 5] > 0)
@@ -277,6 +299,123 @@ def mix_street(mix, depth_model):
     c = mix["sat"].shape[-1]
     return np.stack([splat(rgb[i], depth[i], k, x, y, CAMERA_HEIGHT, h, gx0, gy0, CELL, (c, c)).astype(np.float16)
                      for i, (x, y, h, gx0, gy0) in enumerate(mix["poses"])])
+
+
+def stack_validation(vmix, vstreet, vgrid):
+    """The mix stage's validation: the mix's validation worlds then the grid city's (validation_set, flags,
+    which tiles are the grid city's)."""
+    vs = [np.concatenate([a, b]) for a, b in zip((vmix["sat"], vstreet, vmix["labels"]), vgrid[:3])]
+    return validation_set(*vs) + (np.concatenate([vmix["flags"], vgrid[4]]), np.arange(len(vs[0])) >= len(vstreet))
+
+
+def validation_figures(cross_view_path, val):
+    """An exported cross-view model on the mix stage's validation: macro F1 on the mix's tiles and on the
+    grid city's, and the accuracy over the grid tiles' cells hidden where the street view reached."""
+    from ..algorithms.onnx_runner import OnnxModel
+    vsat, vstreet, vlab, vsat_hidden, vhidden, _, vgrid = val
+    m = OnnxModel(cross_view_path, task="cross_view_segmentation", threads=1)
+
+    def pred(s):
+        return m.run({"satellite": s, "street": vstreet.astype(np.float32)}, batch_size=8)["class_logits"].argmax(1)
+    p, right = pred(vsat), pred(vsat_hidden) == vlab
+    seen = vhidden & (vlab != NODATA) & vgrid[:, None, None]
+    return {"mix_macro_f1": float(np.mean([v[1] for v in scores(p[~vgrid], vlab[~vgrid]).values()])),
+            "grid_macro_f1": float(np.mean([v[1] for v in scores(p[vgrid], vlab[vgrid]).values()])),
+            "grid_hidden_accuracy": float(right[seen].mean())}
+
+
+def choose_blend(trained_dir, anchor_dir, val, output_dir, info, log=print):
+    """The mix stage's result blended with the grid-city models it must not forget (blend_models), with the
+    largest share of the new weights in BLEND_ALPHAS that keeps, on the validation worlds, the grid city's
+    macro F1 within GRID_F1_TOLERANCE and its hidden-orthophoto accuracy within GRID_HIDDEN_TOLERANCE of the
+    anchor's. Exported into ``output_dir``; returns (alpha, the chosen figures, the anchor's figures)."""
+    import tempfile
+    ref = validation_figures(Path(anchor_dir) / "cross_view.onnx", val)
+    log(f"blend anchor {anchor_dir}: {ref}")
+    with tempfile.TemporaryDirectory(prefix="s2g-blend-") as tmp:
+        for alpha in BLEND_ALPHAS:
+            d = Path(tmp) / f"a{alpha:g}"
+            blend_models(trained_dir, anchor_dir, alpha, d, f"{info}; blended {alpha:g} with the grid-city models")
+            fig = validation_figures(d / "cross_view.onnx", val)
+            log(f"blend alpha {alpha:g}: {fig}")
+            if fig["grid_macro_f1"] >= ref["grid_macro_f1"] - GRID_F1_TOLERANCE and \
+                    fig["grid_hidden_accuracy"] >= ref["grid_hidden_accuracy"] - GRID_HIDDEN_TOLERANCE:
+                _copy_models(d, output_dir)
+                return alpha, fig, ref
+    _copy_models(anchor_dir, output_dir)   # no blend keeps the grid city: the anchor stays
+    return 0.0, ref, ref
+
+
+def _copy_models(src, dst):
+    import shutil
+    Path(dst).mkdir(parents=True, exist_ok=True)
+    for name in ("cross_view.onnx", "gis_features.onnx"):
+        if (Path(src) / name).resolve() != (Path(dst) / name).resolve():
+            shutil.copy(Path(src) / name, Path(dst) / f".{name}.tmp")
+            (Path(dst) / f".{name}.tmp").replace(Path(dst) / name)
+
+
+def grid_replay(depth_path, depth_model, rng, quick=False):
+    """Issue 5's grid-city samples for the mix stage: (train, val) as make_samples' arrays plus flags (zeros:
+    nothing changed), train from GRID_REPLAY_SEEDS, val from VAL_SEEDS. Cached in .build/street2gis_mix/
+    under the depth model's digest (the street channels are made with its depth)."""
+    import hashlib
+    from .street2gis_data import cache_dir
+    digest = hashlib.sha1(Path(depth_path).read_bytes()).hexdigest()[:10]
+    seeds, per = (GRID_REPLAY_SEEDS[:1], 4) if quick else (GRID_REPLAY_SEEDS, GRID_REPLAY_PER_SEASON)
+    seasons = ("summer",) if quick else ("summer", "winter")
+    out = []
+    for name, ss, n in (("train", seeds, per), ("val", VAL_SEEDS, 4 if quick else 12)):
+        path = cache_dir() / f"grid-replay-{name}-s{ss[0]}-{ss[-1]}-n{n}-{'+'.join(seasons)}-{digest}.npz"
+        if path.is_file():
+            z = np.load(path)
+            arrays = tuple(z[k] for k in ("sat", "street", "labels", "dsm"))
+        else:
+            t = time.time()
+            arrays = make_samples(ss, n, depth_model, np.random.default_rng([ss[0], n, 13]), seasons)
+            np.savez(path, **dict(zip(("sat", "street", "labels", "dsm"), arrays)))
+            print(f"grid replay {path.name}: {len(arrays[0])} tiles in {time.time() - t:.0f} s", flush=True)
+        out.append(arrays + (np.zeros(arrays[2].shape, np.uint8),))
+    return out[0], out[1]
+
+
+def load_models(cross_view_path, features_path):
+    """(CrossView, FeatureNet) torch modules with the weights of the two ONNX models."""
+    import torch
+    from .onnx_weights import load_onnx_weights
+    from .street2gis_nets import CrossView, FeatureNet
+    x64 = torch.zeros(1, 3, 64, 64)
+    model = load_onnx_weights(CrossView(), cross_view_path, [x64, torch.zeros(1, len(STREET_CHANNELS), 64, 64)])
+    feats = load_onnx_weights(FeatureNet(), features_path, [x64, torch.zeros(1, len(CLASSES), 64, 64),
+                                                            torch.zeros(1, 1, 64, 64)])
+    return model, feats
+
+
+def export_models(model, feats, output_dir, info):
+    """Export both modules into ``output_dir`` with their contracts; returns the cross-view path."""
+    import torch
+    x64 = torch.zeros(1, 3, 64, 64)
+    Path(output_dir).mkdir(parents=True, exist_ok=True)
+    out = export_onnx(model, example_inputs=[x64, torch.zeros(1, len(STREET_CHANNELS), 64, 64)],
+                      path=Path(output_dir) / "cross_view.onnx", contract=cross_view_contract(info), dynamic_hw=True)
+    export_onnx(feats, example_inputs=[x64, torch.zeros(1, len(CLASSES), 64, 64), torch.zeros(1, 1, 64, 64)],
+                path=Path(output_dir) / "gis_features.onnx", contract=features_contract(info), dynamic_hw=True)
+    return out
+
+
+def blend_models(new_dir, anchor_dir, alpha, output_dir, info):
+    """Weight-space blend of two model sets of the same lineage (WiSE-FT: Wortsman et al. 2022):
+    alpha * new + (1 - alpha) * anchor for every weight of the cross-view and feature models (both
+    read back from ONNX, BatchNorm folded), exported into ``output_dir``."""
+    import torch
+    new = load_models(Path(new_dir) / "cross_view.onnx", Path(new_dir) / "gis_features.onnx")
+    anchor = load_models(Path(anchor_dir) / "cross_view.onnx", Path(anchor_dir) / "gis_features.onnx")
+    with torch.no_grad():
+        for a, b in zip(new, anchor):
+            sb = b.state_dict()
+            a.load_state_dict({k: (alpha * v + (1 - alpha) * sb[k]) if v.is_floating_point() else v
+                               for k, v in a.state_dict().items()})
+    return export_models(*new, output_dir, info)
 
 
 def base_models(output_dir):
@@ -305,12 +444,11 @@ def grid_stage(rng, depth_model, quick):
 def main(output_dir: Path, quick: bool = False) -> Path:
     """Two stages: the grid-city models (the shipped ones, or issue 5's recipe when there are none), then
     the mix of issue 13 (street2gis_data.mix_training_worlds) from them: orthophotos of the old epoch
-    against the ride's truth, traffic, camera effects, the special cells weighted."""
+    against the ride's truth, traffic, camera effects, the special cells weighted, with issue 5's grid tiles
+    replayed (grid_replay); the result is blended with the shipped grid-city models (choose_blend)."""
     torch = torch_single_thread(1)
     from ..algorithms.onnx_runner import OnnxModel
-    from .onnx_weights import load_onnx_weights
     from .street2gis_data import MIX_VAL, mix_dataset, mix_training_worlds, mix_world_names
-    from .street2gis_nets import CrossView, FeatureNet
     from .train_street_depth import QUICK_MIX
     rng = np.random.default_rng(1)
     depth_path = Path(output_dir) / "street_depth.onnx"
@@ -319,11 +457,8 @@ def main(output_dir: Path, quick: bool = False) -> Path:
     depth_model = OnnxModel(depth_path, task="street_depth", threads=1)
     t0 = time.time()
     base = base_models(output_dir)
-    x64 = torch.zeros(1, 3, 64, 64)
     if base is not None:
-        model = load_onnx_weights(CrossView(), base[0], [x64, torch.zeros(1, len(STREET_CHANNELS), 64, 64)])
-        feats = load_onnx_weights(FeatureNet(), base[1], [x64, torch.zeros(1, len(CLASSES), 64, 64),
-                                                          torch.zeros(1, 1, 64, 64)])
+        model, feats = load_models(*base)
     else:
         model, feats = grid_stage(rng, depth_model, quick)
     specs = QUICK_MIX if quick else mix_training_worlds()
@@ -332,15 +467,22 @@ def main(output_dir: Path, quick: bool = False) -> Path:
     vmix = mix_dataset(QUICK_MIX if quick else MIX_VAL, per_season=4 if quick else 12,
                        **({"seasons": ("summer",)} if quick else {}))
     street, vstreet = mix_street(mix, depth_model), mix_street(vmix, depth_model)
-    print(f"data: {len(street)} train, {len(vstreet)} val tiles in {time.time() - t0:.0f} s", flush=True)
+    grid, vgrid = grid_replay(depth_path, depth_model, rng, quick)
+    n_mix, n_grid = len(street), len(grid[0])
+    train = tuple(np.concatenate([a, b]) for a, b in zip((mix["sat"], street, mix["labels"], mix["dsm"],
+                                                          mix["flags"]), grid))
+    p = np.concatenate([np.full(n_mix, (1 - GRID_REPLAY_SHARE) / n_mix), np.full(n_grid, GRID_REPLAY_SHARE / n_grid)])
+    val = stack_validation(vmix, vstreet, vgrid)
+    print(f"data: {n_mix} mix + {n_grid} grid-replay train, {len(val[0])} val tiles in {time.time() - t0:.0f} s",
+          flush=True)
     batch = 8
     curve = Curve("cross_view")
-    val = validation_set(vmix["sat"], vstreet, vmix["labels"]) + (vmix["flags"],)
-    step = train_cross_view(model, feats, (mix["sat"], street, mix["labels"], mix["dsm"], mix["flags"]), val,
-                            rng=rng, budget_s=10 if quick else MIX_BUDGET_S, max_steps=20 if quick else 5000,
+    budget = 10 if quick else float(os.environ.get("STREET2GIS_CV_BUDGET_S", MIX_BUDGET_S))
+    step = train_cross_view(model, feats, train, val,
+                            rng=rng, budget_s=budget, max_steps=20 if quick else 50000,
                             log_every=10 if quick else 200, curve=curve, batch=batch, max_lr=MIX_LR,
                             # weights read back from ONNX carry their BatchNorm folded into the convolutions
-                            freeze_norm=base is not None)
+                            freeze_norm=base is not None, sample_p=p)
     curve.save(quick)
     Path(output_dir).mkdir(parents=True, exist_ok=True)
     names = mix_world_names(specs)
@@ -348,14 +490,19 @@ def main(output_dir: Path, quick: bool = False) -> Path:
             f"{'continued from ' + base[0].name if base is not None else 'trained first'}), then the mix of "
             f"{len(specs)} worlds seeds >= 1000 ({', '.join(names)}): orthophoto of the old epoch "
             f"(ORTHOPHOTO_CHANGES 0-30 %) against the ride's truth, traffic, camera effects, summer+winter, "
-            f"{len(street)} tiles of {CROP}x{CROP} cells at {CELL} m, street frames 90deg with street_depth.onnx "
+            f"{n_mix} tiles, with {n_grid} grid-city tiles of seeds {GRID_REPLAY_SEEDS[0]}-{GRID_REPLAY_SEEDS[-1]} "
+            f"replayed ({GRID_REPLAY_SHARE:.0%} of each batch); tiles of {CROP}x{CROP} cells at {CELL} m, street frames 90deg with street_depth.onnx "
             f"depth; {step} steps Adam batch {batch}, street dropout {STREET_DROPOUT}, orthophoto occlusion "
             f"{OCCLUSION}, hidden where the street view reaches {HIDE_SEEN} (x{HIDDEN_WEIGHT:g}), street-only "
             f"{STREET_ONLY}; seen cells weighted: changed x{CHANGED_WEIGHT:g}, sidewalk under canopy "
             f"x{CANOPY_WEIGHT:g}, under parked cars x{UNDER_CAR_WEIGHT:g}; val macro F1 "
             f"{curve.rows[-1]['val_macro_f1']:.3f}")
-    out = export_onnx(model, example_inputs=[x64, torch.zeros(1, len(STREET_CHANNELS), 64, 64)],
-                      path=Path(output_dir) / "cross_view.onnx", contract=cross_view_contract(info), dynamic_hw=True)
-    export_onnx(feats, example_inputs=[x64, torch.zeros(1, len(CLASSES), 64, 64), torch.zeros(1, 1, 64, 64)],
-                path=Path(output_dir) / "gis_features.onnx", contract=features_contract(info), dynamic_hw=True)
-    return out
+    anchor = Path(__file__).resolve().parent
+    if not (anchor / "cross_view.onnx").is_file():
+        return export_models(model, feats, output_dir, info)
+    import tempfile
+    with tempfile.TemporaryDirectory(prefix="s2g-trained-") as tmp:
+        export_models(model, feats, tmp, info)
+        alpha, fig, ref = choose_blend(tmp, anchor, val, output_dir, info)
+    print(f"blend with the grid-city models: alpha {alpha:g}, {fig} (anchor {ref})", flush=True)
+    return Path(output_dir) / "cross_view.onnx"
