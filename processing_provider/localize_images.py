@@ -16,7 +16,7 @@ class LocalizeImagesAlgorithm(Street2GisAlgorithm):
     GROUP = "Localization"
     GROUP_ID = "localization"
     REQUIRES = (("onnxruntime", "onnxruntime"), ("cv2", "opencv-python-headless"))
-    ADVANCED = ("GENERATOR", "LANDMARKS", "USE_LANDMARKS", "USE_GROUND", "WORKERS", "SCHEDULER")
+    ADVANCED = ("GENERATOR", "LANDMARKS", "USE_LANDMARKS", "USE_GROUND", "MULTI_FRAME", "WORKERS", "SCHEDULER")
     HELP = (
         "Estimates where each street image was taken by matching its generated satellite view against a "
         "tile map.<br><b>METHOD</b> <i>thesis</i>: landmark tile set V, normalised cross-correlation over "
@@ -27,7 +27,10 @@ class LocalizeImagesAlgorithm(Street2GisAlgorithm):
         "needed; <b>USE_GROUND</b> off: its generated view turned north-up is matched over the generated "
         "map), landmark agreement, multi-tile refinement; <b>SMOOTH</b> (default on) adds Viterbi smoothing "
         "along the route of a time-ordered session (frames whose candidates all miss are interpolated and "
-        "flagged); a folder of loose images has no time order and is never smoothed; <b>PRIOR_RADIUS</b> (m, 0 = off) "
+        "flagged); a folder of loose images has no time order and is never smoothed; <b>MULTI_FRAME</b> (Advanced, default on): "
+        "a session's query pools the ground projections of the frames around it (28 before, 6 after) along the "
+        "walk dead-reckoned from heading and speed, a longer and more distinctive patch of street (loose images: "
+        "single frames); <b>PRIOR_RADIUS</b> (m, 0 = off) "
         "restricts the search around the GNSS fix.<br>"
         "<b>INPUT</b>: session GeoPackage of a query run, or a folder of images (no heading: 8 headings "
         "are tried), or several sessions ('a.gpkg;b.gpkg', a folder of them), each localized on its own into "
@@ -53,6 +56,8 @@ class LocalizeImagesAlgorithm(Street2GisAlgorithm):
         self.addParameter(QgsProcessingParameterBoolean("USE_LANDMARKS", "Landmark agreement (improved)",
                                                         defaultValue=True))
         self.addParameter(QgsProcessingParameterBoolean("USE_GROUND", "Match the projected ground (improved)",
+                                                        defaultValue=True))
+        self.addParameter(QgsProcessingParameterBoolean("MULTI_FRAME", "Multi-frame queries of a session (improved)",
                                                         defaultValue=True))
         self.addParameter(QgsProcessingParameterNumber("PRIOR_RADIUS", "GNSS prior radius, m (0 = off)",
                                                        QgsProcessingParameterNumber.Double, 0.0, minValue=0.0))
@@ -86,7 +91,9 @@ class LocalizeImagesAlgorithm(Street2GisAlgorithm):
         options = Options(method=method, smooth=smooth,
                           use_landmarks=self.parameterAsBool(parameters, "USE_LANDMARKS", context),
                           use_ground=self.parameterAsBool(parameters, "USE_GROUND", context),
-                          prior_radius_m=self.parameterAsDouble(parameters, "PRIOR_RADIUS", context))
+                          prior_radius_m=self.parameterAsDouble(parameters, "PRIOR_RADIUS", context),
+                          **({} if self.parameterAsBool(parameters, "MULTI_FRAME", context)
+                             else {"stitch_back": 0, "stitch_ahead": 0}))
         output = self.parameterAsFileOutput(parameters, "OUTPUT", context)
         report = self.parameterAsFileOutput(parameters, "REPORT", context) or None
         settings = DaskSettings(workers=self.parameterAsInt(parameters, "WORKERS", context),

@@ -125,6 +125,18 @@ def test_session_smoothed_by_default_with_confidence(pair, tilemap, tmp_path):
         assert np.array_equal(value, stored[key]), key
 
 
+def test_multi_frame_queries_by_default_and_turned_off(pair, tilemap, tmp_path):
+    """MULTI_FRAME (Advanced) on by default; off, a session's frames are matched one by one and the
+    report says which it was."""
+    from street2gis.algorithms.street2sat.stitch import STITCH_AHEAD, STITCH_BACK
+    _, pooled = _localize(pair, tilemap, tmp_path, "improved", SMOOTH=False)
+    (tmp_path / "single").mkdir()
+    _, single = _localize(pair, tilemap, tmp_path / "single", "improved", SMOOTH=False, MULTI_FRAME=False)
+    assert pooled["multi_frame"] == {"before": STITCH_BACK, "after": STITCH_AHEAD} and STITCH_BACK > 0
+    assert single["multi_frame"] == {"before": 0, "after": 0}
+    assert pooled["errors_m"] != single["errors_m"]
+
+
 def test_a_model_whose_contract_does_not_fit(app, pair, tmp_path):
     import onnx
     from onnx import TensorProto, helper

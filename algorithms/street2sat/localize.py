@@ -297,6 +297,7 @@ def run_localization(source, tilemap_path, *, options, output=None, report=None,
     figures = {**evaluation.figures(), **confidence_figures(result.confidence, result.ambiguous, evaluation.errors_m),
                "method": options.method, "smooth": "auto" if options.smooth is None else options.smooth,
                "prior_radius_m": options.prior_radius_m, "use_landmarks": options.use_landmarks,
+               "multi_frame": {"before": options.stitch_back, "after": options.stitch_ahead},
                "reference": reference.name, "tiles": result.tiles, "seconds_per_query": result.seconds_per_query,
                "tilemap": str(tilemap_path), "source": str(source)}
     if output:
