@@ -8,7 +8,7 @@ setup:
 	@bash scripts/setup.sh
 
 test: setup
-	$(PY) -m pytest tests -q -ra --durations=15
+	$(PY) -m pytest tests -q -ra --durations=15 -n $(or $(TEST_WORKERS),2) --dist loadfile
 
 demo: setup
 	$(PY) scripts/demo.py $(if $(OUT),--output $(OUT),)

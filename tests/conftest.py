@@ -20,9 +20,16 @@ _pkg_dir = ROOT / ".build" / "pkg"
 _link = _pkg_dir / "street2gis"
 _pkg_dir.mkdir(parents=True, exist_ok=True)
 if not _link.exists() or _link.resolve() != ROOT:
-    if _link.is_symlink() or _link.exists():
-        _link.unlink()
-    os.symlink(ROOT, _link)
+    # two test workers (pytest -n 2) may both get here on a fresh checkout: whoever links first wins
+    try:
+        if _link.is_symlink() or _link.exists():
+            _link.unlink()
+    except FileNotFoundError:
+        pass
+    try:
+        os.symlink(ROOT, _link)
+    except FileExistsError:
+        pass
 if str(_pkg_dir) not in sys.path:
     sys.path.insert(0, str(_pkg_dir))
 os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
