@@ -355,7 +355,7 @@ def _copy_models(src, dst):
             (Path(dst) / f".{name}.tmp").replace(Path(dst) / name)
 
 
-def grid_replay(depth_path, depth_model, rng, quick=False):
+def grid_replay(depth_path, depth_model, quick=False):
     """Issue 5's grid-city samples for the mix stage: (train, val) as make_samples' arrays plus flags (zeros:
     nothing changed), train from GRID_REPLAY_SEEDS, val from VAL_SEEDS. Cached in .build/street2gis_mix/
     under the depth model's digest (the street channels are made with its depth)."""
@@ -467,7 +467,7 @@ def main(output_dir: Path, quick: bool = False) -> Path:
     vmix = mix_dataset(QUICK_MIX if quick else MIX_VAL, per_season=4 if quick else 12,
                        **({"seasons": ("summer",)} if quick else {}))
     street, vstreet = mix_street(mix, depth_model), mix_street(vmix, depth_model)
-    grid, vgrid = grid_replay(depth_path, depth_model, rng, quick)
+    grid, vgrid = grid_replay(depth_path, depth_model, quick)
     n_mix, n_grid = len(street), len(grid[0])
     train = tuple(np.concatenate([a, b]) for a, b in zip((mix["sat"], street, mix["labels"], mix["dsm"],
                                                           mix["flags"]), grid))

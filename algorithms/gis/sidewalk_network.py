@@ -436,6 +436,7 @@ def _fine_mask(geoms, bounds, res):
 
 
 def _sample(mask, transform, xy):
+    """The cells of a boolean ``mask`` (on the grid of ``transform``) under points ``xy`` (n, 2); False outside."""
     c = np.floor((xy[:, 0] - transform.c) / transform.a).astype(int)
     r = np.floor((xy[:, 1] - transform.f) / transform.e).astype(int)
     ok = (r >= 0) & (r < mask.shape[0]) & (c >= 0) & (c < mask.shape[1])
@@ -592,12 +593,7 @@ def within_mask(mask, transform, margin_m):
     inner = binary_erosion(mask, iterations=px, border_value=0)
 
     def within(points):
-        c = np.floor((points[:, 0] - transform.c) / transform.a).astype(int)
-        r = np.floor((points[:, 1] - transform.f) / transform.e).astype(int)
-        ok = (r >= 0) & (r < inner.shape[0]) & (c >= 0) & (c < inner.shape[1])
-        out = np.zeros(len(points), bool)
-        out[ok] = inner[r[ok], c[ok]]
-        return out
+        return _sample(inner, transform, points)
     return within
 
 

@@ -91,11 +91,7 @@ class ClientStart:
 def in_process_models(models):
     """``models`` (street2gis.models.Models, None: the shipped ones) with ONNX on IN_PROCESS_ONNX_THREADS threads
     unless they name a number of threads (or are loaded already)."""
-    models = models or Models()
-    if models.threads is not None or models._loaded:
-        return models
-    return Models(depth=models.depth, cross_view=models.cross_view, features=models.features,
-                  threads=IN_PROCESS_ONNX_THREADS)
+    return (models or Models()).on_threads(IN_PROCESS_ONNX_THREADS)
 
 
 def warm_up(client, settings, *, orthophoto, models=None, **_):

@@ -264,17 +264,14 @@ def _segment(session, sensors, depth_source, output, coverage, masks, stage, net
                 height = mount_height(manifest_sensors, s, frame.camera_height_m)
                 rgb = read_rgb(path)
                 x_in = rgb
-            t1 = time.perf_counter()
+            read_s = time.perf_counter() - t0
             true = None
             if truth is not None:
                 true = truth.lidar_labels(fid) if s == "lidar" else truth.camera_labels(s, path)
-            if truth_masks:
-                if true is None:
-                    continue
-                prob = true.astype(np.float32)
-            t1 = time.perf_counter()        # the truth's labels are not the step's time
-            if not truth_masks:
-                prob = nets[s](x_in[None])[0]
+            if truth_masks and true is None:
+                continue
+            t1 = time.perf_counter()        # rendering the truth's labels is no part of the step's time
+            prob = true.astype(np.float32) if truth_masks else nets[s](x_in[None])[0]
             t2 = time.perf_counter()
             mask = prob >= 0.5
             name = f"{fid:06d}.png"
@@ -304,7 +301,7 @@ def _segment(session, sensors, depth_source, output, coverage, masks, stage, net
                 pe, pn, pp = camera_ground(pinhole_prob, z, frame.intrinsics, x, y, height, heading)
             fusion.add(pe, pn, pp)
             t3 = time.perf_counter()
-            run.seconds["read"] += t1 - t0
+            run.seconds["read"] += read_s
             run.seconds["mask"] += t2 - t1
             run.seconds["projection"] += t3 - t2
             entry = {"frame": fid, "file": str(masks / s / name), "walkable_percent": float(100 * mask.mean())}

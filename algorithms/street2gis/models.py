@@ -5,7 +5,7 @@ Output names, scales and classes come from the contract; a model that does
 not fit the class table or lacks an output is refused when it is loaded."""
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -113,6 +113,13 @@ class Models:
     features: str | None = None
     threads: int | None = None
     _loaded: dict = field(default_factory=dict)
+
+    def on_threads(self, threads):
+        """These models with ONNX on ``threads`` threads, unless they name a number of threads already
+        or some are loaded (then as they are)."""
+        if self.threads is not None or self._loaded:
+            return self
+        return replace(self, threads=threads, _loaded={})
 
     def get(self, name):
         if name not in self._loaded:

@@ -103,7 +103,7 @@ def pooled(projections, offsets_m, res):
 class SlidingPool:
     """The pooled squares (``pooled``) of a session's frames, pooled on one north-up canvas along the
     dead-reckoned walk ``walk`` (N, 2 m): frame j's projection (``project(j)`` -> (rgb, seen), made once,
-    the first time a square needs it) lies at its walk position, each square is the canvas around its
+    the first time a square needs it, and dropped once the window has passed it) lies at its walk position, each square is the canvas around its
     frame after the frames of its window (``neighbours``) were added and the others taken away. Within
     half a cell of ``pooled`` (positions rounded on the canvas, not relative to the centre frame);
     walks longer than MAX_CANVAS_PX pool each square on its own."""
@@ -132,14 +132,24 @@ class SlidingPool:
         r, c = self.rc[j]
         self.canvas[:, r:r + self.n, c:c + self.n] += sign * self.premultiplied[j]
 
+    def _forget_before(self, first):
+        """Drop the projections of frames behind the window: a session's squares come in time order, so
+        no later square wants them (made again if one does); keeping them all would grow with the ride."""
+        for cache in (self.projections, self.premultiplied):
+            for j in [j for j in cache if j < first and j not in self.inside]:
+                del cache[j]
+
     def square(self, i):
         """(rgb (3, n, n), seen (n, n)) of frame i's pooled square."""
         near = neighbours(i, self.time_ns, self.usable, self.back, self.ahead)
-        if self.canvas is None:
-            return pooled([self._projection(j) for j in near], self.walk[near] - self.walk[i], self.res)
         want = set(near)
+        if self.canvas is None:
+            self._forget_before(min(want))
+            return pooled([self._projection(j) for j in near], self.walk[near] - self.walk[i], self.res)
         for j in self.inside - want:
             self._add(j, -1.0)
+        self.inside &= want
+        self._forget_before(min(want))
         for j in want - self.inside:
             self._add(j, 1.0)
         self.inside = want
