@@ -135,6 +135,12 @@ def test_multi_frame_queries_by_default_and_turned_off(pair, tilemap, tmp_path):
     assert pooled["multi_frame"] == {"before": STITCH_BACK, "after": STITCH_AHEAD} and STITCH_BACK > 0
     assert single["multi_frame"] == {"before": 0, "after": 0}
     assert pooled["errors_m"] != single["errors_m"]
+    # smoothing still mends single-frame queries strictly (the bound test_thesis_and_improved held before
+    # multi-frame queries, where single frame and smoothed now come out alike)
+    (tmp_path / "single_smoothed").mkdir()
+    _, single_smoothed = _localize(pair, tilemap, tmp_path / "single_smoothed", "improved", SMOOTH=True,
+                                   MULTI_FRAME=False)
+    assert single_smoothed["mean_m"] < single["mean_m"]
 
 
 def test_a_model_whose_contract_does_not_fit(app, pair, tmp_path):
