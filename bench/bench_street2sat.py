@@ -216,7 +216,7 @@ def _ground_figures(tm, opt, paths, heads, stitched=None):
         ms = per_stitched_query(search)
         if ms is not None:
             out.append((f"time per query, 1,600 tiles (improved, ground, multi-frame queries of "
-                        f"{opt.stitch_back} + 1 + {opt.stitch_ahead} frames: the default for a session; projection "
+                        f"the frames of {opt.stitch_back_m:g} m + {opt.stitch_ahead_m:g} m of walk: the default for a session; projection "
                         f"and pooling included)", ms, ("single-frame query", ms_1600), "<= 5 ms"))
     exhaustive.matcher = type(exhaustive.matcher)(big_map, exhaustive.projector.half_m)
     out.append((f"time per query, 1,600 tiles (improved, ground: masked NCC over the whole "

@@ -93,7 +93,7 @@ class LocalizeImagesAlgorithm(Street2GisAlgorithm):
                           use_ground=self.parameterAsBool(parameters, "USE_GROUND", context),
                           prior_radius_m=self.parameterAsDouble(parameters, "PRIOR_RADIUS", context),
                           **({} if self.parameterAsBool(parameters, "MULTI_FRAME", context)
-                             else {"stitch_back": 0, "stitch_ahead": 0}))
+                             else {"stitch_back_m": 0, "stitch_ahead_m": 0}))
         output = self.parameterAsFileOutput(parameters, "OUTPUT", context)
         report = self.parameterAsFileOutput(parameters, "REPORT", context) or None
         settings = DaskSettings(workers=self.parameterAsInt(parameters, "WORKERS", context),

@@ -62,9 +62,9 @@ VARIANTS = {"thesis": dict(method="thesis"),
             "improved": dict(method="improved", smooth=False),
             "improved + smoothing": dict(method="improved", smooth=True),
             # before/after of the multi-frame queries (stitch.py) on the same worlds
-            "improved, single-frame queries": dict(method="improved", smooth=False, stitch_back=0, stitch_ahead=0),
-            "improved + smoothing, single-frame queries": dict(method="improved", smooth=True, stitch_back=0,
-                                                               stitch_ahead=0),
+            "improved, single-frame queries": dict(method="improved", smooth=False, stitch_back_m=0, stitch_ahead_m=0),
+            "improved + smoothing, single-frame queries": dict(method="improved", smooth=True, stitch_back_m=0,
+                                                               stitch_ahead_m=0),
             "improved + smoothing, straight interpolation": dict(method="improved", smooth=True,
                                                                  dead_reckoning=False),
             "improved + smoothing, speed limit only": dict(method="improved", smooth=True, lateral_sigma_m=0.0),
@@ -230,8 +230,8 @@ def main():
     ap.add_argument("--out", default=None)
     ap.add_argument("--shortlist", type=int, default=None,
                     help="tuning experiments: ground_search.SHORTLIST for this run (tuning worlds only)")
-    ap.add_argument("--stitch", type=int, nargs=2, default=None, metavar=("BACK", "AHEAD"),
-                    help="tuning experiments: frames pooled before / after each query frame (tuning worlds only)")
+    ap.add_argument("--stitch", type=float, nargs=2, default=None, metavar=("BACK", "AHEAD"),
+                    help="tuning experiments: walk (m) pooled before / after each query frame (tuning worlds only)")
     ap.add_argument("--landmarks", default=None, help="landmark model to use instead of the shipped one")
     args = ap.parse_args()
     if args.calibrate:     # the variants the three confidence modes are fitted on
@@ -254,8 +254,8 @@ def main():
         if any(w not in tuning for w in chosen):
             raise SystemExit("--stitch is a tuning experiment: tuning worlds only")
         for v in VARIANTS.values():
-            if v["method"] == "improved" and "stitch_back" not in v:
-                v.update(stitch_back=args.stitch[0], stitch_ahead=args.stitch[1])
+            if v["method"] == "improved" and "stitch_back_m" not in v:
+                v.update(stitch_back_m=args.stitch[0], stitch_ahead_m=args.stitch[1])
     cache = Path(args.cache)
     cache.mkdir(parents=True, exist_ok=True)
     if args.simulate_only:

@@ -191,6 +191,28 @@ def test_gnss_10hz_grid():
     assert {round(p.nano, -6) for _, p in msgs[:10]} == {k * 100_000_000 for k in range(10)}
 
 
+def test_heading_of_motion_is_dropped_at_a_standstill():
+    """A rig that stands 10 s and sets off: the course the receiver reports at rest is velocity
+    noise, so the reader drops it (UBX: by the receiver's headAcc; NMEA, which has none: by
+    speed) and keeps every moving epoch's course, within a few degrees of the truth."""
+    from street2gis.algorithms.io import gnss as G
+    t, lat, lon, alt, _, course = _route(40.0)
+    speed = np.clip((t - T0 - 10.0) * 0.8, 0, 4.0)
+    g = simulate_gnss(t, lat, lon, alt, speed, course, rate_hz=1.0, noise_m=NOISE_M, seed=5)
+    true_speed, true_course = g.epochs["true_speed_mps"], g.epochs["true_course_deg"]
+    for stream in (g.ubx, g.nmea):
+        track = G.read_gnss(stream).track
+        assert len(track) == len(true_speed)
+        still = true_speed < 0.05
+        assert still.sum() >= 10 and np.all(np.isnan(track.heading[still]))
+        fast = true_speed >= 1.5
+        error = (track.heading[fast] - true_course[fast] + 180.0) % 360.0 - 180.0
+        assert fast.sum() >= 15 and np.all(np.isfinite(error)) and np.abs(error).max() < 5.0
+    # a real ZED-F9P at rest reports headAcc 30-180 deg: no heading
+    real = G.read_gnss(SHARED_DATA / "gnss" / "ubx-pygpsdata-NAV.log").track
+    assert len(real) == 1 and real.speed[0] < 0.1 and np.isnan(real.heading[0])
+
+
 # ---------------------------------------------------------------- WitMotion
 @pytest.fixture(scope="module")
 def imu():

@@ -406,7 +406,7 @@ def test_walk_positions_follow_headings_and_speed():
 def test_pooled_square_places_each_frame_at_its_offset():
     """stitch.pooled: a frame 3 m east of the centre camera lands 6 cells (0.5 m) to the right,
     cells both saw are averaged, cells outside the square are cut; neighbours stop at a time gap."""
-    from street2gis.algorithms.street2sat.stitch import MAX_GAP_S, neighbours, pooled
+    from street2gis.algorithms.street2sat.stitch import MAX_GAP_S, MAX_POOLED, neighbours, pooled
     n = 20
     a = np.zeros((3, n, n), np.float32)
     sa = np.zeros((n, n), bool)
@@ -424,8 +424,14 @@ def test_pooled_square_places_each_frame_at_its_offset():
     assert rgb[0, 10, 5] == 2.0                                  # both saw it: the mean
     t = np.array([0, 0.5, 1.0, 1.5, 1.5 + MAX_GAP_S + 0.1, 2.0 + MAX_GAP_S]) * 1e9 + 1e9
     usable = np.array([True, False, True, True, True, True])
-    assert neighbours(3, t, usable, back=8, ahead=2) == [3, 2, 0]      # frame 1 unusable, gap after 3
-    assert neighbours(4, t, usable, back=1, ahead=2) == [4, 5]
+    walked = np.array([0.0, 1.0, 2.0, 3.0, 4.0, 5.0])
+    assert neighbours(3, t, usable, walked, back_m=8, ahead_m=2) == [3, 2, 0]   # frame 1 unusable, gap after 3
+    assert neighbours(4, t, usable, walked, back_m=1, ahead_m=2) == [4, 5]
+    assert neighbours(3, t, usable, walked, back_m=1.5, ahead_m=0) == [3, 2]   # the walk's reach
+    # a standstill covers no walk: the frames on the spot are pooled up to MAX_POOLED on a side
+    still = np.arange(MAX_POOLED + 20) * 0.5e9 + 1e9
+    near = neighbours(MAX_POOLED + 10, still, np.ones(still.size, bool), np.zeros(still.size), 63.0, 13.5)
+    assert len(near) == 1 + MAX_POOLED + 9
 
 
 def test_multi_frame_queries_only_for_a_timed_session_with_headings_and_speed():
@@ -453,7 +459,7 @@ def test_multi_frame_queries_only_for_a_timed_session_with_headings_and_speed():
     q = StreetFrames(paths=[f"{i}.png" for i in range(n)], frame=np.arange(n), time_ns=t.astype(np.int64),
                      heading=np.full(n, 90.0), lat=np.full(n, np.nan), lon=np.full(n, np.nan), speed=np.full(n, 2.0))
     usable = np.ones(n, bool)
-    sq = _stitched_queries(gc, items, q, usable, Options(stitch_back=2, stitch_ahead=1))
+    sq = _stitched_queries(gc, items, q, usable, Options(stitch_back_m=2, stitch_ahead_m=1))
     rgb, seen = sq[3]()
     # frames 1, 2 lie 2 m and 1 m behind (west of) frame 3, frame 4 1 m ahead: 4 and 2 cells left, 2 right
     assert np.array_equal(np.nonzero(seen[10])[0], [16, 18, 20, 22])
@@ -461,7 +467,7 @@ def test_multi_frame_queries_only_for_a_timed_session_with_headings_and_speed():
     for i in range(n):
         sq[i]()
     assert Projector.calls == n                       # every frame projected once
-    assert _stitched_queries(gc, items, q, usable, Options(stitch_back=0, stitch_ahead=0)) is None
+    assert _stitched_queries(gc, items, q, usable, Options(stitch_back_m=0, stitch_ahead_m=0)) is None
     loose = StreetFrames(paths=q.paths, frame=q.frame, time_ns=np.full(n, -1, np.int64), heading=q.heading,
                          lat=q.lat, lon=q.lon, speed=q.speed)
     assert _stitched_queries(gc, items, loose, usable, Options()) is None
@@ -480,9 +486,10 @@ def test_sliding_pool_equals_pooling_each_square_on_its_own():
     t = (np.arange(n) * 0.5 + 1) * 1e9
     t[17:] += 5e9                                                       # a gap: windows stop there
     usable = rng.random(n) > 0.1
-    pool = stitch.SlidingPool(walk, size, 0.5, lambda j: proj[j], t, usable, back=6, ahead=2)
+    pool = stitch.SlidingPool(walk, size, 0.5, lambda j: proj[j], t, usable, back_m=6, ahead_m=2)
+    walked = stitch.walked_m(walk)
     for i in list(range(n)) + [3, 25, 4]:                               # in order, then jumping about
-        near = stitch.neighbours(i, t, usable, 6, 2)
+        near = stitch.neighbours(i, t, usable, walked, 6, 2)
         rgb, seen = stitch.pooled([proj[j] for j in near], walk[near] - walk[i], 0.5)
         rgb2, seen2 = pool.square(i)
         assert np.array_equal(seen, seen2) and np.allclose(rgb[:, seen], rgb2[:, seen], atol=1e-5), i

@@ -128,12 +128,12 @@ def test_session_smoothed_by_default_with_confidence(pair, tilemap, tmp_path):
 def test_multi_frame_queries_by_default_and_turned_off(pair, tilemap, tmp_path):
     """MULTI_FRAME (Advanced) on by default; off, a session's frames are matched one by one and the
     report says which it was."""
-    from street2gis.algorithms.street2sat.stitch import STITCH_AHEAD, STITCH_BACK
+    from street2gis.algorithms.street2sat.stitch import STITCH_AHEAD_M, STITCH_BACK_M
     _, pooled = _localize(pair, tilemap, tmp_path, "improved", SMOOTH=False)
     (tmp_path / "single").mkdir()
     _, single = _localize(pair, tilemap, tmp_path / "single", "improved", SMOOTH=False, MULTI_FRAME=False)
-    assert pooled["multi_frame"] == {"before": STITCH_BACK, "after": STITCH_AHEAD} and STITCH_BACK > 0
-    assert single["multi_frame"] == {"before": 0, "after": 0}
+    assert pooled["multi_frame"] == {"before_m": STITCH_BACK_M, "after_m": STITCH_AHEAD_M} and STITCH_BACK_M > 0
+    assert single["multi_frame"] == {"before_m": 0, "after_m": 0}
     assert pooled["errors_m"] != single["errors_m"]
     # smoothing still mends single-frame queries strictly (the bound test_thesis_and_improved held before
     # multi-frame queries, where single frame and smoothed now come out alike)

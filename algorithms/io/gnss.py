@@ -37,6 +37,26 @@ except ImportError:  # pragma: no cover - reported when used
 
 KNOT = 1852.0 / 3600.0
 FIX_NAMES = {0: "no fix", 1: "dead reckoning", 2: "2D", 3: "3D", 4: "GNSS+DR", 5: "time only"}
+# A heading of motion is a heading only while the rig moves: at a standstill the course is
+# velocity noise (a real ZED-F9P at rest reports headAcc 30-180 deg, ../shared/data/real/gnss).
+# A course whose accuracy estimate (1 sigma) is worse than this is dropped, and the frames then
+# take the heading of the moving epochs around it (sync.geotag interpolates over the gap).
+# 5 deg puts a point 20 m ahead of the camera 1.7 m off; at 10 deg, the first headings
+# accepted as a rig sets off were up to 28 deg wrong on a tuning world.
+MAX_HEADING_ACC_DEG = 5.0
+# NMEA reports no heading accuracy: its course counts from this speed, where a receiver's
+# typical 0.05 m/s velocity noise gives about 5 deg.
+MIN_COURSE_SPEED_MPS = 0.6
+
+
+def heading_of_motion(course_deg, speed_mps, head_acc_deg=None) -> float:
+    """The course over ground as a heading, NaN where the receiver's own accuracy estimate
+    (or, without one, the speed) says it is noise."""
+    if course_deg is None or speed_mps is None or not np.isfinite(course_deg) or not speed_mps > 0:
+        return np.nan
+    if head_acc_deg is not None and np.isfinite(head_acc_deg):
+        return float(course_deg) if head_acc_deg <= MAX_HEADING_ACC_DEG else np.nan
+    return float(course_deg) if speed_mps >= MIN_COURSE_SPEED_MPS else np.nan
 # GGA quality -> (fix_type, rtk) in the UBX convention (rtk: 0 none, 1 float, 2 fixed)
 _GGA_QUALITY = {0: (0, 0), 1: (3, 0), 2: (3, 0), 4: (3, 2), 5: (3, 1), 6: (1, 0)}
 
@@ -203,7 +223,8 @@ def _pvt_row(msg, offset, length, week_leap, report, fix_type, fix_ok, rtk, num_
     return {"utc_ns": utc_ns, "lat": msg.lat, "lon": msg.lon, "height": msg.height / 1000.0,
             "fix_type": fix_type, "rtk": rtk, "h_acc": msg.hAcc / 1000.0,
             "v_acc": msg.vAcc / 1000.0, "speed": msg.gSpeed / 1000.0,
-            "heading": float(msg.headMot) if msg.gSpeed > 0 else np.nan,
+            "heading": heading_of_motion(float(msg.headMot), msg.gSpeed / 1000.0,
+                                         _float(getattr(msg, "headAcc", None))),
             "num_sv": num_sv, "dop": dop, "offset": offset, "length": length, "valid": fix_ok}
 
 
@@ -336,7 +357,8 @@ class _NmeaEpochs:
             rows.append({"utc_ns": day_ns + int(round(e["tod"] * 1e9)), "lat": lat, "lon": lon,
                          "height": e.get("height"), "fix_type": e.get("fix_type", 0),
                          "rtk": e.get("rtk", 0), "h_acc": e.get("h_acc"), "v_acc": e.get("v_acc"),
-                         "speed": e.get("speed"), "heading": e.get("heading"),
+                         "speed": e.get("speed"),
+                         "heading": heading_of_motion(e.get("heading"), e.get("speed")),
                          "num_sv": e.get("num_sv"), "dop": e.get("dop"),
                          "offset": e["offset"], "length": e["length"],
                          "valid": e.get("valid", False)})

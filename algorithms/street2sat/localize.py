@@ -32,7 +32,7 @@ from .models import Generator, LandmarkModel
 from .report import (Evaluation, Reference, confidence_figures, evaluate, reference_positions, write_points,
                      write_report)
 from .smoothing import interpolate_skipped, viterbi
-from .stitch import STITCH_AHEAD, STITCH_BACK, SlidingPool, walk_positions
+from .stitch import STITCH_AHEAD_M, STITCH_BACK_M, SlidingPool, walk_positions
 from .thesis import thesis_match
 from .tilemap import load_tilemap
 
@@ -60,10 +60,10 @@ class Options:
     dead_reckoning: bool = True    # smoothing: frames it skips follow the route's shape (headings), not a straight line
     # chosen on the tuning worlds (scripts/eval_street2sat.py; 0, 1, 2, 4 m tried: 1 m best pooled mean and share < 10 m)
     lateral_sigma_m: float = 1.0   # smoothing: sideways tolerance of the motion along the headings (0: speed limit only)
-    # multi-frame queries (stitch.py): ground projections of this many frames before / after each frame of a
-    # time-ordered session with headings and speed, pooled into its query square (0 and 0: single-frame queries)
-    stitch_back: int = STITCH_BACK
-    stitch_ahead: int = STITCH_AHEAD
+    # multi-frame queries (stitch.py): ground projections of the frames within this walk (m) before / after each
+    # frame of a time-ordered session with headings and speed, pooled into its query square (0 and 0: single frame)
+    stitch_back_m: float = STITCH_BACK_M
+    stitch_ahead_m: float = STITCH_AHEAD_M
     confidence: bool = True        # the per-point confidence (confidence.py); off while calibrating it
     calibration: str = None        # confidence calibration JSON (None: the shipped models/street2sat_confidence.json)
 
@@ -234,7 +234,7 @@ def _stitched_queries(matcher, items, query, usable, opt):
     function making its pooled square (the neighbours' projections, each made once, placed along the
     dead-reckoned walk), None for frames without a heading; None when the session has no walk
     (loose images, unknown headings or speeds) or stitching is off."""
-    if not isinstance(matcher, GroundCandidates) or (opt.stitch_back <= 0 and opt.stitch_ahead <= 0):
+    if not isinstance(matcher, GroundCandidates) or (opt.stitch_back_m <= 0 and opt.stitch_ahead_m <= 0):
         return None
     if not time_ordered(query):
         return None
@@ -243,7 +243,7 @@ def _stitched_queries(matcher, items, query, usable, opt):
         return None
     n_px = int(round(2 * matcher.projector.half_m / GROUND_RES))
     pool = SlidingPool(walk, n_px, GROUND_RES, lambda j: matcher.projector.project(*items[j], query.heading[j]),
-                       query.time_ns, usable, opt.stitch_back, opt.stitch_ahead)
+                       query.time_ns, usable, opt.stitch_back_m, opt.stitch_ahead_m)
     return [(lambda i=i: pool.square(i)) if usable[i] else None for i in range(len(query))]
 
 
@@ -297,7 +297,7 @@ def run_localization(source, tilemap_path, *, options, output=None, report=None,
     figures = {**evaluation.figures(), **confidence_figures(result.confidence, result.ambiguous, evaluation.errors_m),
                "method": options.method, "smooth": "auto" if options.smooth is None else options.smooth,
                "prior_radius_m": options.prior_radius_m, "use_landmarks": options.use_landmarks,
-               "multi_frame": {"before": options.stitch_back, "after": options.stitch_ahead},
+               "multi_frame": {"before_m": options.stitch_back_m, "after_m": options.stitch_ahead_m},
                "reference": reference.name, "tiles": result.tiles, "seconds_per_query": result.seconds_per_query,
                "tilemap": str(tilemap_path), "source": str(source)}
     if output:

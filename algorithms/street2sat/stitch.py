@@ -27,11 +27,13 @@ import numpy as np
 
 from .smoothing import filled_headings
 
-# chosen on the three tuning worlds (docs/street2sat.md; 0/0, 8/2, 14/4, 20/4, 28/6 tried: pooled single-frame
-# mean 16.2 / 9.8 / 7.3 / 5.5 / 4.7 m, smoothed 5.6 / 5.2 / 5.1 / 4.0 / 3.6 m). At 2 frames a second and
-# 4.5 m/s, 28 frames are 63 m of walk: the farthest still see the back of the 64 m square
-STITCH_BACK = 28    # frames before the query frame pooled into its square
-STITCH_AHEAD = 6    # frames after it
+# Chosen on the three tuning worlds as frames (docs/street2sat.md; 0/0, 8/2, 14/4, 20/4, 28/6 frames tried:
+# pooled single-frame mean 16.2 / 9.8 / 7.3 / 5.5 / 4.7 m, smoothed 5.6 / 5.2 / 5.1 / 4.0 / 3.6 m); 28 / 6
+# frames at the simulator's 2 frames a second and 4.5 m/s are the lengths of walk below, which is what
+# the square needs whatever a rig's frame rate and speed: the farthest frames still see its back.
+STITCH_BACK_M = 63.0     # walk before the query frame whose frames are pooled into its square (m)
+STITCH_AHEAD_M = 13.5    # walk after it (m)
+MAX_POOLED = 120         # frames at most on each side: a standstill covers no walk
 MAX_GAP_S = 2.0     # a longer gap between two frames ends the pooling there (the walk is unknown across it)
 MAX_CANVAS_PX = 2500   # SlidingPool's canvas side at most (longer walks: each square pooled on its own)
 
@@ -60,16 +62,24 @@ def walk_positions(time_ns, heading_deg, speed_mps):
     return np.column_stack([np.cumsum(step * np.sin(mid)), np.cumsum(step * np.cos(mid))])
 
 
-def neighbours(i, time_ns, usable, back=None, ahead=None):
-    """Indices of the frames pooled into frame i's square: up to ``back`` usable frames before
-    and ``ahead`` after it, none across a gap longer than MAX_GAP_S; i first."""
-    back = STITCH_BACK if back is None else back
-    ahead = STITCH_AHEAD if ahead is None else ahead
+def walked_m(walk):
+    """Distance along the walk (N, 2 m) from its first frame to each frame (m)."""
+    w = np.asarray(walk, float)
+    return np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(w, axis=0).T))])
+
+
+def neighbours(i, time_ns, usable, walked, back_m=None, ahead_m=None):
+    """Indices of the frames pooled into frame i's square: the usable frames within ``back_m``
+    of walk before it and ``ahead_m`` after it (``walked``: distance along the walk of each
+    frame), at most MAX_POOLED on each side, none across a gap longer than MAX_GAP_S; i first."""
+    back_m = STITCH_BACK_M if back_m is None else back_m
+    ahead_m = STITCH_AHEAD_M if ahead_m is None else ahead_m
     t = np.asarray(time_ns, float) / 1e9
     out = [i]
-    for direction, count in ((-1, back), (1, ahead)):
+    for direction, reach in ((-1, back_m), (1, ahead_m)):
         j, last, taken = i + direction, i, 0
-        while 0 <= j < len(t) and taken < count and abs(t[j] - t[last]) <= MAX_GAP_S:
+        while (0 <= j < len(t) and taken < MAX_POOLED and abs(walked[j] - walked[i]) <= reach
+               and abs(t[j] - t[last]) <= MAX_GAP_S):
             if usable[j]:
                 out.append(j)
                 taken += 1
@@ -108,9 +118,10 @@ class SlidingPool:
     half a cell of ``pooled`` (positions rounded on the canvas, not relative to the centre frame);
     walks longer than MAX_CANVAS_PX pool each square on its own."""
 
-    def __init__(self, walk, n_px, res, project, time_ns, usable, back=None, ahead=None):
+    def __init__(self, walk, n_px, res, project, time_ns, usable, back_m=None, ahead_m=None):
         self.walk, self.n, self.res, self.project = np.asarray(walk, float), int(n_px), float(res), project
-        self.time_ns, self.usable, self.back, self.ahead = time_ns, usable, back, ahead
+        self.time_ns, self.usable, self.back_m, self.ahead_m = time_ns, usable, back_m, ahead_m
+        self.walked = walked_m(self.walk)
         self.premultiplied, self.inside = {}, set()
         col = np.round(self.walk[:, 0] / res).astype(int)
         row = np.round(-self.walk[:, 1] / res).astype(int)
@@ -141,7 +152,7 @@ class SlidingPool:
 
     def square(self, i):
         """(rgb (3, n, n), seen (n, n)) of frame i's pooled square."""
-        near = neighbours(i, self.time_ns, self.usable, self.back, self.ahead)
+        near = neighbours(i, self.time_ns, self.usable, self.walked, self.back_m, self.ahead_m)
         want = set(near)
         if self.canvas is None:
             self._forget_before(min(want))
