@@ -1,6 +1,9 @@
 """Time synchronisation: nearest-timestamp association, geotagging by
-interpolation, audio lag by cross-correlation, and the clock offset of a
-camera without a shared clock (by its audio track, or by image similarity).
+interpolation, audio lag by cross-correlation, the clock offset of a
+camera without a shared clock (by its audio track, or by image similarity),
+and the measurement times of the GNSS fixes (their arrival less the jitter
+and the receiver's latency, estimated against the IMU:
+``sensors/gnss_latency.py``).
 
 All times are integer ns of the host clock unless a name says otherwise.
 """
@@ -17,6 +20,7 @@ from . import session as S
 from .io.audio import read_wav
 from .io.base import monotonic_mask  # noqa: F401 (the readers' rule, used here too)
 from .progress import SILENT, UserError
+from .sensors.gnss_latency import gnss_timing
 
 NS = 1_000_000_000
 MAX_GAP_MS = 50.0
@@ -76,6 +80,9 @@ GEOTAG_OK = "interpolated"
 GEOTAG_OUTSIDE = "outside track"
 GEOTAG_GAP = "track gap"
 GEOTAG_NONE = "no track"
+# the flags of a geotag interpolated on the trajectory (sync re-geotags those frames when
+# it re-times the fixes; "row position", "exif" and "clock not synced" stay)
+GEOTAG_INTERPOLATED = (GEOTAG_OK, GEOTAG_OUTSIDE, GEOTAG_GAP, GEOTAG_NONE)
 
 
 def geotag(track_ns, lat, lon, query_ns, max_gap_s: float = 5.0, heading=None):
@@ -314,8 +321,8 @@ class StreamMatch:
 @dataclass
 class ClockOffset:
     """One estimated offset or lag, as stored in the session's calibration layer."""
-    name: str              # "clock:camera", "audio_lag:camera"
-    kind: str              # "clock_offset" or "audio_lag"
+    name: str              # "clock:camera", "audio_lag:camera", "gnss_latency"
+    kind: str              # "clock_offset", "audio_lag" or "gnss_latency"
     stream: str
     reference: str
     offset_ns: int
@@ -398,12 +405,70 @@ def _camera_offset_by_images(recording, manifest, frames_ref, frames_cam, window
                        value={"sharpness": r.sharpness, "window_s": window_s})
 
 
+GNSS_LATENCY = "gnss_latency"
+
+
+def _retime_gnss(session_path, traj, manifest, latency_s, now, log) -> ClockOffset | None:
+    """Put the trajectory's fixes at their measurement times on the host clock
+    (``gnss_latency.gnss_timing``), in place: ``host_time_ns`` becomes the
+    measurement time, ``arrival_ns`` keeps the arrival stamp (and is what a
+    second run starts from, so nothing is subtracted twice). Returns the
+    calibration row, None when there is nothing to re-time."""
+    if len(traj.get("host_time_ns", [])) == 0 or "utc_ns" not in traj:
+        log.append("GNSS timing: the trajectory has no fixes with their own UTC time; not re-timed")
+        return None
+    arrival = np.asarray(traj.get("arrival_ns", traj["host_time_ns"]), np.int64)
+    utc = np.asarray(traj["utc_ns"], np.int64)
+    try:
+        imu = S.read_layer(session_path, S.IMU)
+    except UserError:
+        imu = None
+    baud = (manifest.get("sensors", {}).get("imu") or {}).get("baud")
+    g = gnss_timing(arrival, utc, traj.get("speed"), traj.get("heading"), imu=imu, imu_baud=baud,
+                    latency_s=latency_s)
+    if g is None:
+        log.append("GNSS timing: the fixes are timed by the receiver's own UTC (no host index); "
+                   "nothing to re-time")
+        return None
+    known = (arrival > 0) & (utc > 0)
+    traj["arrival_ns"] = arrival
+    traj["host_time_ns"] = np.where(known, g.measured_ns, arrival).astype(np.int64)
+    v = g.value
+    shift = (arrival[known] - traj["host_time_ns"][known]) / 1e6
+    if g.lag is not None and not g.fallback:
+        log.append(f"GNSS latency {g.latency_ns / 1e6:.1f} ms ± {g.lag.sigma_s * 1e3:.1f} ms against the IMU "
+                   f"(correlation {g.lag.correlation:.3f}; {g.imu_note})")
+    elif latency_s is not None:
+        log.append(f"GNSS latency {g.latency_ns / 1e6:.1f} ms as given")
+    else:
+        log.append(f"GNSS latency NOT estimated: {g.fallback}. The fixes are timed at their earliest "
+                   "arrival (jitter and host clock drift removed); the receiver's constant output "
+                   "latency (tens of ms on a ZED-F9P) is still in their times")
+    log.append(f"GNSS fixes re-timed to their measurement: {int(known.sum())} fixes moved "
+               f"{np.median(shift):.1f} ms earlier (median; arrival jitter median {v['jitter_median_ms']:.1f} ms, "
+               f"p95 {v['jitter_p95_ms']:.1f} ms; host clock drift against UTC {v['drift_ppm']:.2f} ppm)")
+    return ClockOffset(name=GNSS_LATENCY, kind="gnss_latency", stream="gnss",
+                       reference="imu" if g.lag is not None and not g.fallback else "host",
+                       offset_ns=int(g.latency_ns), confidence=float(g.confidence), method=g.method,
+                       value=v, created_utc=now)
+
+
+def _layer_for_rewrite(cols: dict, lat, lon) -> tuple:
+    """A read layer's columns ready to be written back whole, with new positions."""
+    out = {k: v for k, v in cols.items() if k not in ("geom_lon", "geom_lat", "fid", "time_utc")}
+    out["lat"], out["lon"] = lat, lon
+    return out, (lon, lat)
+
+
 def sync_streams(session_path, reference: str = "stereo", max_gap_ms: float = MAX_GAP_MS,
                  camera_method: str = "auto", search_window_s: float = 30.0, max_track_gap_s: float = 5.0,
-                 progress=SILENT) -> SyncResult:
-    """Estimate the clock offsets, put every stream on the host clock,
-    geotag the newly timed frames and associate every stream with the
-    reference stream; write it all to the session atomically."""
+                 gnss_latency_s: float | None = None, progress=SILENT) -> SyncResult:
+    """Estimate the clock offsets, put every stream on the host clock (the
+    GNSS fixes at their measurement times: ``gnss_latency_s`` a known
+    latency, None to estimate it against the IMU), geotag the newly timed
+    frames and associate every stream with the reference stream; write it
+    all to the session atomically. Running it again starts from the same
+    arrival times (the trajectory's ``arrival_ns``)."""
     if camera_method not in CAMERA_METHODS:
         raise UserError(f"CAMERA_METHOD must be one of {', '.join(CAMERA_METHODS)}, not {camera_method!r}.")
     info = S.read_info(session_path)
@@ -417,6 +482,14 @@ def sync_streams(session_path, reference: str = "stereo", max_gap_ms: float = MA
     now = datetime.now(timezone.utc).isoformat(timespec="seconds")
     manifest = info.get("manifest", {})
     recording = info.get("recording")
+
+    # --- the GNSS fixes' measurement times -------------------------------------------
+    progress(0.02, "timing the GNSS fixes")
+    gnss_row = _retime_gnss(session_path, traj, manifest, gnss_latency_s, now, log)
+    if gnss_row is not None:
+        offsets.append(gnss_row)
+        replace[S.TRAJECTORY] = _layer_for_rewrite(traj, np.asarray(traj["lat"], float),
+                                                   np.asarray(traj["lon"], float))
 
     # --- the camera without a shared clock ---------------------------------------
     progress(0.05, "estimating the camera clock")
@@ -495,6 +568,24 @@ def sync_streams(session_path, reference: str = "stereo", max_gap_ms: float = MA
     for k in ("reference", "stream"):
         sync[k] = sync[k].astype(object)
     replace[S.SYNC] = (sync, None)
+    if gnss_row is not None:       # the fixes moved in time: every interpolated geotag moves with them
+        for name in streams:
+            f = frames[name]
+            if name in frame_updates or "geotag" not in f or not np.isin(f["geotag"], GEOTAG_INTERPOLATED).any():
+                continue
+            t = np.asarray(f["host_time_ns"], np.int64)
+            redo = np.isin(f["geotag"], GEOTAG_INTERPOLATED) & (t > 0)
+            lat, lon, flag, head = geotag(traj["host_time_ns"], traj["lat"], traj["lon"], np.where(redo, t, 0),
+                                          max_gap_s=max_track_gap_s, heading=traj.get("heading"))
+            new = dict(f)
+            new["geotag"] = np.where(redo, flag, f["geotag"]).astype(object)
+            lat = np.where(redo, lat, np.asarray(f["lat"], float))
+            lon = np.where(redo, lon, np.asarray(f["lon"], float))
+            if "heading" in f:
+                new["heading"] = np.where(redo, head, np.asarray(f["heading"], float))
+            replace[S.frames_layer(name)] = _layer_for_rewrite(new, lat, lon)
+        log.append(f"geotags re-interpolated on the re-timed fixes: "
+                   f"{', '.join(n for n in streams if S.frames_layer(n) in replace or n in frame_updates) or 'none'}")
     if "camera" in frame_updates:
         upd = frame_updates.pop("camera")
         lon, lat = upd.pop("_geom")

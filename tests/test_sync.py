@@ -147,7 +147,8 @@ def test_trajectory_error_equals_the_injected_noise(synced):
     north = (tr["lat"] - np.array(ep["true_lat"])) * np.pi / 180 * 6371000.0
     east = (tr["lon"] - np.array(ep["true_lon"])) * np.pi / 180 * 6371000.0 * np.cos(lat0)
     assert np.allclose(north, ep["err_n_m"], atol=0.03) and np.allclose(east, ep["err_e_m"], atol=0.03)
-    assert np.array_equal(tr["host_time_ns"], np.array(ep["host_time_ns"], dtype=np.int64))
+    # every arrival stamp is kept; host_time_ns is the measurement time (test_gnss_fixes_at_...)
+    assert np.array_equal(tr["arrival_ns"], np.array(ep["host_time_ns"], dtype=np.int64))
 
 
 def test_audio_lag_and_camera_clock(synced):
@@ -181,3 +182,162 @@ def test_sync_bad_reference(synced):
     out, _, _ = synced
     with pytest.raises(UserError, match="no frames_zed"):
         Y.sync_streams(out, reference="zed")
+
+
+# ------------------------------------------------------------------ GNSS measurement times
+def _true_measurement_ns(tr, truth):
+    """A fix's true measurement time on the host clock: its UTC + the simulated host - UTC."""
+    return np.asarray(tr["utc_ns"], np.int64) + int(round(truth["clocks"]["host_minus_utc_s"] * 1e9))
+
+
+def test_gnss_fixes_at_their_measurement_times(synced):
+    """The simulated receiver delivers a fix 40 ms + the serial transfer + jitter after it
+    measured it (about 50 ms); sync puts it back at its measurement, by a latency estimated
+    against the IMU (the 40 m rides: one start and stop each way, no turn, so the lag is known
+    to ~15 ms only: test_gnss_latency_on_a_ride_with_turns shows a few ms)."""
+    out, result, truth = synced
+    tr = S.read_layer(out, "trajectory")
+    cal = {r["name"]: r for r in S.read_calibration(out)}
+    row = cal["gnss_latency"]
+    assert row["kind"] == "gnss_latency" and row["reference"] == "imu" and "IMU" in row["method"]
+    sigma_ms = row["value"]["sigma_ms"]
+    assert 0 < sigma_ms < 25 and 0 < row["confidence"] < 1
+    true_ns = _true_measurement_ns(tr, truth)
+    before = np.median(tr["arrival_ns"] - true_ns) / 1e6
+    after = np.median(tr["host_time_ns"] - true_ns) / 1e6
+    assert 45 < before < 60                         # what the arrival stamps were off
+    assert abs(after) < max(3 * sigma_ms, 5.0) and abs(after) < before / 2.5
+    # the jitter is gone: the measurement times are as regular as the receiver's epochs
+    assert np.std((tr["host_time_ns"] - true_ns) / 1e6) < 0.2 < np.std((tr["arrival_ns"] - true_ns) / 1e6)
+    assert any(line.startswith("GNSS latency") and "against the IMU" in line for line in result.log)
+    assert row["offset_ns"] == pytest.approx(np.median(tr["arrival_ns"] - tr["host_time_ns"]), abs=4e6)
+
+
+def test_frames_placed_where_the_fixes_were(synced):
+    """The frames' geotags follow the re-timed fixes: interpolated at the frames' times on the
+    fixes at their TRUE measurement times, the same fixes give the timing-free position; the
+    synced geotags are closer to it than geotags on the arrival stamps."""
+    out, _, truth = synced
+    tr = S.read_layer(out, "trajectory")
+    fr = S.read_layer(out, "frames_stereo")
+    t = np.asarray(fr["host_time_ns"], np.int64)
+    ideal = Y.geotag(_true_measurement_ns(tr, truth), tr["lat"], tr["lon"], t)
+    by_arrival = Y.geotag(tr["arrival_ns"], tr["lat"], tr["lon"], t)
+    lat0 = np.radians(np.nanmean(tr["lat"]))
+
+    def rms_m(lat, lon):
+        dn = (lat - ideal[0]) * np.pi / 180 * 6371000.0
+        de = (lon - ideal[1]) * np.pi / 180 * 6371000.0 * np.cos(lat0)
+        return float(np.sqrt(np.nanmean(dn ** 2 + de ** 2)))
+
+    ours, old = rms_m(fr["lat"], fr["lon"]), rms_m(*by_arrival[:2])
+    print(f"frame placement from timing: {old:.3f} m by arrival, {ours:.3f} m synced")
+    assert old > 0.1 and ours < old / 2
+    assert np.all(fr["geotag"][1:-1] == "interpolated")
+
+
+def test_sync_twice_subtracts_the_latency_once(synced, tmp_path):
+    """A second sync (and the sync review's save, which re-syncs) starts again from the
+    arrival stamps: the same measurement times, one gnss_latency row."""
+    from street2gis.algorithms import session_review as R
+    out, _, _ = synced
+    copy = tmp_path / "again.gpkg"
+    copy.write_bytes(out.read_bytes())
+    first = S.read_layer(copy, "trajectory")
+    Y.sync_streams(copy)
+    second = S.read_layer(copy, "trajectory")
+    assert np.array_equal(second["host_time_ns"], first["host_time_ns"])
+    assert np.array_equal(second["arrival_ns"], first["arrival_ns"])
+    R.save_camera_offset(copy, R.camera_clock(copy).offset_ns)
+    third = S.read_layer(copy, "trajectory")
+    assert np.array_equal(third["host_time_ns"], first["host_time_ns"])
+    assert [r["name"] for r in S.read_calibration(copy)].count("gnss_latency") == 1
+    assert np.array_equal(S.read_layer(copy, "frames_stereo")["lat"], S.read_layer(out, "frames_stereo")["lat"],
+                          equal_nan=True)
+
+
+def test_without_imu_the_latency_is_not_guessed(synced, tmp_path):
+    """No IMU: the jitter and the drift still go (lower envelope), the constant latency stays,
+    and the log and the calibration row say so."""
+    out, _, truth = synced
+    tr = S.read_layer(out, "trajectory")
+    traj = {k: v for k, v in tr.items() if k not in ("fid", "time_utc", "geom_lon", "geom_lat", "host_time_ns")}
+    traj["host_time_ns"] = traj.pop("arrival_ns")          # as import wrote it
+    fr = S.read_layer(out, "frames_stereo")
+    frames = {"stereo": {k: v for k, v in fr.items() if k not in ("fid", "time_utc", "geom_lon", "geom_lat")}}
+    noimu = tmp_path / "noimu.gpkg"
+    S.write_session(noimu, traj, frames, imu=None, info={"manifest": {"sensors": {}}})
+    result = Y.sync_streams(noimu)
+    row = {r["name"]: r for r in S.read_calibration(noimu)}["gnss_latency"]
+    assert row["offset_ns"] == 0 and row["confidence"] == 0 and row["value"]["fallback"] == "no IMU in the session"
+    assert any("GNSS latency NOT estimated: no IMU" in line for line in result.log)
+    got = S.read_layer(noimu, "trajectory")
+    err = (got["host_time_ns"] - _true_measurement_ns(got, truth)) / 1e6
+    assert np.std(err) < 0.2 and 45 < np.median(err) < 55      # jitter gone, latency not
+
+
+def _ride(seed, latency_s, poly=None, traj=None):
+    """GNSS and IMU alone (no images: ~1 s) along ``poly`` (m) or a ``traj``: the fixes as read, the
+    IMU columns and the fixes' true measurement times on the host clock."""
+    from street2gis.algorithms.io.gnss import read_gnss
+    from street2gis.algorithms.io.recording_reader import read_witmotion
+    from street2gis.algorithms.simulation import gnss_sim, imu_sim
+    from street2gis.algorithms.simulation.trajectory import simulate_motion
+    traj = traj or simulate_motion(np.asarray(poly, float))
+    epoch, host_minus_utc = 1_726_995_600, 0.3
+    t = np.arange(0, traj.duration, 0.1)
+    st = traj.at(t)
+    lat = 48 + st["y"] / 111_320.0
+    lon = 11 + st["x"] / (111_320.0 * np.cos(np.radians(48)))
+    g = gnss_sim.simulate_gnss(epoch - host_minus_utc + t, lat, lon, np.full_like(t, 62.0), st["speed"],
+                               st["heading_deg"], rate_hz=10, seed=seed, host_offset_s=host_minus_utc,
+                               latency_s=latency_s)
+    track = read_gnss(g.ubx, host_index=(g.ubx_index[:, 1], g.ubx_index[:, 0])).track
+    track = track.subset(track.valid)
+    data, index, _ = imu_sim.simulate_imu(traj.t, traj.heading_deg, traj.speed, rate_hz=100, seed=seed,
+                                          host_epoch_ns=epoch * 10**9)
+    imu, _ = read_witmotion(data, index)
+    return track, imu, track.utc_ns + int(host_minus_utc * 1e9)
+
+
+TURNS = [(0, 0), (30, 0), (30, 25), (60, 25), (60, -5), (95, -5), (95, 20)]
+
+
+@pytest.mark.parametrize("seed,latency_s", [(4, 0.04), (5, 0.12)])
+def test_gnss_latency_on_a_ride_with_turns(seed, latency_s):
+    """A 190 m ride with five corners (slowing and turning): the latency (the receiver's
+    ``latency_s`` + 8.7 ms for the 100-byte NAV-PVT at 115200 baud) is estimated within
+    a few ms, whatever it is; the GNSS stream alone could not tell it from the host offset.
+    (Seeds 1-12 of this ride: errors -8.7..+1.8 ms, RMS 3.8 ms, against a reported 3 ms.)"""
+    from street2gis.algorithms.sensors.gnss_latency import gnss_timing
+    track, imu, true_ns = _ride(seed, latency_s, TURNS)
+    g = gnss_timing(track.host_time_ns, track.utc_ns, track.speed, track.heading, imu, imu_baud=115200)
+    assert not g.fallback and g.lag.sigma_s < 0.005
+    err_ms = np.median(g.measured_ns - true_ns) / 1e6
+    assert abs(err_ms) < 10.0, err_ms
+    assert abs(g.latency_ns / 1e9 - (latency_s + 100 * 10 / 115200)) < 0.010
+    assert g.lag.channels["course"]["fixes"] > 100 and g.lag.channels["speed"]["segments"] >= 1
+
+
+def test_gnss_latency_falls_back_without_motion():
+    """A rig that never moves: nothing to see the lag by; the fallback says so."""
+    from street2gis.algorithms.sensors.gnss_latency import gnss_timing
+    from street2gis.algorithms.simulation.trajectory import Trajectory
+    t = np.arange(0, 40.0, 0.005)
+    z = np.zeros_like(t)
+    track, imu, true_ns = _ride(6, 0.04, traj=Trajectory(t, z, z, z + 90.0, z, z, z, z))
+    g = gnss_timing(track.host_time_ns, track.utc_ns, track.speed, track.heading, imu, imu_baud=115200)
+    assert g.latency_ns == 0 and g.confidence == 0 and g.fallback
+    assert "motion" in g.fallback or "overlaps" in g.fallback
+    assert np.std((g.measured_ns - true_ns) / 1e6) < 0.2
+
+
+def test_lower_envelope_removes_positive_jitter_and_drift():
+    rng = np.random.default_rng(7)
+    t = np.sort(rng.uniform(0, 600e9, 3000)).astype(np.int64)
+    d = (0.25e9 + 20e-6 * t + rng.exponential(3e6, t.size)).astype(np.int64)   # 20 ppm drift
+    from street2gis.algorithms.sensors.gnss_latency import lower_envelope
+    env = lower_envelope(t, d)
+    assert env.slope == pytest.approx(20e-6, abs=0.1e-6)
+    assert np.max(np.abs(env(t) - (0.25e9 + 20e-6 * t))) < 0.1e6     # within 0.1 ms
+    assert env.jitter_ns.min() > -1 and np.median(env.jitter_ns) == pytest.approx(np.log(2) * 3e6, rel=0.1)
