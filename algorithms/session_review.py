@@ -7,7 +7,9 @@ layer; camera host time = device time - offset), the camera frame that a
 stereo frame matches under an offset, and saving a reviewed offset: the
 camera frames re-timed and re-geotagged, the row replaced, then
 ``sync_streams(camera_method="none")`` rebuilds the ``sync`` layer from the
-new times.
+new times (and times the GNSS fixes again from their kept ``arrival_ns``: the
+same measurement times, the ``gnss_latency`` row replaced by an equal one;
+the camera clock here is read by its name, other rows pass through).
 
 Calibration review: the LiDAR-camera extrinsics (``lidar_to_camera`` row or a
 ``calibrate_lidar_camera`` JSON), an adjusted pose from slider deltas, its

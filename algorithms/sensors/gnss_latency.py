@@ -59,6 +59,7 @@ MIN_HEADING_SPEED_MPS = 2.0     # courses used from this speed (course noise ~ 0
 # estimate within +-25 ms is still the better time.
 MAX_SIGMA_S = 0.025
 MIN_FIXES = 30                  # fixes in motion (both channels together)
+MAX_HULL_POINTS = 20_000        # lower_envelope reduces longer series to per-bin minima
 WITMOTION_PACKET = 11           # bytes; the stamped accel packet follows the time packet
 
 
@@ -90,6 +91,14 @@ def lower_envelope(t_ns, d_ns) -> Envelope:
     x = (ts - t0).astype(np.float64)
     y = (ds - int(ds.min())).astype(np.float64)
     mid = float(x.mean())
+    if x.size > MAX_HULL_POINTS:
+        # a long IMU stream: the lowest point of each of MAX_HULL_POINTS time bins (a hull
+        # vertex that is not its bin's lowest differs from it by the drift over one bin)
+        b = np.minimum((x / (x[-1] + 1) * MAX_HULL_POINTS).astype(np.int64), MAX_HULL_POINTS - 1)
+        lo = np.lexsort((y, b))
+        first = np.concatenate([[True], b[lo][1:] != b[lo][:-1]])
+        pick = np.sort(lo[first])
+        x, y = x[pick], y[pick]
     # lower hull (Andrew's monotone chain), points left to right
     hull = []
     for px, py in zip(x, y):
