@@ -28,7 +28,7 @@ class LocalizeImagesAlgorithm(Street2GisAlgorithm):
         "map), landmark agreement, multi-tile refinement; <b>SMOOTH</b> (default on) adds Viterbi smoothing "
         "along the route of a time-ordered session (frames whose candidates all miss are interpolated and "
         "flagged); a folder of loose images has no time order and is never smoothed; <b>MULTI_FRAME</b> (Advanced, default on): "
-        "a session's query pools the ground projections of the frames around it (28 before, 6 after) along the "
+        "a session's query pools the ground projections of the frames of the last 60-odd metres of walk before it and some metres after it, placed along the "
         "walk dead-reckoned from heading and speed, a longer and more distinctive patch of street (loose images: "
         "single frames); <b>PRIOR_RADIUS</b> (m, 0 = off) "
         "restricts the search around the GNSS fix.<br>"
