@@ -30,7 +30,14 @@ class SyncStreamsAlgorithm(Street2GisAlgorithm):
         "start-time prior (replacing the thesis's manual matching GUI); <i>auto</i> tries "
         "audio, then images. The offsets, their confidence and method go to the "
         "<i>calibration</i> layer and the log; the matches (with their time gap) to "
-        "<i>sync</i>; newly timed camera frames are geotagged.")
+        "<i>sync</i>; newly timed camera frames are geotagged.<br>"
+        "GNSS fixes are put at their measurement time, not the arrival of their message: the "
+        "receiver's own UTC times, the arrival jitter and host-clock drift removed by a lower "
+        "envelope, and the receiver's latency estimated against the IMU (GNSS speed and course "
+        "against the IMU's acceleration and turn rate). The raw arrival stays in the trajectory's "
+        "<i>arrival_ns</i>; the estimate and its standard error go to the <i>calibration</i> layer "
+        "(<i>gnss_latency</i>); without an IMU or motion the latency is left in and the log says so. "
+        "Frames geotagged from the track are placed again at the corrected times.")
 
     def initAlgorithm(self, config=None):  # noqa: N802
         self.addParameter(QgsProcessingParameterFile(
