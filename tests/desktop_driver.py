@@ -177,6 +177,32 @@ def segment_sidewalks_dialog():
     return {"parameters": names, "help_chars": len(help_text), "screenshot": path}
 
 
+def localize_images_dialog():
+    """The street2sat dialog with its Advanced group opened: MULTI_FRAME is a checkbox, on by default."""
+    import processing
+    from qgis.gui import QgsCollapsibleGroupBoxBasic
+    from qgis.PyQt import sip
+    from qgis.PyQt.QtWidgets import QCheckBox, QGroupBox
+    dialog = processing.createAlgorithmDialog("street2gis:localize_images", {"INPUT": CONFIG["session"]})
+    dialog.show()
+    dialog.resize(900, 900)
+    advanced = [g for g in dialog.findChildren(QGroupBox) if "Advanced" in g.title()]
+    for group in advanced:       # a QgsCollapsibleGroupBox (sip sees a QGroupBox), collapsed as the dialog opens
+        sip.cast(group, QgsCollapsibleGroupBoxBasic).setCollapsed(False)
+    settle()
+    panel = dialog.mainWidget()
+    wrapper = panel.wrappers.get("MULTI_FRAME")
+    box = wrapper.wrappedWidget() if wrapper is not None else None
+    path = shot(dialog, "desktop_localize_images_dialog.png")
+    out = {"advanced_groups": len(advanced), "multi_frame_widget": type(box).__name__ if box is not None else None,
+           "multi_frame_checked": bool(box.isChecked()) if isinstance(box, QCheckBox) else None,
+           "multi_frame_visible": bool(box.isVisible()) if box is not None else False,
+           "multi_frame_label": wrapper.parameterDefinition().description() if wrapper is not None else None,
+           "help_mentions_multi_frame": "MULTI_FRAME" in dialog.algorithm().shortHelpString(), "screenshot": path}
+    dialog.close()
+    return out
+
+
 def dependency_dialog():
     from street2gis.plugin.dependency_dialog import DependencyDialog
     fake_root = CONFIG["fake_plugin_root"]
@@ -202,7 +228,7 @@ def main():
     iface.mainWindow().setGeometry(QGuiApplication.primaryScreen().geometry())  # no window manager to maximize
     settle(1.0)
     for function in (environment, street_to_gis, calibrate, panel, sync_review, calibration_review,
-                     frame_viewer, mapped_layers, segment_sidewalks_dialog, dependency_dialog):
+                     frame_viewer, mapped_layers, segment_sidewalks_dialog, localize_images_dialog, dependency_dialog):
         step(function)
     RESULTS.pop("panel", None)
     with open(CONFIG["messages"]) as f:

@@ -141,6 +141,13 @@ def test_segment_sidewalks_dialog_opens_with_its_parameters(desktop):
     assert step["help_chars"] > 300 and os.path.getsize(step["screenshot"]) > 10_000
 
 
+def test_localize_images_dialog_shows_multi_frame_on_by_default(desktop):
+    step = _step(desktop, "localize_images_dialog")
+    assert step["advanced_groups"] >= 1 and step["multi_frame_widget"] == "QCheckBox"
+    assert step["multi_frame_checked"] is True and step["multi_frame_visible"] is True
+    assert step["help_mentions_multi_frame"] and os.path.getsize(step["screenshot"]) > 10_000
+
+
 def test_install_dialog_installs_only_on_consent(desktop):
     step = _step(desktop, "dependency_dialog")
     assert not step["target_existed_before_click"]
