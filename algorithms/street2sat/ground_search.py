@@ -50,14 +50,25 @@ def index_settings(half):
             "pca_dims": PCA_DIMS, "pca_sample": PCA_SAMPLE, "min_cell_share": MIN_CELL_SHARE, "half_m": float(half)}
 
 
+def block_sum(x, f):
+    """(..., H, W) -> (..., H/f, W/f): the sums of f x f blocks (H and W multiples of f), as
+    f*f strided additions; numpy's reduction over the short axes of a reshape is 5x slower."""
+    out = x[..., 0::f, 0::f].copy()
+    for i in range(f):
+        for j in range(f):
+            if i or j:
+                out += x[..., i::f, j::f]
+    return out
+
+
 def block_mean(values, weight, f):
     """(C, H, W) values with (H, W) weights -> weighted means over f x f blocks
     (the last partial block dropped) and each block's mean weight."""
     c, h, w = values.shape
     h, w = h // f, w // f
     wt = weight[:h * f, :w * f].astype(np.float32)
-    sw = wt.reshape(h, f, w, f).sum((1, 3))
-    sv = (values[:, :h * f, :w * f] * wt).reshape(c, h, f, w, f).sum((2, 4))
+    sw = block_sum(wt, f)
+    sv = block_sum(values[:, :h * f, :w * f] * wt, f)
     return (sv / np.maximum(sw, 1e-6)).astype(np.float32), sw / (f * f)
 
 
@@ -188,10 +199,9 @@ class GroundSearch:
         # a coarse anchor's camera window starts at fine cell anchor * (COARSE_M / FINE_M)
         top = np.round(anchors * (COARSE_M / FINE_M)).astype(int) + (r0, c0)
         shape = (r1 - r0 + 2 * self.pad, c1 - c0 + 2 * self.pad)
-        rr = (top[:, 0, None] + np.arange(shape[0]))[:, :, None]
-        cc = (top[:, 1, None] + np.arange(shape[1]))[:, None, :]
-        m = self.fine_seen[rr, cc]
-        values = self.fine[:, rr, cc].transpose(1, 0, 2, 3)
+        # the windows as slices of the fine map (an index gather of them costs 3x)
+        m = np.stack([self.fine_seen[r:r + shape[0], c:c + shape[1]] for r, c in top])
+        values = np.stack([self.fine[:, r:r + shape[0], c:c + shape[1]] for r, c in top])
         img = values * m[:, None]
         # zero padding to FFT-friendly sizes leaves the shifts kept below (no wrap-around) exact
         f = self.fft
