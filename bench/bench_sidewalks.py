@@ -189,7 +189,9 @@ def evaluate(sessions, output=ROOT / "docs" / "sidewalks_eval.json"):
                                       "worst_seed": int(min(masks, key=lambda m: m["sensors"][s]["pooled"]["dice"])["seed"]),
                                       "worst_dice": float(min(m["sensors"][s]["pooled"]["dice"] for m in masks))}
                                   for s in SENSORS}
-    data = {"eval_worlds": [w["world"] for w in worlds], "training_seeds": "1000-1006 (validation 1900)",
+    from street2gis.models.train_sidewalks import TRAIN_SEEDS, VAL_SEEDS, spans
+    training = {s: f"{spans(TRAIN_SEEDS[s])} (validation {spans(VAL_SEEDS[s])})" for s in SENSORS}
+    data = {"eval_worlds": [w["world"] for w in worlds], "training_seeds": training,
             "summary": summary, "worlds": worlds, "masks_in_memory": masks}
     atomic_write_text(output, json.dumps(data, indent=1))
     return data

@@ -31,9 +31,10 @@ def _camera_to_world(position, heading_deg, offset_cam):
     return position + offset_cam[0] * right - offset_cam[1] * np.array([0.0, 0.0, 1.0]) + offset_cam[2] * forward
 
 
-def world_samples(seed, frames, rng=None):
+def world_samples(seed, frames, rng=None, sensors=("stereo", "camera", "lidar")):
     """One simulated ride's samples: {"stereo": (rgb (n,h,w,3), walk (n,h,w)),
-    "camera": (...), "lidar": ((reflectivity, range) (n,2,64,1024) float32, walk)}."""
+    "camera": (...), "lidar": ((reflectivity, range) (n,2,64,1024) float32, walk)}, of the sensors
+    asked for (the others not rendered; each sensor's samples are the same whichever others are)."""
     rng = rng or np.random.default_rng([seed, 901])
     opt = SimulationOptions()
     world = generate_world(seed, irregular=bool(seed % 2))
@@ -53,31 +54,34 @@ def world_samples(seed, frames, rng=None):
     altitudes = beam_altitudes(opt.lidar_beams)
     times = np.sort(rng.uniform(0.0, traj.duration, frames))
     state = traj.at(times)
-    out = {"stereo": ([], []), "camera": ([], []), "lidar": ([], [])}
+    out = {k: ([], []) for k in ("stereo", "camera", "lidar") if k in sensors}
     for i, t in enumerate(times):
         heading = float(state["heading_deg"][i])
         rig = np.array([state["x"][i], state["y"][i], opt.camera_height_m + rng.uniform(-0.05, 0.05)])
-        f = scene.shoot("stereo_left", albedo, rig, heading, stereo_k, float(t), i)
-        out["stereo"][0].append(f.rgb)
-        out["stereo"][1].append(walkable(f.labels))
-        f = scene.shoot("camera", albedo, _camera_to_world(rig, heading, CAMERA_OFFSET), heading, camera_k,
-                        float(t), i)
-        ok, jpg = cv2.imencode(".jpg", f.rgb[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, scene.jpeg_quality(i)])
-        out["camera"][0].append(cv2.imdecode(jpg, cv2.IMREAD_COLOR)[:, :, ::-1])
-        out["camera"][1].append(walkable(f.labels))
-        scan = scene.scan(_camera_to_world(rig, heading, translation), heading + yaw, altitudes,
-                          opt.lidar_columns, float(t))
-        out["lidar"][0].append(np.stack([scan.reflectivity.astype(np.float32), scan.range_m]))
-        out["lidar"][1].append(walkable(scan.labels))
+        if "stereo" in out:
+            f = scene.shoot("stereo_left", albedo, rig, heading, stereo_k, float(t), i)
+            out["stereo"][0].append(f.rgb)
+            out["stereo"][1].append(walkable(f.labels))
+        if "camera" in out:
+            f = scene.shoot("camera", albedo, _camera_to_world(rig, heading, CAMERA_OFFSET), heading, camera_k,
+                            float(t), i)
+            ok, jpg = cv2.imencode(".jpg", f.rgb[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, scene.jpeg_quality(i)])
+            out["camera"][0].append(cv2.imdecode(jpg, cv2.IMREAD_COLOR)[:, :, ::-1])
+            out["camera"][1].append(walkable(f.labels))
+        if "lidar" in out:
+            scan = scene.scan(_camera_to_world(rig, heading, translation), heading + yaw, altitudes,
+                              opt.lidar_columns, float(t))
+            out["lidar"][0].append(np.stack([scan.reflectivity.astype(np.float32), scan.range_m]))
+            out["lidar"][1].append(walkable(scan.labels))
     return {k: (np.stack(a), np.stack(b)) for k, (a, b) in out.items()}, \
         {"seed": seed, "irregular": bool(seed % 2), "traffic": traffic, "season": season}
 
 
-def dataset(seeds, frames, log=print):
+def dataset(seeds, frames, log=print, sensors=("stereo", "camera", "lidar")):
     """Samples of several rides, concatenated per sensor, and what each ride was."""
     parts, rides = [], []
     for seed in seeds:
-        samples, ride = world_samples(seed, frames)
+        samples, ride = world_samples(seed, frames, sensors=sensors)
         parts.append(samples)
         rides.append(ride)
         log(f"   world {seed}: {ride}")

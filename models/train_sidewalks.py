@@ -1,12 +1,13 @@
 """Train the three sidewalk mask models (wide camera, stereo left camera,
 LiDAR reflectivity + range image) on simulated rides with traffic, street
-furniture and camera effects (models/sidewalk_data.py; seeds 1000 and up,
-validation on seed 1900) and export models/sidewalk_<sensor>.onnx with the
-contract (algorithms/sidewalks/masks.py). A small U-Net per sensor
+furniture and camera effects (models/sidewalk_data.py; seeds 1000 and up, each
+sensor its own, TRAIN_SEEDS; validation on seed 1900, and 1901 for the camera) and
+export models/sidewalk_<sensor>.onnx with the contract (algorithms/sidewalks/masks.py). A small U-Net per sensor
 (models/street2gis_nets.py), BCE + soft Dice loss on random crops, one torch
 thread, a wall-clock budget per model (BUDGET_MINUTES; STREET2GIS_SIDEWALK_MINUTES
-sets one for all). STREET2GIS_SIDEWALK_CACHE: an .npz of the rendered samples, made once
-and reused; STREET2GIS_SIDEWALK_SENSORS: a comma list of the sensors to train.
+sets one for all). STREET2GIS_SIDEWALK_CACHE: a folder of the rendered samples, one
+.npz per world (world_cached), made once and reused; STREET2GIS_SIDEWALK_SENSORS: a
+comma list of the sensors to train.
 A model already in the output folder is the start (STREET2GIS_SIDEWALK_INIT=scratch
 starts afresh): its weights are loaded (models/onnx_weights.py, norms kept as
 exported), and the new model replaces it only when its validation Dice is higher;
@@ -25,8 +26,13 @@ from ..algorithms.sidewalks.masks import MASK_CLASSES, SENSORS, TASK, WALKABLE_C
 from .export import export_onnx
 from .street2gis_train_common import Curve, WallClockSchedule, torch_single_thread
 
-TRAIN_SEEDS = range(1000, 1007)
-VAL_SEEDS = (1900,)
+# Each sensor's training worlds (seed % 2 picks the irregular city) and validation worlds. The camera's
+# 16 worlds (6 grid, 10 irregular: its worst evaluation worlds were irregular) leave out 1013 and 1019,
+# whose irregular cities the layout generator fails on (a shapely TopologicalError in
+# layout_irregular.streetscape).
+CAMERA_SEEDS = tuple(range(1000, 1012)) + (1015, 1017, 1021, 1023)
+TRAIN_SEEDS = {"camera": CAMERA_SEEDS, "stereo": tuple(range(1000, 1007)), "lidar": tuple(range(1000, 1007))}
+VAL_SEEDS = {"camera": (1900, 1901), "stereo": (1900,), "lidar": (1900,)}
 FRAMES_PER_WORLD = 32
 MEAN, STD = [0.5, 0.5, 0.5], [0.25, 0.25, 0.25]
 CROPS = {"camera": (160, 224), "stereo": (160, 160), "lidar": (64, 256)}    # (h, w) training crops
@@ -35,7 +41,9 @@ CROPS = {"camera": (160, 224), "stereo": (160, 160), "lidar": (64, 256)}    # (h
 HALF = {"camera": True, "stereo": True, "lidar": False}
 WIDTHS = {"camera": (8, 16, 32, 48, 64), "stereo": (8, 16, 32, 48, 64), "lidar": (12, 24, 32, 48, 64)}
 BATCH = 8
-BUDGET_MINUTES = {"camera": 12.0, "stereo": 8.0, "lidar": 6.0}   # after the data (about 5 min alone)
+# after the data (rendering: about 1 min a world and sensor on the shared machine, once with the cache);
+# the camera's 32 minutes from the shipped model are the run that made it (2,239 steps under the load)
+BUDGET_MINUTES = {"camera": 32.0, "stereo": 8.0, "lidar": 6.0}
 
 
 def contract(sensor, norm, info):
@@ -73,18 +81,54 @@ def dice(prob, truth):
     return float(2 * (p & t).sum() / max(p.sum() + t.sum(), 1))
 
 
-def load_data(seeds, val_seeds, frames, cache):
-    from .sidewalk_data import dataset
-    if cache and Path(cache).is_file():
-        with np.load(cache, allow_pickle=True) as z:
-            return ({k: (z[f"{k}_x"], z[f"{k}_y"]) for k in SENSORS},
-                    {k: (z[f"val_{k}_x"], z[f"val_{k}_y"]) for k in SENSORS}, list(z["rides"]))
-    train, rides = dataset(seeds, frames)
-    val, _ = dataset(val_seeds, max(frames // 4, 4))
-    if cache:
-        arrays = {f"{k}_{j}": train[k][i] for k in SENSORS for i, j in enumerate("xy")}
-        arrays.update({f"val_{k}_{j}": val[k][i] for k in SENSORS for i, j in enumerate("xy")})
-        np.savez(cache, rides=np.array(rides, dtype=object), **arrays)
+def spans(seeds):
+    """1000, 1001, 1002, 1005 -> '1000-1002, 1005'."""
+    out, seeds = [], sorted(seeds)
+    for s in seeds:
+        if out and s == out[-1][1] + 1:
+            out[-1][1] = s
+        else:
+            out.append([s, s])
+    return ", ".join(f"{a}-{b}" if b > a else f"{a}" for a, b in out)
+
+
+def world_cached(seed, frames, sensors, cache=None):
+    """(samples of the sensors asked for, the ride) of one world; with a cache folder, one .npz per world
+    and frame count (world_<seed>_<frames>.npz), rendered once and extended when a sensor is missing."""
+    from .sidewalk_data import world_samples
+    path = Path(cache) / f"world_{seed}_{frames}.npz" if cache else None
+    have, ride = {}, None
+    if path is not None and path.is_file():
+        with np.load(path, allow_pickle=True) as z:
+            ride = z["ride"].item()
+            have = {k: (z[f"{k}_x"], z[f"{k}_y"]) for k in SENSORS if f"{k}_x" in z}
+    missing = [k for k in sensors if k not in have]
+    if missing:
+        new, ride = world_samples(seed, frames, sensors=missing)
+        have.update(new)
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            arrays = {f"{k}_{j}": have[k][i] for k in have for i, j in enumerate("xy")}
+            tmp = path.with_suffix(".tmp.npz")
+            np.savez(tmp, ride=np.array(ride, dtype=object), **arrays)
+            tmp.replace(path)
+    print(f"   world {seed}: {ride}" + (" (cached)" if not missing else ""), flush=True)
+    return {k: have[k] for k in sensors}, ride
+
+
+def load_data(seeds, val_seeds, frames, cache, sensors=SENSORS):
+    """{sensor: (x, y)} for training (each sensor its own worlds: seeds[sensor]) and validation, and the
+    rides of the training worlds."""
+    def collect(by_sensor, n):
+        parts, rides = {k: [] for k in sensors}, {}
+        for seed in sorted({s for k in sensors for s in by_sensor[k]}):
+            wanted = [k for k in sensors if seed in by_sensor[k]]
+            samples, rides[seed] = world_cached(seed, n, wanted, cache)
+            for k in wanted:
+                parts[k].append(samples[k])
+        return {k: tuple(np.concatenate([p[j] for p in parts[k]]) for j in range(2)) for k in sensors}, rides
+    train, rides = collect(seeds, frames)
+    val, _ = collect(val_seeds, max(frames // 4, 4))
     return train, val, rides
 
 
@@ -171,37 +215,43 @@ def main(output_dir: Path, quick: bool = False) -> Path:
     torch_single_thread(0)
     rng = np.random.default_rng(0)
     start = time.time()
-    seeds = TRAIN_SEEDS[:1] if quick else TRAIN_SEEDS
+    seeds = {k: v[:1] for k, v in TRAIN_SEEDS.items()} if quick else TRAIN_SEEDS
+    val_seeds = {k: v[:1] for k, v in VAL_SEEDS.items()} if quick else VAL_SEEDS
     frames = 3 if quick else FRAMES_PER_WORLD
     cache = None if quick else os.environ.get("STREET2GIS_SIDEWALK_CACHE")
-    train, val, rides = load_data(seeds, VAL_SEEDS, frames, cache)
-    print(f"   data: {len(train['stereo'][0])} frames per sensor from worlds {seeds.start}-{seeds.stop - 1}, "
-          f"validation {len(val['stereo'][0])} (seed {VAL_SEEDS[0]}), {time.time() - start:.0f} s", flush=True)
     minutes = os.environ.get("STREET2GIS_SIDEWALK_MINUTES")
     wanted = os.environ.get("STREET2GIS_SIDEWALK_SENSORS", ",".join(SENSORS)).split(",")
+    wanted = [s for s in SENSORS if s in wanted]
+    train, val, rides = load_data(seeds, val_seeds, frames, cache, wanted)
+    for k in wanted:
+        print(f"   {k} data: {len(train[k][0])} frames from worlds {spans(seeds[k])}, "
+              f"validation {len(val[k][0])} (seeds {', '.join(map(str, val_seeds[k]))})", flush=True)
+    print(f"   data: {time.time() - start:.0f} s", flush=True)
     output_dir = Path(output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
     path = None
     import torch
     scratch = os.environ.get("STREET2GIS_SIDEWALK_INIT", "previous") == "scratch"
-    for sensor in [s for s in SENSORS if s in wanted]:
+    for sensor in wanted:
         previous = None if scratch else output_dir / shipped_name(sensor)
+        val_names = ", ".join(map(str, val_seeds[sensor]))
         model, norm, steps, curve, best, best_step, initial = train_one(
             sensor, train[sensor], val[sensor], 10.0 if quick else
             float(minutes or BUDGET_MINUTES[sensor]) * 60, quick, rng, previous)
         if best_step == 0:
             print(f"   {sensor}: validation Dice {best:.4f} not above the model in {output_dir} "
-                  f"({initial:.4f}, seed {VAL_SEEDS[0]}) after {steps} steps: it is kept", flush=True)
+                  f"({initial:.4f}, seeds {val_names}) after {steps} steps: it is kept", flush=True)
             path = output_dir / shipped_name(sensor)
             continue
         prior = previous_model(previous) if previous is not None and previous.is_file() else None
         before = (f"; from the previous model (its training: {prior[1]:.4f}), "
                   f"{initial:.4f} at the start" if prior and prior[1] else "")
-        traffic = sorted({r["traffic"] for r in rides})
-        info = (f"simulated rides, worlds {seeds.start}-{seeds.stop - 1} (grid and irregular cities, "
+        traffic = sorted({rides[s]["traffic"] for s in seeds[sensor]})
+        info = (f"simulated rides, worlds {spans(seeds[sensor])} (grid and irregular cities, "
                 f"traffic {'/'.join(traffic)}, furniture on some, camera effects), {len(train[sensor][0])} "
                 f"{sensor} frames; {steps} steps Adam batch {BATCH} on {CROPS[sensor][0]}x{CROPS[sensor][1]} crops; "
-                f"validation Dice {best:.4f} (seed {VAL_SEEDS[0]}, step {best_step}){before}")
+                f"validation Dice {best:.4f} (seed{'s' if len(val_seeds[sensor]) > 1 else ''} {val_names}, "
+                f"step {best_step}){before}")
         c = 2 if sensor == "lidar" else 3
         example = torch.zeros(1, c, *train[sensor][1].shape[1:])
         path = export_onnx(model, example_inputs=[example], path=output_dir / shipped_name(sensor),
