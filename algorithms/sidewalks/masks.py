@@ -41,9 +41,9 @@ def walkable(labels):
 
 class SidewalkModel:
     """The mask model of one sensor; ``__call__`` gives walkable probabilities, by default the mean
-    of the frame's and its mirror image's (``flip``; on the validation world 1900 it raised the
-    pooled Dice from 0.9803 / 0.9851 / 0.9053 to 0.9821 / 0.9895 / 0.9061, camera / stereo / LiDAR,
-    for twice the model time)."""
+    of the frame's and its mirror image's (``flip``, chosen with the models of 2026-12-19: on the
+    validation world 1900 it raised the pooled Dice from 0.9803 / 0.9851 / 0.9053 to 0.9821 / 0.9895 /
+    0.9061, camera / stereo / LiDAR, for twice the model time; docs/sidewalks.md has today's figures)."""
 
     def __init__(self, sensor, path=None, threads=None, flip=True):
         self.flip = flip
