@@ -184,3 +184,13 @@ def test_city_parameter_in_processing():
     assert rc == 0, log
     city = data["parameters"]["CITY"]
     assert "irregular" in json.dumps(city) and "grid" in json.dumps(city), city
+
+
+@pytest.mark.parametrize("seed", [1013, 1019])
+def test_seeds_where_geos_gave_up_now_generate(seed):
+    """The road union of these seeds once raised shapely's TopologicalError; the layout now
+    retries that step on zero-buffered geometry, and the world has roads, sidewalks and buildings."""
+    world = generate_world(seed, irregular=True)
+    classes = set(np.unique(world.ground_class).tolist())
+    assert {CLASS_CODES["road"], CLASS_CODES["sidewalk"]} <= classes
+    assert (world.object_id > 0).any()

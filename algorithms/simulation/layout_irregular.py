@@ -24,6 +24,7 @@ from pyproj import CRS, Transformer
 from shapely.affinity import translate
 from shapely.geometry import LineString, Point, Polygon, box
 from shapely.geometry.polygon import orient
+from shapely.errors import TopologicalError
 from shapely.ops import polygonize, unary_union
 
 from ..classes import REFERENCE_CLASSES
@@ -106,6 +107,24 @@ class Street:
 
 
 # ----------------------------------------------------------------- geometry
+
+def _minus(a, b):
+    """``a.difference(b)``; where GEOS gives up on the pair (a TopologicalError on some seeds'
+    growing unions of roads), the same on both made valid by a zero buffer. Seeds that never
+    failed are drawn exactly as before."""
+    try:
+        return a.difference(b)
+    except TopologicalError:
+        return a.buffer(0).difference(b.buffer(0))
+
+
+def _plus(a, b):
+    """``a.union(b)``, with the same fallback as ``_minus``."""
+    try:
+        return a.union(b)
+    except TopologicalError:
+        return a.buffer(0).union(b.buffer(0))
+
 def _direction(line, at_start):
     c = np.asarray(line.coords)
     d = c[1] - c[0] if at_start else c[-1] - c[-2]
@@ -389,12 +408,12 @@ class _IrregularCity(TreePlanting):
                 head = circle(*s.line.coords[-1], s.width / 2 + TURNING_HEAD).difference(
                     s.line.buffer(s.width / 2, cap_style=FLAT))
                 road = road.difference(head)
-            self.add(road.difference(road_done), "road", 0.0, **attrs)
-            road_done = road_done.union(road)
+            self.add(_minus(road, road_done), "road", 0.0, **attrs)
+            road_done = _plus(road_done, road)
             if head is not None:
-                self.add(head.difference(road_done), "road", 0.0, **dict(attrs, kind="turning_head", axis=None,
-                                                                          centre=None))
-                road_done = road_done.union(head)
+                self.add(_minus(head, road_done), "road", 0.0, **dict(attrs, kind="turning_head", axis=None,
+                                                                       centre=None))
+                road_done = _plus(road_done, head)
         for (i, j), sq in zip(self.junctions, squares):
             g = sq if crosswalk_all is None else sq.difference(crosswalk_all)
             t_junction = i in (streets[j].starts_on, streets[j].ends_on) or j in (streets[i].starts_on,
