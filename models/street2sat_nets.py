@@ -12,7 +12,10 @@ sized to train in about 15 minutes on one CPU core.
   ~34 px).
 * ``LandmarkUNet``: small U-Net, street image 3x128x128 -> a stride-2 stem,
   a three-level U-Net on the 64 px grid, logits of the landmark classes
-  (0 = none) upsampled bilinearly to 128x128.
+  (0 = none) upsampled bilinearly to 128x128; with ``refine`` channels a
+  full-resolution head (the input image and the upsampled decoder features,
+  two 3x3 convs at 128 px) adds a correction to those logits, for landmarks
+  of a few pixels (its last conv starts at zero: the coarse model unchanged).
 """
 import torch
 from torch import nn
@@ -86,9 +89,16 @@ def block(cin, cout):
 
 
 class LandmarkUNet(nn.Module):
-    def __init__(self, classes, width=16):
+    def __init__(self, classes, width=16, refine=0):
         super().__init__()
         w = width
+        self.refine = None
+        if refine:
+            self.refine = nn.Sequential(nn.Conv2d(3 + w, refine, 3, 1, 1), nn.ReLU(inplace=True),
+                                        nn.Conv2d(refine, refine, 3, 1, 1), nn.ReLU(inplace=True),
+                                        nn.Conv2d(refine, classes, 1))
+            nn.init.zeros_(self.refine[-1].weight)
+            nn.init.zeros_(self.refine[-1].bias)
         self.stem = nn.Sequential(nn.Conv2d(3, w, 3, 2, 1, bias=False), nn.BatchNorm2d(w), nn.ReLU(inplace=True))
         self.e1 = block(w, w)            # 64
         self.e2 = block(w, 2 * w)        # 32
@@ -103,4 +113,8 @@ class LandmarkUNet(nn.Module):
         e3 = self.e3(F.max_pool2d(e2, 2))
         y = self.d2(torch.cat([F.interpolate(e3, scale_factor=2.0, mode="nearest"), e2], 1))
         y = self.d1(torch.cat([F.interpolate(y, scale_factor=2.0, mode="nearest"), e1], 1))
-        return F.interpolate(self.head(y), scale_factor=2.0, mode="bilinear", align_corners=False)
+        out = F.interpolate(self.head(y), scale_factor=2.0, mode="bilinear", align_corners=False)
+        if self.refine is not None:
+            feat = F.interpolate(y, scale_factor=2.0, mode="bilinear", align_corners=False)
+            out = out + self.refine(torch.cat([x, feat], 1))
+        return out

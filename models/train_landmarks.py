@@ -8,7 +8,11 @@ training worlds one cache file each (seeds 1000 + k), the validation worlds
 1024-1025. By default training starts from the model in the output folder
 (``STREET2SAT_LM_INIT=scratch``: from random weights; the norms are then
 learnt, else kept as exported) and the new model replaces it only when its
-mask mAP50 on the validation worlds is higher. Single torch thread."""
+mask mAP50 on the validation worlds is higher. Single torch thread, MINUTES of
+training. The net has a full-resolution head (REFINE channels; a shipped model
+without one is loaded with the head at zero) and small landmarks weigh more in
+the loss (``pixel_weights``): small landmarks were most of the misses
+(``diagnose_landmarks``, docs/models.md)."""
 from __future__ import annotations
 
 import json
@@ -19,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from ..algorithms.model_contract import ModelContract
+from ..algorithms.progress import UserError
 from ..algorithms.street2sat.views import STREET_PX
 from .export import export_onnx
 
@@ -28,6 +33,23 @@ EVAL_FRAMES = 60             # per world and season
 TRAIN_SEEDS = list(range(1000, 1022))   # those with a cached world are used (STREET2SAT_LM_WORLDS: how many)
 TRAIN_FRAMES = 60            # per world and season
 VAL_SEEDS, VAL_FRAMES = [1024, 1025], 30
+MINUTES = 35                 # training budget (STREET2SAT_LM_MINUTES overrides)
+REFINE = 16                  # channels of the full-resolution head (LandmarkUNet ``refine``)
+BACKGROUND_WEIGHT = 0.03     # background is ~99 % of the pixels
+SMALL_PIXELS = 150           # a landmark of n < SMALL_PIXELS px weighs sqrt(SMALL_PIXELS / n) (at most 4)
+
+
+def pixel_weights(masks, k):
+    """Per-pixel loss weights: background BACKGROUND_WEIGHT, a landmark's pixels
+    sqrt(SMALL_PIXELS / its size) clipped to [1, 4], so small landmarks (most of
+    the misses) count as much as a few times their pixels."""
+    out = np.empty(masks.shape, np.float32)
+    for i, m in enumerate(masks):
+        n = np.bincount(m.ravel(), minlength=k).astype(np.float32)
+        lut = np.clip(np.sqrt(SMALL_PIXELS / np.maximum(n, 1)), 1.0, 4.0)
+        lut[0] = BACKGROUND_WEIGHT
+        out[i] = lut[m]
+    return out
 
 
 def landmark_contract(info, classes):
@@ -83,24 +105,27 @@ def main(output_dir: Path, quick: bool = False) -> Path:
     torch.set_num_threads(1)
     torch.manual_seed(1)
     rng = np.random.default_rng(1)
-    budget = 12.0 if quick else 60.0 * float(os.environ.get("STREET2SAT_LM_MINUTES", "20"))
+    budget = 12.0 if quick else 60.0 * float(os.environ.get("STREET2SAT_LM_MINUTES", str(MINUTES)))
     seeds, tr_s, tr_m = _training_worlds(quick)
     va_s, _, va_m = (cached_pairs(CACHE, [1024], 2, distractors=True) if quick
                      else cached_pairs(CACHE, VAL_SEEDS, VAL_FRAMES, distractors=True))
     output_dir = Path(output_dir)
     previous = output_dir / NAME
     k = len(LANDMARK_CLASSES)
-    model = LandmarkUNet(k)
+    model = LandmarkUNet(k, refine=REFINE)
     example = [torch.zeros(1, 3, STREET_PX, STREET_PX)]
     init = os.environ.get("STREET2SAT_LM_INIT", "previous")
     from_previous = init != "scratch" and previous.is_file()
     if from_previous:
-        load_onnx_weights(model, previous, example)
+        try:
+            load_onnx_weights(model, previous, example)
+        except UserError:   # a model without the full-resolution head: its layers, the head at zero
+            base = LandmarkUNet(k)
+            load_onnx_weights(base, previous, example)
+            model.load_state_dict(base.state_dict(), strict=False)
     lr0 = float(os.environ.get("STREET2SAT_LM_LR", "1e-3" if from_previous else "4e-3"))
     opt = torch.optim.Adam(model.parameters(), lr=lr0)
-    weight = torch.ones(k)
-    weight[0] = 0.03    # background is ~99 % of the pixels
-    ce = torch.nn.CrossEntropyLoss(weight=weight)
+    ce = torch.nn.CrossEntropyLoss(reduction="none")
     curves, start, epoch, done, batch = [], time.time(), 0, False, min(16, len(tr_s))
     last_log = start   # a curve point every 1/12 of the budget (a "round")
     while not done:
@@ -128,7 +153,8 @@ def main(output_dir: Path, quick: bool = False) -> Path:
             s = np.clip((s + 1) * rng.uniform(0.85, 1.15, (len(idx), 1, 1, 1)) - 1, -1, 1).astype(np.float32)
             x = torch.from_numpy(np.ascontiguousarray(s.transpose(0, 3, 1, 2)))
             y = torch.from_numpy(np.ascontiguousarray(m).astype(np.int64))
-            loss = ce(model(x), y)
+            w = torch.from_numpy(pixel_weights(np.ascontiguousarray(m), k))
+            loss = (ce(model(x), y) * w).sum() / w.sum()
             opt.zero_grad(); loss.backward(); opt.step()
             total += loss.item(); count += 1
             if time.time() - last_log >= budget / 12.0:

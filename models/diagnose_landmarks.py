@@ -1,0 +1,124 @@
+"""Break a landmark model's mask mAP50 misses and false positives down, by the
+landmark's pixel size (at the model's 128 px): ``python -m street2gis.models.diagnose_landmarks
+[cache.npz] [model.onnx]``. Truth instance = one class in one frame (>= MIN_PIXELS px).
+
+Misses: ``missed`` (< 20 % of its pixels predicted as any landmark), ``wrong_class``
+(mostly predicted, but mostly as another class), ``split`` (its own class covers >= 50 % of
+it, yet no single region reaches IoU 0.5), ``poor_iou`` (otherwise). False positives:
+``stray`` (overlaps no landmark), ``wrong_class`` (overlaps a landmark of another class),
+``extra_piece`` (a further region of a landmark already matched or of its class),
+``poor_iou``. Also two oracles: the predicted foreground's regions given the true class
+(what a perfect colour classifier would give) and the true masks given the predicted class."""
+from __future__ import annotations
+
+import json
+import sys
+
+import numpy as np
+from scipy import ndimage
+
+SIZE_BINS = [(12, 50), (50, 200), (200, 800), (800, 10 ** 9)]
+
+
+def _bin(n):
+    for lo, hi in SIZE_BINS:
+        if lo <= n < hi:
+            return f"{lo}-{hi if hi < 10 ** 9 else 'inf'}"
+    return "tiny"
+
+
+def diagnose(prob, truth, min_pixels=12):
+    from ..algorithms.street2sat.landmarks import instances
+    miss = {}
+    fp = {}
+    tp_by = {}
+    for p, t in zip(prob, truth):
+        cmap = p.argmax(0)
+        preds = sorted(instances(cmap, p), key=lambda q: -q[2])
+        gts = {int(c): t == c for c in np.unique(t) if c != 0}
+        used = {}
+        for c, m, s in preds:
+            g = gts.get(c)
+            if g is not None and c not in used:
+                iou = (m & g).sum() / max((m | g).sum(), 1)
+                if iou >= 0.5:
+                    used[c] = True
+                    continue
+            # false positive
+            ov = t[m]
+            ov = ov[ov > 0]
+            if ov.size == 0:
+                kind = "stray"
+            elif c not in gts or (ov != c).sum() > (ov == c).sum():
+                kind = "wrong_class"
+            elif c in used:
+                kind = "extra_piece"
+            else:
+                kind = "extra_piece" if (m & g).sum() / max(m.sum(), 1) > 0.8 and (m.sum() < 0.5 * g.sum()) else "poor_iou"
+            b = _bin(int(m.sum()))
+            fp.setdefault(kind, {}).setdefault(b, 0)
+            fp[kind][b] += 1
+        for c, g in gts.items():
+            n = int(g.sum())
+            if n < min_pixels:
+                continue
+            b = _bin(n)
+            if c in used:
+                tp_by[b] = tp_by.get(b, 0) + 1
+                continue
+            pc = cmap[g]
+            fg = (pc > 0).mean()
+            if fg < 0.2:
+                kind = "missed"
+            elif (pc == c).mean() < 0.5 * fg:
+                kind = "wrong_class"
+            elif (pc == c).mean() >= 0.5:
+                kind = "split" if ndimage.label(g & (cmap == c), structure=np.ones((3, 3)))[1] > 1 else "poor_iou"
+            else:
+                kind = "poor_iou"
+            miss.setdefault(kind, {}).setdefault(b, 0)
+            miss[kind][b] += 1
+    return {"true_positives_by_size": tp_by, "misses": miss, "false_positives": fp}
+
+
+def oracle_class(prob, truth):
+    """mAP50 of the predicted foreground's regions labelled with the truth's majority class."""
+    from ..algorithms.street2sat.landmarks import mask_map50
+    preds = []
+    for p, t in zip(prob, truth):
+        fgm = p.argmax(0) > 0
+        lab, n = ndimage.label(fgm, structure=np.ones((3, 3)))
+        out = []
+        for i in range(1, n + 1):
+            m = lab == i
+            if m.sum() < 12:
+                continue
+            v = t[m]
+            c = int(np.bincount(v).argmax()) if (v > 0).any() else int(p[:, m].mean(1)[1:].argmax() + 1)
+            if (v > 0).any():
+                c = int(np.bincount(v[v > 0]).argmax())
+            out.append((c, m, float(1 - p[0][m].mean())))
+        preds.append(out)
+    return mask_map50(preds, list(truth))
+
+
+def main(argv):
+    from ..algorithms.street2sat.models import LandmarkModel
+    from ..algorithms.street2sat.landmarks import instances, mask_map50
+    cache = argv[0] if argv else ".build/cache/street2sat_pairs_s1024-1025_n2_f30_distractors.npz"
+    d = np.load(cache)
+    street, truth = d["street"], d["landmarks"]
+    model = LandmarkModel(argv[1] if len(argv) > 1 else None)
+    prob = model.probabilities(street)
+    preds = [instances(p.argmax(0), p) for p in prob]
+    m50, _, prec, rec = mask_map50(preds, list(truth))
+    sizes = [int((t == c).sum()) for t in truth for c in np.unique(t) if c != 0]
+    report = {"cache": cache, "frames": len(street), "mask_map50": m50, "precision": prec, "recall": rec,
+              "truth_by_size": {b: sum(_bin(n) == b for n in sizes) for b in {_bin(n) for n in sizes}},
+              **diagnose(prob, truth), "oracle_true_class_on_predicted_regions": oracle_class(prob, truth)[0]}
+    print(json.dumps(report, indent=1))
+    return report
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
