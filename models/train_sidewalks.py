@@ -28,8 +28,8 @@ from .street2gis_train_common import Curve, WallClockSchedule, torch_single_thre
 
 # Each sensor's training worlds (seed % 2 picks the irregular city) and validation worlds. The camera's
 # 16 worlds (6 grid, 10 irregular: its worst evaluation worlds were irregular) leave out 1013 and 1019,
-# whose irregular cities the layout generator fails on (a shapely TopologicalError in
-# layout_irregular.streetscape).
+# whose irregular cities the layout generator failed on when the shipped model was trained (a shapely
+# TopologicalError in layout_irregular.streetscape, since fixed); kept so that `make train` remakes it.
 CAMERA_SEEDS = tuple(range(1000, 1012)) + (1015, 1017, 1021, 1023)
 TRAIN_SEEDS = {"camera": CAMERA_SEEDS, "stereo": tuple(range(1000, 1007)), "lidar": tuple(range(1000, 1007))}
 VAL_SEEDS = {"camera": (1900, 1901), "stereo": (1900,), "lidar": (1900,)}
