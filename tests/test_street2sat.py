@@ -434,6 +434,24 @@ def test_pooled_square_places_each_frame_at_its_offset():
     assert len(near) == 1 + MAX_POOLED + 9
 
 
+def test_the_pooled_stretch_of_street_does_not_depend_on_the_frame_rate():
+    """stitch.neighbours with the default window: at 1, 2 and 4 frames a second, and walking at
+    1.4 m/s instead of riding at 4.5 m/s, a frame pools the same length of walk behind and
+    ahead of it (to one frame spacing), not the same count of frames."""
+    from street2gis.algorithms.street2sat import stitch
+    for fps, speed in ((1.0, 4.5), (2.0, 4.5), (4.0, 4.5), (2.0, 1.4)):
+        n = int(200 * fps)
+        t = (np.arange(n) / fps + 10.0) * 1e9
+        walk = stitch.walk_positions(t, np.full(n, 90.0), np.full(n, speed))
+        walked = stitch.walked_m(walk)
+        i = n - int(30 * fps)
+        near = stitch.neighbours(i, t, np.ones(n, bool), walked)
+        back, ahead = walked[i] - walked[min(near)], walked[max(near)] - walked[i]
+        step = speed / fps
+        assert stitch.STITCH_BACK_M - step <= back <= stitch.STITCH_BACK_M, (fps, speed, back)
+        assert stitch.STITCH_AHEAD_M - step <= ahead <= stitch.STITCH_AHEAD_M, (fps, speed, ahead)
+
+
 def test_multi_frame_queries_only_for_a_timed_session_with_headings_and_speed():
     """localize._stitched_queries: each frame's square pools its neighbours' projections at their
     dead-reckoned offsets (east at 2 m/s, 0.5 s apart: 1 m, 2 cells, per frame); a folder of loose
