@@ -203,6 +203,15 @@ def _read_layer(path, name) -> dict:
     return out
 
 
+def rewritable(cols: dict, lat, lon) -> tuple:
+    """A layer's columns as ``read_layer`` gave them, ready to be written back whole by
+    ``update_session`` (``replace_layers``) with the positions ``lat``/``lon``: what the
+    reader or writer derives (``geom_lon``/``geom_lat``, ``fid``, ``time_utc``) left out."""
+    out = {k: v for k, v in cols.items() if k not in ("geom_lon", "geom_lat", "fid", "time_utc", "lat", "lon")}
+    out["lat"], out["lon"] = lat, lon
+    return out, (lon, lat)
+
+
 def read_info(path) -> dict:
     t = read_layer(path, INFO)
     with _damaged_session(path):

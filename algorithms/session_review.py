@@ -106,15 +106,14 @@ def save_camera_offset(gpkg, offset_ns: int, reference="stereo", max_track_gap_s
     host = np.asarray(cam["device_time_ns"], np.int64) - int(offset_ns)
     lat, lon, flag, heading = geotag(traj["host_time_ns"], traj["lat"], traj["lon"], host,
                                      max_gap_s=max_track_gap_s, heading=traj.get("heading"))
-    columns = {k: v for k, v in cam.items() if k not in ("fid", "time_utc", "geom_lon", "geom_lat", "lat", "lon")}
-    columns.update(host_time_ns=host, clock_offset_ns=np.full(len(host), int(offset_ns), np.int64),
-                   geotag=flag, heading=heading, lat=lat, lon=lon)
+    columns, lonlat = S.rewritable({**cam, "host_time_ns": host, "geotag": flag, "heading": heading,
+                                    "clock_offset_ns": np.full(len(host), int(offset_ns), np.int64)}, lat, lon)
     old = camera_clock(gpkg)
     row = {"name": CAMERA_CLOCK, "kind": "clock_offset", "stream": "camera", "reference": "host",
            "offset_ns": int(offset_ns), "confidence": 1.0, "method": REVIEW_METHOD, "created_utc": _now(),
            "value": {"estimated_offset_ns": old.offset_ns if old else None,
                      "estimated_method": old.method if old else None}}
-    S.update_session(gpkg, replace_layers={S.frames_layer("camera"): (columns, (lon, lat))}, calibration=[row],
+    S.update_session(gpkg, replace_layers={S.frames_layer("camera"): (columns, lonlat)}, calibration=[row],
                      progress=progress.sub(0, 0.5))
     return sync_streams(gpkg, reference=reference, camera_method="none", max_track_gap_s=max_track_gap_s,
                         progress=progress.sub(0.5, 1.0))

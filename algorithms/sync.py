@@ -453,13 +453,6 @@ def _retime_gnss(session_path, traj, manifest, latency_s, now, log) -> ClockOffs
                        value=v, created_utc=now)
 
 
-def _layer_for_rewrite(cols: dict, lat, lon) -> tuple:
-    """A read layer's columns ready to be written back whole, with new positions."""
-    out = {k: v for k, v in cols.items() if k not in ("geom_lon", "geom_lat", "fid", "time_utc")}
-    out["lat"], out["lon"] = lat, lon
-    return out, (lon, lat)
-
-
 def sync_streams(session_path, reference: str = "stereo", max_gap_ms: float = MAX_GAP_MS,
                  camera_method: str = "auto", search_window_s: float = 30.0, max_track_gap_s: float = 5.0,
                  gnss_latency_s: float | None = None, progress=SILENT) -> SyncResult:
@@ -488,7 +481,7 @@ def sync_streams(session_path, reference: str = "stereo", max_gap_ms: float = MA
     gnss_row = _retime_gnss(session_path, traj, manifest, gnss_latency_s, now, log)
     if gnss_row is not None:
         offsets.append(gnss_row)
-        replace[S.TRAJECTORY] = _layer_for_rewrite(traj, np.asarray(traj["lat"], float),
+        replace[S.TRAJECTORY] = S.rewritable(traj, np.asarray(traj["lat"], float),
                                                    np.asarray(traj["lon"], float))
 
     # --- the camera without a shared clock ---------------------------------------
@@ -583,22 +576,13 @@ def sync_streams(session_path, reference: str = "stereo", max_gap_ms: float = MA
             lon = np.where(redo, lon, np.asarray(f["lon"], float))
             if "heading" in f:
                 new["heading"] = np.where(redo, head, np.asarray(f["heading"], float))
-            replace[S.frames_layer(name)] = _layer_for_rewrite(new, lat, lon)
+            replace[S.frames_layer(name)] = S.rewritable(new, lat, lon)
         log.append(f"geotags re-interpolated on the re-timed fixes: "
                    f"{', '.join(n for n in streams if S.frames_layer(n) in replace or n in frame_updates) or 'none'}")
     if "camera" in frame_updates:
         upd = frame_updates.pop("camera")
         lon, lat = upd.pop("_geom")
-        cam = dict(frames["camera"])
-        cam.update(upd)
-        cam.pop("geom_lon", None)
-        cam.pop("geom_lat", None)
-        cam.pop("fid", None)
-        cam.pop("time_utc", None)
-        cam["lat"], cam["lon"] = lat, lon
-        cam_cols = {k: v for k, v in cam.items() if k not in ("lat", "lon")}
-        cam_cols["lat"], cam_cols["lon"] = lat, lon
-        replace[S.frames_layer("camera")] = (cam_cols, (lon, lat))
+        replace[S.frames_layer("camera")] = S.rewritable({**frames["camera"], **upd}, lat, lon)
     progress(0.8, "writing the session")
     S.update_session(session_path, replace_layers=replace, calibration=[o.as_row() for o in offsets],
                      info={"sync": {"reference": reference, "max_gap_ms": max_gap_ms, "log": log}},

@@ -108,22 +108,14 @@ class Street:
 
 # ----------------------------------------------------------------- geometry
 
-def _minus(a, b):
-    """``a.difference(b)``; where GEOS gives up on the pair (a TopologicalError on some seeds'
-    growing unions of roads), the same on both made valid by a zero buffer. Seeds that never
-    failed are drawn exactly as before."""
+def _overlay(a, op, b):
+    """``a.<op>(b)`` (``op`` "difference" or "union"); where GEOS gives up on the pair (a
+    TopologicalError on some seeds' growing unions of roads), the same on both made valid by a
+    zero buffer. Seeds that never failed are drawn exactly as before."""
     try:
-        return a.difference(b)
+        return getattr(a, op)(b)
     except TopologicalError:
-        return a.buffer(0).difference(b.buffer(0))
-
-
-def _plus(a, b):
-    """``a.union(b)``, with the same fallback as ``_minus``."""
-    try:
-        return a.union(b)
-    except TopologicalError:
-        return a.buffer(0).union(b.buffer(0))
+        return getattr(a.buffer(0), op)(b.buffer(0))
 
 def _direction(line, at_start):
     c = np.asarray(line.coords)
@@ -408,12 +400,12 @@ class _IrregularCity(TreePlanting):
                 head = circle(*s.line.coords[-1], s.width / 2 + TURNING_HEAD).difference(
                     s.line.buffer(s.width / 2, cap_style=FLAT))
                 road = road.difference(head)
-            self.add(_minus(road, road_done), "road", 0.0, **attrs)
-            road_done = _plus(road_done, road)
+            self.add(_overlay(road, "difference", road_done), "road", 0.0, **attrs)
+            road_done = _overlay(road_done, "union", road)
             if head is not None:
-                self.add(_minus(head, road_done), "road", 0.0, **dict(attrs, kind="turning_head", axis=None,
-                                                                       centre=None))
-                road_done = _plus(road_done, head)
+                self.add(_overlay(head, "difference", road_done), "road", 0.0,
+                         **dict(attrs, kind="turning_head", axis=None, centre=None))
+                road_done = _overlay(road_done, "union", head)
         for (i, j), sq in zip(self.junctions, squares):
             g = sq if crosswalk_all is None else sq.difference(crosswalk_all)
             t_junction = i in (streets[j].starts_on, streets[j].ends_on) or j in (streets[i].starts_on,
