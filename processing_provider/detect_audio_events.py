@@ -6,6 +6,7 @@ from qgis.core import (QgsProcessing, QgsProcessingException, QgsProcessingOutpu
                        QgsProcessingParameterString, QgsProcessingParameterVectorDestination)
 
 from .base import Street2GisAlgorithm
+from .layer_inputs import parameter_as_session, session_parameter
 from .styled_outputs import style_on_completion
 
 
@@ -19,7 +20,8 @@ class DetectAudioEventsAlgorithm(Street2GisAlgorithm):
         "Finds the urban sound events of a ride (car horn, siren, dog bark, engine idling, jackhammer, "
         "drilling, children playing, street music, bicycle bell, footsteps, door slam, bus) and puts "
         "each on the map where the rider was when it began.<br>"
-        "<b>INPUT</b>: a session GeoPackage (Import recording): its recorder track, timed by the "
+        "<b>INPUT</b>: a session GeoPackage (Import recording), or any of its layers loaded in the "
+        "project: its recorder track, timed by the "
         "recorder's host index, and its trajectory; the events also replace the session's "
         "<i>audio_events</i> layer. Or leave INPUT empty and give <b>WAV</b> with <b>TRAJECTORY</b> "
         "(a session GeoPackage or a GPX track) and <b>WAV_START</b> (the first sample's UTC time, "
@@ -31,8 +33,7 @@ class DetectAudioEventsAlgorithm(Street2GisAlgorithm):
         "track), host_time_ns, top5. <b>REPORT</b> (optional): HTML with a timeline, and JSON beside it.")
 
     def initAlgorithm(self, config=None):  # noqa: N802
-        self.addParameter(QgsProcessingParameterFile("INPUT", "Session GeoPackage", extension="gpkg",
-                                                     optional=True))
+        self.addParameter(session_parameter(optional=True))
         self.addParameter(QgsProcessingParameterFile("WAV", "WAV file (instead of a session)",
                                                      extension="wav", optional=True))
         self.addParameter(QgsProcessingParameterFile("TRAJECTORY", "Trajectory for the WAV (session or GPX)",
@@ -53,7 +54,7 @@ class DetectAudioEventsAlgorithm(Street2GisAlgorithm):
         out = self.parameterAsOutputLayer(parameters, "OUTPUT", context).split("|")[0]
         if not out.lower().endswith(".gpkg"):
             raise QgsProcessingException("OUTPUT must be a GeoPackage (.gpkg).")
-        session = self.parameterAsFile(parameters, "INPUT", context) or None
+        session = parameter_as_session(self, parameters, "INPUT", context)
         wav = self.parameterAsFile(parameters, "WAV", context) or None
         start = self.parameterAsString(parameters, "WAV_START", context).strip()
         events = detect_audio_events(

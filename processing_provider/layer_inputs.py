@@ -13,8 +13,8 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 
-from qgis.core import (QgsMapLayer, QgsProcessingFeatureSourceDefinition, QgsProcessingUtils, QgsProperty,
-                       QgsProviderRegistry)
+from qgis.core import (QgsMapLayer, QgsProcessing, QgsProcessingFeatureSourceDefinition,
+                       QgsProcessingParameterVectorLayer, QgsProcessingUtils, QgsProperty, QgsProviderRegistry)
 
 from ..algorithms.progress import UserError
 
@@ -100,3 +100,21 @@ def session_and_stream(source: LayerSource):
     if source.layer_name and source.layer_name.startswith(FRAMES_PREFIX):
         stream = source.layer_name[len(FRAMES_PREFIX):]
     return source.path, stream
+
+
+def session_parameter(name="INPUT", description="Session (GeoPackage, or one of its layers)", optional=False):
+    """A session input: the dialog lists the project's layers (any layer of a session
+    stands for its GeoPackage, so the one a user has loaded can be picked) and still
+    browses to a file; scripts and models pass a path, a URI, a layer id or a layer."""
+    return QgsProcessingParameterVectorLayer(name, description, [QgsProcessing.TypeVector], optional=optional)
+
+
+def parameter_as_session(algorithm, parameters, name, context) -> str | None:
+    """The session GeoPackage a ``session_parameter`` names, or None when it is empty."""
+    source = parameter_as_layer_source(algorithm, parameters, name, context)
+    if source is None:
+        return None
+    if not source.path.lower().endswith(".gpkg"):
+        raise UserError(f"{name}: {source.path} is not a session GeoPackage (.gpkg). Make one from a "
+                        "recording with Import recording, or pick a layer of a session.")
+    return source.path

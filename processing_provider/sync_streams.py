@@ -1,11 +1,11 @@
 """street2gis:sync_streams — clock offsets and nearest-timestamp association
 of every stream of a session with a reference stream."""
-from qgis.core import (QgsProcessingOutputString, QgsProcessingParameterEnum,
-                       QgsProcessingParameterFile, QgsProcessingParameterNumber,
-                       QgsProcessingOutputFile)
+from qgis.core import (QgsProcessingOutputFile, QgsProcessingOutputString, QgsProcessingParameterEnum,
+                       QgsProcessingParameterNumber)
 
 from ..algorithms.session import FRAME_STREAMS as REFERENCE_STREAMS
 from .base import Street2GisAlgorithm
+from .layer_inputs import parameter_as_session, session_parameter
 
 METHODS = ("auto", "audio", "image", "none")
 
@@ -19,9 +19,9 @@ class SyncStreamsAlgorithm(Street2GisAlgorithm):
     HELP = (
         "Puts every stream of a session on the host clock and matches it to the reference "
         "stream.<br><br>"
-        "<b>INPUT</b>: a session GeoPackage from Import recording (changed in place, "
-        "atomically). <b>REFERENCE</b>: the stream every other is matched to (default the "
-        "stereo camera, as in the thesis). <b>MAX_GAP_MS</b>: matches farther apart are kept "
+        "<b>INPUT</b>: a session GeoPackage from Import recording, or any of its layers loaded in "
+        "the project (changed in place, atomically). <b>REFERENCE</b>: the stream every other is "
+        "matched to (default the stereo camera, as in the thesis). <b>MAX_GAP_MS</b>: matches farther apart are kept "
         "but marked unmatched.<br>"
         "Clock offsets are estimated, never assumed. The camera without a shared clock is "
         "aligned by <b>CAMERA_METHOD</b>: <i>audio</i> cross-correlates its audio track with "
@@ -40,8 +40,7 @@ class SyncStreamsAlgorithm(Street2GisAlgorithm):
         "Frames geotagged from the track are placed again at the corrected times.")
 
     def initAlgorithm(self, config=None):  # noqa: N802
-        self.addParameter(QgsProcessingParameterFile(
-            "INPUT", "Session GeoPackage", extension="gpkg"))
+        self.addParameter(session_parameter())
         self.addParameter(QgsProcessingParameterEnum(
             "REFERENCE", "Reference stream", options=list(REFERENCE_STREAMS), defaultValue="stereo",
             usesStaticStrings=True))
@@ -60,7 +59,7 @@ class SyncStreamsAlgorithm(Street2GisAlgorithm):
         import json
 
         from ..algorithms.sync import sync_streams
-        path = self.parameterAsFile(parameters, "INPUT", context)
+        path = parameter_as_session(self, parameters, "INPUT", context)
         result = sync_streams(
             session_path=path, reference=self.parameterAsEnumString(parameters, "REFERENCE", context) or "stereo",
             max_gap_ms=self.parameterAsDouble(parameters, "MAX_GAP_MS", context),

@@ -162,3 +162,26 @@ def test_layer_forms_through_processing_run(qgis_app, session_gpkg):
     assert run({"FRAMES": layer.id()}) == uri
     assert run({"FRAMES": layer}) == uri
     assert run({"INPUT": uri}) == uri             # a file parameter given a URI
+
+
+def test_session_inputs_take_a_loaded_layer(qgis_app, session_gpkg, tmp_path):
+    """A session step's INPUT lists the project's layers: any layer of a session (object,
+    id, URI) or the file itself stands for the GeoPackage; anything else is refused by name."""
+    from qgis.core import QgsApplication, QgsProcessingContext, QgsProject, QgsVectorLayer
+    from street2gis.algorithms.progress import UserError
+    from street2gis.processing_provider.layer_inputs import parameter_as_session
+    provider = QgsApplication.processingRegistry().providerById("street2gis")
+    layer = QgsVectorLayer(f"{session_gpkg}|layername=frames_stereo", "frames", "ogr")
+    project = QgsProject()
+    project.addMapLayer(layer)
+    context = QgsProcessingContext()
+    context.setProject(project)
+    for alg_id in ("sync_streams", "detect_audio_events"):
+        alg = provider.algorithm(alg_id)
+        assert alg.parameterDefinition("INPUT").type() == "vector", alg_id
+        for value in (layer, layer.id(), layer.source(), str(session_gpkg)):
+            assert parameter_as_session(alg, {"INPUT": value}, "INPUT", context) == str(session_gpkg)
+    other = tmp_path / "classes.tif"
+    other.write_bytes(b"")
+    with pytest.raises(UserError, match="not a session GeoPackage"):
+        parameter_as_session(provider.algorithm("sync_streams"), {"INPUT": str(other)}, "INPUT", context)

@@ -57,11 +57,13 @@ def test_recording_import_sync_calibrate(app, tmp_path):
     out = tmp_path / "session.gpkg"
     res = run_processing("street2gis:import_recording", {"INPUT": str(root / "recording"), "OUTPUT": str(out)})
     assert res["KIND"] == "recording" and res["FIXES"] > 100
-    res = run_processing("street2gis:sync_streams", {"INPUT": str(out), "REFERENCE": "stereo", "MAX_GAP_MS": 50})
+    from qgis.core import QgsVectorLayer
+    loaded = QgsVectorLayer(f"{out}|layername=frames_stereo", "frames_stereo", "ogr")  # as picked in the dialog
+    res = run_processing("street2gis:sync_streams", {"INPUT": loaded, "REFERENCE": "stereo", "MAX_GAP_MS": 50})
+    assert res["OUTPUT"] == str(out)
     offsets = json.loads(res["OFFSETS"])
     err = offsets["clock:camera"]["offset_ns"] / 1e9 - truth["clocks"]["camera_device_minus_host_s"]
     assert abs(err) < 1e-3
-    from qgis.core import QgsVectorLayer
     for layer in ("frames_camera", "sync", "calibration"):
         assert QgsVectorLayer(f"{out}|layername={layer}", layer, "ogr").isValid()
     res = run_processing("street2gis:calibrate_lidar_camera",
