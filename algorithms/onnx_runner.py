@@ -17,9 +17,12 @@ SHIPPED = Path(__file__).resolve().parents[1] / "models"
 
 
 def softmax(logits, axis=0):
-    """Class probabilities from a model's logits along ``axis``."""
-    e = np.exp(logits - logits.max(axis, keepdims=True))
-    return e / e.sum(axis, keepdims=True)
+    """Class probabilities from a model's logits along ``axis`` (float32; in one
+    buffer: per frame this runs on a few hundred thousand logits)."""
+    e = np.subtract(logits, np.max(logits, axis, keepdims=True), dtype=np.float32)
+    np.exp(e, out=e)
+    e /= e.sum(axis, keepdims=True)
+    return e
 
 
 def shipped_model(name):
@@ -120,7 +123,9 @@ class OnnxModel:
     def normalise(self, name, array):
         """uint8/float NHWC or NCHW-ready array -> normalised float32 NCHW."""
         spec = self.input_spec(name)
-        x = np.asarray(array, dtype=np.float32)
+        x = np.asarray(array)
+        if x.dtype != np.uint8:
+            x = x.astype(np.float32, copy=False)
         channels = len(spec.get("channels", [])) or spec["shape"][1]
         if x.ndim == 3:
             x = x[None]
@@ -134,11 +139,17 @@ class OnnxModel:
                 raise UserError(f"{self.path.name}: input '{name}' needs size {spec['shape'][2:]} "
                                 f"(H, W), got {x.shape[2:]}.")
         norm = spec.get("normalisation", {})
-        x = x * float(norm.get("scale", 1.0))
+        # (x * scale - mean) / std as one multiply-add per channel into a fresh buffer
+        scale = np.full(channels, float(norm.get("scale", 1.0)), np.float32)
+        offset = np.zeros(channels, np.float32)
         if "mean" in norm:
-            x = (x - np.asarray(norm["mean"], np.float32)[None, :, None, None]) / \
-                np.asarray(norm["std"], np.float32)[None, :, None, None]
-        return np.ascontiguousarray(x, dtype=np.float32)
+            std = np.broadcast_to(np.asarray(norm["std"], np.float32), (channels,))
+            mean = np.broadcast_to(np.asarray(norm["mean"], np.float32), (channels,))
+            scale, offset = scale / std, -mean / std
+        out = np.empty(x.shape, np.float32)     # C-contiguous, as onnxruntime wants it
+        np.multiply(x, scale[None, :, None, None], out=out)
+        out += offset[None, :, None, None]
+        return out
 
     def run(self, inputs, batch_size=8, normalise=True):
         """``inputs``: {name: array with a batch dimension}. Returns {output name: array}."""
