@@ -5,6 +5,7 @@ from qgis.core import (QgsProcessingOutputNumber, QgsProcessingParameterFile,
                        QgsProcessingParameterString)
 
 from .base import Street2GisAlgorithm
+from .layer_inputs import parameter_as_session, session_parameter
 
 
 class CalibrateLidarCameraAlgorithm(Street2GisAlgorithm):
@@ -26,10 +27,10 @@ class CalibrateLidarCameraAlgorithm(Street2GisAlgorithm):
         "plane/border refinement. <b>CORRESPONDENCES</b>: a CSV of x,y,z,u,v rows (the "
         "thesis's manual way). Outputs: extrinsics JSON (R, t, reprojection RMS in px) and an "
         "overlay PNG of the cloud projected into the image, coloured by range.<br>"
-        "<b>SESSION</b> (optional): a session GeoPackage; the result is also stored as its "
-        "<i>lidar_to_camera</i> calibration row (replacing an older one), which street_to_gis's "
-        "DEPTH_SOURCE lidar reads. With a session, INPUT may be left empty: the session's recording "
-        "folder is used.")
+        "<b>SESSION</b> (optional): a session GeoPackage, or any of its layers loaded in the "
+        "project; the result is also stored as its <i>lidar_to_camera</i> calibration row "
+        "(replacing an older one), which street_to_gis's DEPTH_SOURCE lidar reads. With a "
+        "session, INPUT may be left empty: the session's recording folder is used.")
 
     def initAlgorithm(self, config=None):  # noqa: N802
         self.addParameter(QgsProcessingParameterFile(
@@ -46,9 +47,8 @@ class CalibrateLidarCameraAlgorithm(Street2GisAlgorithm):
         self.addParameter(QgsProcessingParameterFile(
             "CORRESPONDENCES", "Correspondences CSV (x,y,z,u,v), optional", extension="csv",
             optional=True))
-        self.addParameter(QgsProcessingParameterFile(
-            "SESSION", "Session GeoPackage to store the calibration in (optional)", extension="gpkg",
-            optional=True))
+        self.addParameter(session_parameter("SESSION", "Session to store the calibration in (GeoPackage, "
+                                            "or one of its layers)", optional=True))
         self.addParameter(QgsProcessingParameterFileDestination(
             "OUTPUT", "Extrinsics JSON", fileFilter="JSON (*.json)"))
         self.addParameter(QgsProcessingParameterFileDestination(
@@ -59,7 +59,7 @@ class CalibrateLidarCameraAlgorithm(Street2GisAlgorithm):
         from ..algorithms.calibration import calibrate_lidar_camera
         overlay = self.parameterAsFileOutput(parameters, "OVERLAY", context) or None
         output = self.parameterAsFileOutput(parameters, "OUTPUT", context)
-        session_gpkg = self.parameterAsFile(parameters, "SESSION", context) or None
+        session_gpkg = parameter_as_session(self, parameters, "SESSION", context)
         result = calibrate_lidar_camera(
             input_path=self.parameterAsString(parameters, "INPUT", context) or None, output_json=output,
             session_gpkg=session_gpkg,

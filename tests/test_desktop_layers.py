@@ -176,11 +176,12 @@ def test_session_inputs_take_a_loaded_layer(qgis_app, session_gpkg, tmp_path):
     project.addMapLayer(layer)
     context = QgsProcessingContext()
     context.setProject(project)
-    for alg_id in ("sync_streams", "detect_audio_events"):
+    for alg_id, name in (("sync_streams", "INPUT"), ("detect_audio_events", "INPUT"),
+                         ("calibrate_lidar_camera", "SESSION")):
         alg = provider.algorithm(alg_id)
-        assert alg.parameterDefinition("INPUT").type() == "vector", alg_id
+        assert alg.parameterDefinition(name).type() == "vector", alg_id
         for value in (layer, layer.id(), layer.source(), str(session_gpkg)):
-            assert parameter_as_session(alg, {"INPUT": value}, "INPUT", context) == str(session_gpkg)
+            assert parameter_as_session(alg, {name: value}, name, context) == str(session_gpkg)
     other = tmp_path / "classes.tif"
     other.write_bytes(b"")
     with pytest.raises(UserError, match="not a session GeoPackage"):
