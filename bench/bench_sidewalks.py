@@ -83,11 +83,19 @@ def world_name(seed, traffic, season, irregular):
     return f"{'irregular' if irregular else 'grid'}-s{seed}-{traffic}-{season}"
 
 
-def make_sessions():
+EVAL_FPS = 1.0       # frames (and LiDAR scans) per second of the evaluation rides (the recorder's default is 2)
+
+
+def cache_of(fps):
+    """The evaluation sessions' folder for a frame rate (0.5 fps: the first rounds' ``sidewalk_eval``)."""
+    return CACHE if fps == 0.5 else ROOT / ".build" / f"sidewalk_eval_{fps:g}fps"
+
+
+def make_sessions(fps=EVAL_FPS):
     out = []
     for spec in EVAL_WORLDS:
         start = time.time()
-        out.append((world_name(*spec), evaluation_session(*spec, CACHE / world_name(*spec))))
+        out.append((world_name(*spec), evaluation_session(*spec, cache_of(fps) / world_name(*spec), fps=fps)))
         print(f"   {out[-1][0]}: {out[-1][1]} ({time.time() - start:.0f} s)", flush=True)
     return out
 
@@ -142,31 +150,59 @@ def evaluate_masks(seeds=MASK_EVAL_SEEDS, frames=MASK_EVAL_FRAMES):
     return out
 
 
-def evaluate(sessions, output=ROOT / "docs" / "sidewalks_eval.json"):
-    """Every sensor and the fusion of all on each evaluation world; the worst world per figure."""
+def evaluate(sessions, output=ROOT / "docs" / "sidewalks_eval.json", orthophoto=True, history=None):
+    """Every sensor and the fusion of all on each evaluation world; the worst world per figure. With
+    ``orthophoto`` the frames are registered to the world's orthophoto (the polygons' figures), and
+    the same frames' polygons without it are scored too (``polygon_iou_gnss``), with the frames'
+    position error against the truth before and after. ``history``: earlier rounds' rows kept."""
+    import tempfile
+
     from street2gis.algorithms.atomic import atomic_write_text
-    from street2gis.algorithms.sidewalks.pipeline import segment_sidewalks
+    from street2gis.algorithms.sidewalks import pipeline as P
     from street2gis.algorithms.simulation.sidewalk_truth import SimulatedTruth
     worlds = []
     for name, gpkg in sessions:
-        done = gpkg.parent / "sidewalks_world.json"       # a world scored before with these models and code
+        done = gpkg.parent / ("sidewalks_world_ortho.json" if orthophoto else "sidewalks_world.json")
         inputs = list((ROOT / "models").glob("sidewalk_*.onnx")) + list((ROOT / "algorithms" / "sidewalks").glob("*.py"))
         if done.is_file() and done.stat().st_mtime > max(p.stat().st_mtime for p in inputs):
             worlds.append(json.loads(done.read_text()))
             continue
         truth = SimulatedTruth.of(gpkg)
         start = time.time()
-        result = segment_sidewalks(gpkg, "all", "ground", output=gpkg.parent / "sidewalks.gpkg",
-                                   coverage=gpkg.parent / "sidewalks_coverage.tif",
-                                   report=gpkg.parent / "sidewalks_report.html", truth=truth)
+        got, real = {}, P.register
+
+        def keep(records, grid, epsg, ortho, **kw):
+            got.update(records=records, grid=grid, epsg=epsg)
+            return real(records, grid, epsg, ortho, **kw)
+        P.register = keep
+        try:
+            result = P.segment_sidewalks(gpkg, "all", "ground", output=gpkg.parent / "sidewalks.gpkg",
+                                         coverage=gpkg.parent / "sidewalks_coverage.tif",
+                                         report=gpkg.parent / "sidewalks_report.html", truth=truth,
+                                         orthophoto=orthophoto_of(gpkg) if orthophoto else None)
+        finally:
+            P.register = real
         entry = {"world": name, "truth": result.truth, "polygon_iou": result.polygon_iou,
                  "sensors": {r.sensor: {k: v for k, v in r.summary().items() if k != "model"} for r in result.runs},
                  "seconds": round(time.time() - start, 1)}
+        iou = result.polygon_iou
+        entry["polygon_iou"]["precision"] = iou["intersection_m2"] / max(iou["polygons_m2"], 1e-9)
+        entry["polygon_iou"]["recall"] = iou["intersection_m2"] / max(iou["reference_m2"], 1e-9)
+        if orthophoto and got:
+            reg = dict(result.registration)
+            with tempfile.TemporaryDirectory() as tmp:
+                entry["polygon_iou_gnss"] = scored_shifts(gpkg, got, {}, tmp)
+                cell = got["grid"].cell
+                applied = {k: (int(round(-v[1] / cell)), int(round(v[0] / cell))) for k, v in result.frame_shifts.items()}
+                entry["polygon_iou"]["position_rms_m"] = scored_shifts(gpkg, got, applied, tmp)["position_rms_m"]
+            entry["registration"] = reg
         worlds.append(entry)
         atomic_write_text(done, json.dumps(entry, indent=1))
         print(f"   {name}: " + ", ".join(f"{s} Dice {v['pooled']['dice']:.4f} (per frame {v['mean_per_frame']['dice']:.4f})"
                                         for s, v in entry["sensors"].items())
-              + f"; polygons IoU {result.polygon_iou['iou']:.3f}", flush=True)
+              + f"; polygons IoU {result.polygon_iou['iou']:.3f}"
+              + (f" (GNSS positions as recorded: {entry['polygon_iou_gnss']['iou']:.3f})" if "polygon_iou_gnss" in entry
+                 else ""), flush=True)
     summary = {}
     for sensor in SENSORS:
         pooled = [w["sensors"][sensor]["pooled"]["dice"] for w in worlds]
@@ -177,7 +213,11 @@ def evaluate(sessions, output=ROOT / "docs" / "sidewalks_eval.json"):
                            "worst_world": worlds[worst]["world"], "worst_dice": pooled[worst]}
     ious = [w["polygon_iou"]["iou"] for w in worlds]
     summary["polygons"] = {"mean_iou": float(np.mean(ious)), "worst_world": worlds[int(np.argmin(ious))]["world"],
-                           "worst_iou": float(np.min(ious))}
+                           "worst_iou": float(np.min(ious)), "registered_to_orthophoto": bool(orthophoto)}
+    if all("polygon_iou_gnss" in w for w in worlds):
+        gnss = [w["polygon_iou_gnss"]["iou"] for w in worlds]
+        summary["polygons_gnss_positions"] = {"mean_iou": float(np.mean(gnss)), "worst_iou": float(np.min(gnss)),
+                                              "worst_world": worlds[int(np.argmin(gnss))]["world"]}
     cache = CACHE / "masks_in_memory.json"
     if cache.is_file() and cache.stat().st_mtime > max(p.stat().st_mtime for p in (ROOT / "models").glob("sidewalk_*.onnx")):
         masks = json.loads(cache.read_text())
@@ -193,8 +233,104 @@ def evaluate(sessions, output=ROOT / "docs" / "sidewalks_eval.json"):
     training = {s: f"{spans(TRAIN_SEEDS[s])} (validation {spans(VAL_SEEDS[s])})" for s in SENSORS}
     data = {"eval_worlds": [w["world"] for w in worlds], "training_seeds": training,
             "summary": summary, "worlds": worlds, "masks_in_memory": masks}
+    if history:
+        data["history"] = history
     atomic_write_text(output, json.dumps(data, indent=1))
     return data
+
+
+# Tuning rides of the orthophoto registration (never the evaluation worlds 11-15): seed 16's 40 m ride
+# of the tests, and three 300 m rides of street2sat's benchmark cache (seeds 21, 24: grid; 33: irregular;
+# their stereo camera at 2 fps, the wide camera and LiDAR at 0.2)
+TUNE_RIDES = (("seed16-40m", ROOT / ".build" / "sw_register_tune" / "seed16-ride" / "session.gpkg", "all"),
+              ("grid-s21-300m", ROOT / ".build" / "cache" / "s2s_eval" / "grid-s21-300m_clockwise" / "session.gpkg", "stereo"),
+              ("grid-s24-300m-winter-busy", ROOT / ".build" / "cache" / "s2s_eval" / "grid-s24-300m-winter-busy_clockwise" / "session.gpkg", "stereo"),
+              ("irregular-s33-300m-busy", ROOT / ".build" / "cache" / "s2s_eval" / "irregular-s33-300m-busy_clockwise" / "session.gpkg", "stereo"))
+
+
+def orthophoto_of(gpkg):
+    """A simulated session's orthophoto (its world folder), the one a user would bring."""
+    from street2gis.algorithms.simulation.sidewalk_truth import SimulatedTruth
+    truth = SimulatedTruth.of(gpkg)
+    return truth.world_dir / truth.truth["world_files"]["orthophoto"]
+
+
+def captured_frames(gpkg, sensor, folder):
+    """segment_sidewalks' per-frame cells of a ride (with the shipped models), kept in ``folder``."""
+    import pickle
+    import tempfile
+
+    from street2gis.algorithms.sidewalks import pipeline as P
+    from street2gis.algorithms.sidewalks.register import Registration
+    cache = Path(folder) / "frames.pkl"
+    if cache.is_file():
+        return pickle.loads(cache.read_bytes())
+    got = {}
+
+    def capture(records, grid, epsg, orthophoto, **kw):
+        got.update(records=records, grid=grid, epsg=epsg)
+        return {}, Registration()
+    real = P.register
+    P.register = capture
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            P.segment_sidewalks(gpkg, sensor, "ground", output=Path(tmp) / "s.gpkg", masks=Path(tmp) / "m",
+                                update_session=False, orthophoto=orthophoto_of(gpkg))
+    finally:
+        P.register = real
+    Path(folder).mkdir(parents=True, exist_ok=True)
+    cache.write_bytes(pickle.dumps(got))
+    return got
+
+
+def scored_shifts(gpkg, got, shifts, tmp):
+    """Polygons of the captured frames under ``shifts``: IoU, precision, recall, and the frames'
+    position error (RMS, m) against the world's truth."""
+    from street2gis.algorithms.sidewalks.pipeline import FUSION_ORDER, _write_outputs
+    from street2gis.algorithms.sidewalks.project import Fusion
+    from street2gis.algorithms.sidewalks.register import shifted
+    from street2gis.algorithms.simulation.sidewalk_truth import SimulatedTruth
+    truth = SimulatedTruth.of(gpkg)
+    fusions = shifted(got["records"], shifts, got["grid"])
+    fusion = Fusion.combined([fusions[s] for s in FUSION_ORDER if s in fusions])
+    out = Path(tmp) / f"p{len(list(Path(tmp).glob('*.gpkg')))}.gpkg"
+    _write_outputs(fusion, got["epsg"], out, None)
+    iou = truth.polygon_iou(out)
+    err = []
+    cell = got["grid"].cell
+    for f in got["records"]:
+        true = truth.truth[f"frames_{f.sensor}"][f.frame]
+        dr, dc = shifts.get((f.sensor, f.frame), (0, 0))
+        err.append(np.hypot(f.x + dc * cell - true["x"], f.y - dr * cell - true["y"]))
+    return {"iou": round(iou["iou"], 4), "precision": round(iou["intersection_m2"] / max(iou["polygons_m2"], 1e-9), 4),
+            "recall": round(iou["intersection_m2"] / max(iou["reference_m2"], 1e-9), 4),
+            "position_rms_m": round(float(np.sqrt(np.mean(np.square(err)))), 3)}
+
+
+def tune_registration(rides=TUNE_RIDES, grid=None, folder=ROOT / ".build" / "sw_register_tune"):
+    """IoU of the tuning rides' polygons without and with the registration, for each parameter set
+    in ``grid`` (dicts of register()'s keywords; default: the shipped ones)."""
+    import tempfile
+
+    from street2gis.algorithms.sidewalks.register import register
+    grid = grid or [{}]
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, gpkg, sensor in rides:
+            if not gpkg.is_file():
+                print(f"   {name}: no session {gpkg}", flush=True)
+                continue
+            got = captured_frames(gpkg, sensor, Path(folder) / name)
+            base = scored_shifts(gpkg, got, {}, tmp)
+            print(f"   {name} ({sensor}, {len(got['records'])} frames): without {base}", flush=True)
+            for params in grid:
+                start = time.time()
+                shifts, reg = register(got["records"], got["grid"], got["epsg"], orthophoto_of(gpkg), **params)
+                r = scored_shifts(gpkg, got, shifts, tmp)
+                rows.append({"ride": name, "params": params, "without": base, "with": r,
+                             "whole_ride": reg.whole_ride, "seconds": round(time.time() - start, 1)})
+                print(f"      {params}: {r} whole {reg.whole_ride} ({rows[-1]['seconds']} s)", flush=True)
+    return rows
 
 
 if __name__ == "__main__":
@@ -202,10 +338,27 @@ if __name__ == "__main__":
     parser.add_argument("--sessions", action="store_true", help="only make the evaluation sessions")
     parser.add_argument("--evaluate", action="store_true", help="score the evaluation worlds (docs/sidewalks_eval.json)")
     parser.add_argument("--made", action="store_true", help="with --evaluate: only the sessions already made")
+    parser.add_argument("--tune", action="store_true", help="the orthophoto registration on the tuning rides")
+    parser.add_argument("--fps", type=float, default=EVAL_FPS, help="frame rate of the evaluation rides")
+    parser.add_argument("--no-orthophoto", action="store_true", help="GNSS positions only (no registration)")
+    parser.add_argument("--history", default="", help="keep the figures now in docs/sidewalks_eval.json as a "
+                        "history row with this label")
     args = parser.parse_args()
     sys.path.insert(0, str(ROOT / ".build" / "pkg"))
     if args.sessions:
-        make_sessions()
+        make_sessions(args.fps)
+    if args.tune:
+        tune_registration()
     if args.evaluate:
-        made = [(world_name(*w), CACHE / world_name(*w) / "session.gpkg") for w in EVAL_WORLDS]
-        evaluate([m for m in made if m[1].is_file()] if args.made else make_sessions())
+        made = [(world_name(*w), cache_of(args.fps) / world_name(*w) / "session.gpkg") for w in EVAL_WORLDS]
+        old = ROOT / "docs" / "sidewalks_eval.json"
+        history = None
+        if old.is_file():
+            before = json.loads(old.read_text())
+            history = before.get("history", [])
+            if args.history:
+                history = history + [{"label": args.history, "summary": before["summary"], "polygons": {
+                    w["world"]: {k: w["polygon_iou"].get(k) for k in ("iou", "precision", "recall", "reference_seen_share")}
+                    for w in before["worlds"]}}]
+        evaluate([m for m in made if m[1].is_file()] if args.made else make_sessions(args.fps),
+                 orthophoto=not args.no_orthophoto, history=history)

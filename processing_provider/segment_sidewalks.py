@@ -4,7 +4,8 @@ a coverage raster (algorithms/sidewalks)."""
 from qgis.core import (QgsProcessing, QgsProcessingException, QgsProcessingOutputNumber,
                        QgsProcessingParameterEnum, QgsProcessingParameterFile, QgsProcessingParameterNumber,
                        QgsProcessingParameterFileDestination, QgsProcessingParameterFolderDestination,
-                       QgsProcessingParameterRasterDestination, QgsProcessingParameterVectorDestination)
+                       QgsProcessingParameterRasterDestination, QgsProcessingParameterRasterLayer,
+                       QgsProcessingParameterVectorDestination)
 
 from .base import Street2GisAlgorithm
 from .styled_outputs import style_on_completion
@@ -28,6 +29,13 @@ class SegmentSidewalksAlgorithm(Street2GisAlgorithm):
         "camera (walkable surfaces are ground), mono = the monocular depth model, stereo = SGBM on the pair, "
         "lidar = the scan through the LiDAR-camera calibration (stereo and lidar: the stereo camera only). "
         "The LiDAR's mask always uses the scan's own points.<br>"
+        "<b>ORTHOPHOTO</b> (optional): an orthophoto of the area (any RGB or grey raster with a CRS, e.g. the one "
+        "you give Street2GIS). GNSS positions wander by about a metre, and every frame's mask moves with "
+        "them; with an orthophoto each stretch of the ride (30 s) is shifted, by up to 3 m in 0.25 m steps, to "
+        "where its walkable cells agree best with the orthophoto's colours (mutual information: no training, "
+        "any season, robust to parts of the photo that are out of date), the shifts smoothed over time, and "
+        "only where the best shift stands out clearly; elsewhere the whole ride's shift, or none. The shifts "
+        "applied are in the log and the REPORT. Without it the GNSS positions are used as they are.<br>"
         "<b>OUTPUT</b>: walkable polygons fused over the frames (a cell is walkable where at least half the "
         "frames that saw it say so). <b>OUTPUT_COVERAGE</b> (optional): band 1 = frames that saw each cell, "
         "band 2 = their walkable share (%). <b>OUTPUT_MASKS</b> (optional; default "
@@ -48,6 +56,8 @@ class SegmentSidewalksAlgorithm(Street2GisAlgorithm):
             enum = QgsProcessingParameterEnum(name, label, options=list(options), defaultValue=default)
             enum.setUsesStaticStrings(True)
             self.addParameter(enum)
+        self.addParameter(QgsProcessingParameterRasterLayer("ORTHOPHOTO", "Orthophoto to register the frames to",
+                                                            optional=True))
         self.addParameter(QgsProcessingParameterVectorDestination("OUTPUT", "Sidewalk polygons",
                                                                   QgsProcessing.TypeVectorPolygon))
         self.addParameter(QgsProcessingParameterRasterDestination("OUTPUT_COVERAGE", "Coverage raster",
@@ -80,6 +90,9 @@ class SegmentSidewalksAlgorithm(Street2GisAlgorithm):
         models = {s: self.parameterAsFile(parameters, f"MODEL_{s.upper()}", context) or None
                   for s in ("camera", "stereo", "lidar")}
         truth = SimulatedTruth.of(session) if session and Path(session).is_file() else None
+        ortho = self.parameterAsRasterLayer(parameters, "ORTHOPHOTO", context)
+        if parameters.get("ORTHOPHOTO") and ortho is None:
+            raise QgsProcessingException("ORTHOPHOTO is not a raster layer.")
         result = segment_sidewalks(
             session,
             sensor=self.parameterAsEnumString(parameters, "SENSOR", context) or "all",
@@ -87,7 +100,8 @@ class SegmentSidewalksAlgorithm(Street2GisAlgorithm):
             output=out, coverage=coverage, masks=masks,
             report=self.parameterAsFileOutput(parameters, "REPORT", context) or None,
             models={k: v for k, v in models.items() if v}, truth=truth,
-            max_frames=self.parameterAsInt(parameters, "MAX_FRAMES", context) or None, progress=progress)
+            max_frames=self.parameterAsInt(parameters, "MAX_FRAMES", context) or None,
+            orthophoto=ortho.source() if ortho is not None else None, progress=progress)
         for line in result.log:
             feedback.pushInfo(line)
         results = {"OUTPUT": out, "POLYGONS": result.n_polygons, "OUTPUT_MASKS": result.masks,

@@ -53,3 +53,28 @@ def test_a_model_of_another_task_is_named(qgis_app, session, tmp_path):
                        {"INPUT": str(session), "SENSOR": "stereo", "MODEL_STEREO": str(bad),
                         "OUTPUT": str(tmp_path / "sidewalks.gpkg")})
     assert not (tmp_path / "sidewalks.gpkg").exists()
+
+
+def test_orthophoto_registers_the_frames_and_reports_the_shifts(qgis_app, session, tmp_path):
+    from street2gis.algorithms.simulation.sidewalk_truth import SimulatedTruth
+    ortho = SimulatedTruth.of(session).world_dir / "orthophoto.tif"
+    result = run_processing("street2gis:segment_sidewalks",
+                            {"INPUT": str(session), "SENSOR": "stereo", "ORTHOPHOTO": str(ortho),
+                             "OUTPUT": str(tmp_path / "sidewalks.gpkg"), "REPORT": str(tmp_path / "report.html")})
+    assert result["POLYGONS"] > 0
+    report = json.loads((tmp_path / "report.json").read_text())
+    reg = report["registration"]
+    assert reg["frames"] == result["FRAMES"] and reg["orthophoto"] == str(ortho)
+    assert all("shift_m" in f for f in report["frames"]["stereo"])
+    assert "registered to the orthophoto" in (tmp_path / "report.html").read_text()
+
+
+def test_orthophoto_that_is_no_raster_is_refused(qgis_app, session, tmp_path):
+    from qgis.core import QgsProcessingException
+    bad = tmp_path / "photo.tif"
+    bad.write_text("not a raster")
+    with pytest.raises(QgsProcessingException, match="ORTHOPHOTO"):
+        run_processing("street2gis:segment_sidewalks",
+                       {"INPUT": str(session), "SENSOR": "stereo", "ORTHOPHOTO": str(bad),
+                        "OUTPUT": str(tmp_path / "sidewalks.gpkg")})
+    assert not (tmp_path / "sidewalks.gpkg").exists()

@@ -21,6 +21,7 @@ from ..progress import SILENT, UserError
 from .evaluate import confusion, scores
 from .masks import SENSORS, SidewalkModel
 from .project import Fusion, camera_ground, lidar_ground, track_headings, track_positions, walkable_ground_depth
+from .register import FrameCells, register, shifted
 
 FUSION_ORDER = ("lidar", "stereo", "camera")     # the most exact geometry first (Fusion.combined)
 TRACK_SMOOTHING_S = 1.0      # s either side: the fixes a frame's position is fitted to (track_positions)
@@ -66,11 +67,15 @@ class SidewalkResult:
     polygon_iou: dict | None = None
     report: str | None = None
     log: list = field(default_factory=list)
+    registration: dict | None = None        # the shifts applied to register the frames to ORTHOPHOTO
+    frame_shifts: dict | None = None        # (sensor, frame) -> (dE, dN) m
+
 
     def summary(self):
         return {"output": self.output, "coverage": self.coverage, "masks": self.masks, "crs": self.crs,
                 "polygons": self.n_polygons, "walkable_area_m2": self.area_m2, "truth": self.truth,
-                "polygon_iou": self.polygon_iou, "sensors": [r.summary() for r in self.runs]}
+                "polygon_iou": self.polygon_iou, "sensors": [r.summary() for r in self.runs],
+                "registration": self.registration}
 
 
 def _sensors(gpkg, sensor):
@@ -155,12 +160,14 @@ def lidar_image(scan):
 
 def segment_sidewalks(session, sensor="all", depth_source="ground", output=None, coverage=None, masks=None,
                       report=None, models=None, truth=None, update_session=True, max_frames=None,
-                      truth_masks=False, progress=SILENT):
+                      truth_masks=False, orthophoto=None, progress=SILENT):
     """Masks, projection, fusion, polygons (module doc). ``models``: {sensor: ONNX path} (default the
     shipped ones); ``masks``: the folder of the PNG masks (default ``<session>_sidewalks`` beside it);
     ``max_frames``: at most this many frames per sensor, evenly spaced (None: all); ``truth``: a
     simulated session's truth (algorithms/simulation/sidewalk_truth.py SimulatedTruth) to score against;
-    ``truth_masks``: the truth's labels instead of the models' masks (the geometry's ceiling, bench only)."""
+    ``truth_masks``: the truth's labels instead of the models' masks (the geometry's ceiling, bench only);
+    ``orthophoto``: a raster of the area; the frames' positions are then registered to it before the
+    fusion (register.py) and the shifts applied are in the result and the report."""
     from .. import session as S
 
     if not session or not Path(session).is_file():
@@ -176,6 +183,8 @@ def segment_sidewalks(session, sensor="all", depth_source="ground", output=None,
             raise UserError(f"OUTPUT_COVERAGE must be a GeoTIFF (.tif), not {Path(coverage).name}.")
         coverage = check_output_path(coverage, parameter="OUTPUT_COVERAGE")
     sensors = _sensors(session, sensor)
+    if orthophoto and not Path(orthophoto).is_file():
+        raise UserError(f"ORTHOPHOTO: the raster {orthophoto} does not exist.")
     if truth_masks and truth is None:
         raise UserError("truth_masks needs the simulated session's truth.")
     models = dict(models or {})
@@ -187,7 +196,7 @@ def segment_sidewalks(session, sensor="all", depth_source="ground", output=None,
     check_output_path(masks, parameter="OUTPUT_MASKS", folder=True)
     with scratch_dir(masks, "street2gis-masks") as stage:
         result, layers = _segment(session, sensors, depth_source, output, coverage, masks, Path(stage), nets,
-                                  truth, max_frames, truth_masks, progress)
+                                  truth, max_frames, truth_masks, progress, orthophoto)
         for s in sensors:        # the masks go into place once everything else is written
             (masks / s).mkdir(exist_ok=True)
             for png in sorted((Path(stage) / s).glob("*.png")):
@@ -201,7 +210,7 @@ def segment_sidewalks(session, sensor="all", depth_source="ground", output=None,
 
 
 def _segment(session, sensors, depth_source, output, coverage, masks, stage, nets, truth, max_frames, truth_masks,
-             progress):
+             progress, orthophoto=None):
     from pyproj import Transformer
 
     from .. import session as S
@@ -228,6 +237,7 @@ def _segment(session, sensors, depth_source, output, coverage, masks, stage, net
     mono = MonoDepth() if depth_source == "mono" else None
     calib = _calibration(session)
     runs, layers, log = [], {}, []
+    records = []         # every frame's cells, for the registration to the orthophoto
     for si, s in enumerate(sensors):
         sub = progress.sub(si / len(sensors), (si + 1) / len(sensors))
         run = SensorRun(s, nets[s].name)
@@ -299,7 +309,10 @@ def _segment(session, sensors, depth_source, output, coverage, masks, stage, net
                     z = lidar_depth(read_scan(frame.lidar)["xyz"], R, tr,
                                         np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]]), (h, w))
                 pe, pn, pp = camera_ground(pinhole_prob, z, frame.intrinsics, x, y, height, heading)
-            fusion.add(pe, pn, pp)
+            cells = fusion.frame_cells(pe, pn, pp)
+            fusion.add_cells(*cells)
+            if orthophoto:
+                records.append(FrameCells(s, fid, host, *cells, x=x, y=y))
             t3 = time.perf_counter()
             run.seconds["read"] += read_s
             run.seconds["mask"] += t2 - t1
@@ -330,13 +343,27 @@ def _segment(session, sensors, depth_source, output, coverage, masks, stage, net
                      f"{summ['mean_per_frame']['dice']:.4f} mean per frame (worst frame {summ['worst_frame']['frame']}: "
                      f"{summ['worst_frame']['dice']:.4f})")
         log.append(line)
+    registration = None
+    if orthophoto and records:
+        progress(0.97, "registering the frames to the orthophoto")
+        shifts, registration = register(records, grid, epsg, orthophoto, progress=progress)
+        fusions.update(shifted(records, shifts, grid))
+        for run in runs:           # the report lists each frame's shift
+            for entry in run.frames:
+                entry["shift_m"] = list(registration.shift_m.get((run.sensor, entry["frame"]), (0.0, 0.0)))
+        r = registration.summary()
+        log.append(f"orthophoto: {r['frames_shifted']} of {r['frames']} frames shifted (mean "
+                   f"{r['mean_shift_m'][0]:+.2f} m east, {r['mean_shift_m'][1]:+.2f} m north, at most "
+                   f"{r['max_shift_m']:.2f} m); the whole ride's best shift {registration.whole_ride.get('shift_m')}")
     # the most exact geometry first: the LiDAR's own points, then the stereo camera, then the wide camera
     fusion = Fusion.combined([fusions[s] for s in FUSION_ORDER if s in fusions])
     if not int(fusion.seen.max()):
         raise UserError("No frame's walkable surface reached the map (no ground pixels in range); nothing to fuse.")
     n_poly, area = _write_outputs(fusion, epsg, output, coverage)
     result = SidewalkResult(output=output, coverage=coverage, masks=str(masks), runs=runs, n_polygons=n_poly,
-                            area_m2=area, crs=f"EPSG:{epsg}", truth=truth.name() if truth else None, log=log)
+                            area_m2=area, crs=f"EPSG:{epsg}", truth=truth.name() if truth else None, log=log,
+                            registration=registration.summary() if registration else None,
+                            frame_shifts=registration.shift_m if registration else None)
     if truth is not None:
         result.polygon_iou = truth.polygon_iou(output, coverage=coverage)
         log.append(f"polygons: IoU {result.polygon_iou['iou']:.3f} with the world's sidewalks and crosswalks "
@@ -417,6 +444,25 @@ def write_report(path, result: SidewalkResult):
 {''.join(rows)}</table>
 <p>Polygons: {result.n_polygons} ({result.area_m2:.0f} m²){'' if not iou else
 f"; IoU {iou['iou']:.3f} with the reference sidewalks and crosswalks within {iou['corridor_m']:.0f} m of the route"}.</p>
+{_registration_html(result.registration)}
 </body></html>"""
     atomic_write_text(path, html)
     return str(path)
+
+
+def _registration_html(reg):
+    """The report's paragraph on the frames registered to the orthophoto (none without one)."""
+    if not reg:
+        return "<p>Frame positions: GNSS as recorded (no ORTHOPHOTO).</p>"
+    whole = reg.get("whole_ride") or {}
+    rows = "".join(
+        f"<tr><td>{w['t_s']:.0f}</td><td>{w['cells']}</td><td>{'yes' if w.get('used') else 'no'}</td>"
+        f"<td>{'' if 'best_shift_m' not in w else '%+.2f, %+.2f' % tuple(w['best_shift_m'])}</td>"
+        f"<td>{w.get('margin', '')}</td></tr>" for w in reg.get("windows", []))
+    return (f"<h2>Frames registered to the orthophoto</h2><p>{reg['orthophoto']}: {reg['frames_shifted']} of "
+            f"{reg['frames']} frames shifted, on average {reg['mean_shift_m'][0]:+.2f} m east and "
+            f"{reg['mean_shift_m'][1]:+.2f} m north, at most {reg['max_shift_m']:.2f} m; the whole ride's best "
+            f"shift {whole.get('shift_m')} (margin {whole.get('margin')}, "
+            f"{'used where a stretch has no clear peak' if whole.get('applied') else 'not clear, not used'}).</p>"
+            "<table border=\"1\" cellpadding=\"4\"><tr><th>stretch (s from the start)</th><th>cells</th>"
+            "<th>used</th><th>best shift E, N (m)</th><th>margin</th></tr>" + rows + "</table>")

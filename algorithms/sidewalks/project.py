@@ -147,19 +147,28 @@ class Fusion:
         rows = int(np.ceil((y1 - (np.min(north) - margin_m)) / cell))
         return cls(float(x0), float(y1), rows, cols, cell)
 
-    def add(self, east, north, prob):
-        """One frame's points: each cell it reached counts once, with the frame's mean probability there."""
+    def frame_cells(self, east, north, prob):
+        """One frame's points as the cells they reach (rows, cols) and the frame's mean probability
+        in each."""
         c = np.floor((np.asarray(east) - self.x0) / self.cell).astype(np.int64)
         r = np.floor((self.y0 - np.asarray(north)) / self.cell).astype(np.int64)
         ok = (r >= 0) & (r < self.rows) & (c >= 0) & (c < self.cols)
         if not ok.any():
-            return 0
+            return np.zeros(0, np.int32), np.zeros(0, np.int32), np.zeros(0, np.float32)
         flat = r[ok] * self.cols + c[ok]
         cells, inverse, counts = np.unique(flat, return_inverse=True, return_counts=True)
         mean = np.bincount(inverse, weights=np.asarray(prob, np.float64)[ok]) / counts
-        self.seen.ravel()[cells] += 1
-        self.votes.ravel()[cells] += mean.astype(np.float32)
-        return len(cells)
+        return (cells // self.cols).astype(np.int32), (cells % self.cols).astype(np.int32), mean.astype(np.float32)
+
+    def add_cells(self, rows, cols, mean):
+        """A frame's cells (frame_cells; each once) counted, with its mean probability there."""
+        self.seen[rows, cols] += 1
+        self.votes[rows, cols] += mean
+        return len(rows)
+
+    def add(self, east, north, prob):
+        """One frame's points: each cell it reached counts once, with the frame's mean probability there."""
+        return self.add_cells(*self.frame_cells(east, north, prob))
 
     def share(self):
         """Mean walkable probability over the frames that saw each cell (NaN where none did)."""

@@ -1,0 +1,243 @@
+"""Frame positions registered to an orthophoto (segment_sidewalks' ``ORTHOPHOTO``).
+
+A GNSS receiver's error is mostly a slowly wandering offset (the simulated one:
+80 % an offset correlated over a minute, 20 % white noise), and it moves every
+frame's mask on the map. Here each stretch of the ride (``WINDOW_S`` long,
+every ``STEP_S``) is fused on its own, and the 2-D shift (±``MAX_SHIFT_M``, one
+grid cell, 0.25 m, a step) is sought under which the stretch's walkable cells
+agree best with the orthophoto: the mutual information between the fused
+walkable/not-walkable state of the cells the stretch saw and the orthophoto's
+colour there, quantised into ``COLOURS`` clusters (k-means on the ride's
+surroundings). It needs no training and no mapping from colour to class: it
+only asks that walkable cells look alike and different from the rest, which
+holds in summer and winter, and a part of the orthophoto that is out of date
+only weakens it.
+
+Each stretch's mutual-information surface is taken as evidence: at a frame's
+time the surfaces of the stretches around it are summed with Gaussian weights
+in time (``SMOOTH_S``, the offset varies slowly), scaled by the cells they
+rest on (``CELLS_PER_SAMPLE`` cells count as one independent sample), with a
+prior against large shifts (the receiver's metre: ``PRIOR_M``). The peak is
+kept only where it is distinct: ``MIN_MARGIN`` (log-evidence) above the best
+shift at least a metre away; elsewhere the whole ride's summed surface gives
+the shift, and where that is not distinct either, none is applied."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..progress import UserError
+
+MAX_SHIFT_M = 3.0
+WINDOW_S = 30.0
+STEP_S = 5.0
+SMOOTH_S = 10.0
+COLOURS = 12
+CELLS_PER_SAMPLE = 16.0       # 1 m² of 0.25 m cells: neighbouring cells are not independent
+PRIOR_M = 1.5
+MIN_MARGIN = 10.0
+RANGE_M = 8.0                 # m: only the cells this near their frame (0: all): the nearest geometry
+MIN_CELLS = 400               # a stretch that saw fewer cells (25 m²) tells nothing
+
+
+@dataclass
+class FrameCells:
+    """One frame's contribution to a Fusion grid: the cells it reached (row, col) and its mean
+    walkable probability there; ``time_ns`` its host time."""
+    sensor: str
+    frame: int
+    time_ns: int
+    rows: np.ndarray
+    cols: np.ndarray
+    mean: np.ndarray
+    x: float = float("nan")          # where the frame was placed (map metres)
+    y: float = float("nan")
+
+
+@dataclass
+class Registration:
+    shift_m: dict = field(default_factory=dict)        # (sensor, frame) -> (dE, dN) applied
+    windows: list = field(default_factory=list)         # per stretch: time, cells, best shift, margin
+    whole_ride: dict = field(default_factory=dict)
+    orthophoto: str = ""
+
+    def summary(self):
+        shifts = np.array(list(self.shift_m.values()), float).reshape(-1, 2)
+        moved = np.hypot(shifts[:, 0], shifts[:, 1]) if len(shifts) else np.zeros(0)
+        return {"orthophoto": self.orthophoto, "frames": int(len(shifts)),
+                "frames_shifted": int(np.count_nonzero(moved > 0)),
+                "mean_shift_m": [float(v) for v in shifts.mean(0)] if len(shifts) else [0.0, 0.0],
+                "max_shift_m": float(moved.max()) if len(moved) else 0.0,
+                "whole_ride": self.whole_ride, "windows": self.windows,
+                "parameters": {"max_shift_m": MAX_SHIFT_M, "window_s": WINDOW_S, "step_s": STEP_S,
+                               "smooth_s": SMOOTH_S, "colours": COLOURS, "prior_m": PRIOR_M,
+                               "min_margin": MIN_MARGIN}}
+
+
+def orthophoto_labels(path, grid, epsg, margin, colours=COLOURS, seen=None, seed=0):
+    """The orthophoto on the fusion grid widened by ``margin`` cells on every side, its colour
+    quantised into ``colours`` k-means clusters (fitted on the cells the ride saw, ``seen``);
+    -1 where the orthophoto has no data."""
+    import rasterio
+    from rasterio.transform import Affine
+    from rasterio.warp import Resampling, reproject
+    try:
+        src = rasterio.open(path)
+    except Exception as err:     # rasterio's own errors name no parameter
+        raise UserError(f"ORTHOPHOTO: cannot read {path} as a raster ({err}).") from err
+    with src:
+        if src.count < 3 and src.count != 1:
+            raise UserError(f"ORTHOPHOTO: {path} has {src.count} bands; an RGB (3 bands or more) or a grey "
+                            "orthophoto is needed.")
+        if src.crs is None:
+            raise UserError(f"ORTHOPHOTO: {path} has no coordinate reference system.")
+        bands = [1, 2, 3] if src.count >= 3 else [1]
+        rows, cols = grid.rows + 2 * margin, grid.cols + 2 * margin
+        dst = np.zeros((len(bands), rows, cols), np.float32)
+        valid = np.zeros((rows, cols), np.uint8)
+        transform = Affine(grid.cell, 0, grid.x0 - margin * grid.cell, 0, -grid.cell, grid.y0 + margin * grid.cell)
+        for i, b in enumerate(bands):
+            reproject(rasterio.band(src, b), dst[i], dst_transform=transform, dst_crs=f"EPSG:{epsg}",
+                      resampling=Resampling.bilinear, dst_nodata=np.nan)
+        ok = np.isfinite(dst).all(0)
+        valid[ok] = 1
+    if ok.sum() < MIN_CELLS:
+        raise UserError(f"ORTHOPHOTO: {path} does not cover the ride (fewer than {MIN_CELLS} cells of it "
+                        "within its surroundings).")
+    import cv2
+    pixels = np.moveaxis(dst, 0, -1)[ok].astype(np.float32)
+    fit_on = ok.copy()
+    if seen is not None:
+        inner = np.zeros_like(ok)
+        inner[margin:margin + grid.rows, margin:margin + grid.cols] = seen > 0
+        if (inner & ok).sum() >= MIN_CELLS:
+            fit_on = inner & ok
+    sample = np.moveaxis(dst, 0, -1)[fit_on].astype(np.float32)
+    rng = np.random.default_rng(seed)
+    if len(sample) > 50000:
+        sample = sample[rng.choice(len(sample), 50000, replace=False)]
+    k = int(min(colours, max(len(np.unique(sample.round(), axis=0)), 2)))
+    cv2.setRNGSeed(seed)
+    _, _, centres = cv2.kmeans(sample, k, None, (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 0.5),
+                               2, cv2.KMEANS_PP_CENTERS)
+    d = ((pixels[:, None, :] - centres[None]) ** 2).sum(-1)
+    labels = np.full((rows, cols), -1, np.int32)
+    labels[ok] = d.argmin(1)
+    return labels, k
+
+
+def mi_surface(rows, cols, walk, labels, k, margin, shift_cells):
+    """Mutual information (nats) between ``walk`` (0/1 per cell at rows, cols) and the orthophoto
+    labels under every shift (dr, dc) in ``-shift_cells..shift_cells``: (2s+1, 2s+1), and the
+    number of cells counted (those with orthophoto data under the shift, the least over shifts)."""
+    n = 2 * shift_cells + 1
+    out = np.zeros((n, n))
+    least = len(rows)
+    w = walk.astype(np.int64)
+    for i, dr in enumerate(range(-shift_cells, shift_cells + 1)):
+        rr = rows + margin + dr
+        for j, dc in enumerate(range(-shift_cells, shift_cells + 1)):
+            lab = labels[rr, cols + margin + dc]
+            ok = lab >= 0
+            m = int(ok.sum())
+            least = min(least, m)
+            if m == 0:
+                continue
+            joint = np.bincount(w[ok] * k + lab[ok], minlength=2 * k).reshape(2, k).astype(np.float64) / m
+            pw, pl = joint.sum(1, keepdims=True), joint.sum(0, keepdims=True)
+            nz = joint > 0
+            out[i, j] = float((joint[nz] * np.log(joint[nz] / (pw @ pl)[nz])).sum())
+    return out, least
+
+
+def _peak(surface, cell, shift_cells):
+    """(best (dr, dc), margin over the best at least a metre away)."""
+    i, j = np.unravel_index(int(np.argmax(surface)), surface.shape)
+    rr, cc = np.mgrid[-shift_cells:shift_cells + 1, -shift_cells:shift_cells + 1]
+    far = np.hypot(rr - (i - shift_cells), cc - (j - shift_cells)) * cell >= 1.0
+    margin = float(surface[i, j] - surface[far].max()) if far.any() else 0.0
+    return (int(i - shift_cells), int(j - shift_cells)), margin
+
+
+def register(frames, grid, epsg, orthophoto, window_s=WINDOW_S, step_s=STEP_S, smooth_s=SMOOTH_S,
+             max_shift_m=MAX_SHIFT_M, prior_m=PRIOR_M, min_margin=MIN_MARGIN, cells_per_sample=CELLS_PER_SAMPLE,
+             range_m=RANGE_M, per_stretch=True, progress=None):
+    """Per-frame shifts (whole cells) that register the frames' walkable cells to the orthophoto
+    (module doc): {(sensor, frame): (d_row, d_col)} and the Registration record (shifts in metres,
+    east and north)."""
+    s = int(round(max_shift_m / grid.cell))
+    margin = s + 1
+    if range_m:
+        frames_all, frames = frames, []
+        for f in frames_all:
+            near = np.hypot(grid.x0 + (f.cols + 0.5) * grid.cell - f.x, grid.y0 - (f.rows + 0.5) * grid.cell - f.y) <= range_m
+            frames.append(FrameCells(f.sensor, f.frame, f.time_ns, f.rows[near], f.cols[near], f.mean[near], f.x, f.y))
+    seen = np.zeros((grid.rows, grid.cols), np.uint16)
+    for f in frames:
+        seen[f.rows, f.cols] += 1
+    labels, k = orthophoto_labels(orthophoto, grid, epsg, margin, seen=seen)
+    times = np.array([f.time_ns for f in frames], np.float64) / 1e9
+    t0, t1 = float(times.min()), float(times.max())
+    centres = np.arange(t0, t1 + 1e-9, step_s) if t1 - t0 > window_s else np.array([(t0 + t1) / 2])
+    rr, cc = np.mgrid[-s:s + 1, -s:s + 1]
+    prior = -0.5 * (np.hypot(rr, cc) * grid.cell / prior_m) ** 2
+    evidence, windows = [], []
+    for wi, tc in enumerate(centres):
+        if progress is not None:
+            progress.check()
+        pick = [f for f, t in zip(frames, times) if abs(t - tc) <= window_s / 2]
+        if not pick:
+            evidence.append(None)
+            continue
+        flat = np.concatenate([f.rows.astype(np.int64) * grid.cols + f.cols for f in pick])
+        mean = np.concatenate([f.mean for f in pick]).astype(np.float64)
+        cells, inv = np.unique(flat, return_inverse=True)
+        share = np.bincount(inv, weights=mean) / np.bincount(inv)
+        walk = share >= 0.5
+        r, c = cells // grid.cols, cells % grid.cols
+        if len(cells) < MIN_CELLS or walk.all() or not walk.any():
+            evidence.append(None)
+            windows.append({"t_s": round(tc - t0, 1), "cells": int(len(cells)), "used": False})
+            continue
+        mi, least = mi_surface(r, c, walk, labels, k, margin, s)
+        ev = mi * least / cells_per_sample
+        evidence.append(ev)
+        (dr, dc), mg = _peak(ev, grid.cell, s)
+        windows.append({"t_s": round(tc - t0, 1), "cells": int(len(cells)), "used": True,
+                        "best_shift_m": [dc * grid.cell, -dr * grid.cell], "margin": round(mg, 2),
+                        "mi_nats": round(float(mi.max()), 4)})
+    used = [(tc, ev) for tc, ev in zip(centres, evidence) if ev is not None]
+    reg = Registration(windows=windows, orthophoto=str(orthophoto))
+    if not used:
+        return {(f.sensor, f.frame): (0, 0) for f in frames}, reg
+    whole = sum(ev for _, ev in used) + prior
+    (wr, wc), wm = _peak(whole, grid.cell, s)
+    whole_ok = wm >= min_margin
+    reg.whole_ride = {"shift_m": [wc * grid.cell, -wr * grid.cell], "margin": round(wm, 2), "applied": bool(whole_ok)}
+    shifts = {}
+    cache = {}
+    for f, t in zip(frames, times):
+        key = round(t, 1)
+        if key not in cache:
+            wts = [np.exp(-0.5 * ((t - tc) / smooth_s) ** 2) for tc, _ in used]
+            local = sum(w * ev for w, (_, ev) in zip(wts, used)) / max(sum(wts), 1e-12) * min(sum(wts), 1.0)
+            (dr, dc), mg = _peak(local + prior, grid.cell, s)
+            if mg < min_margin or not per_stretch:
+                dr, dc = (wr, wc) if whole_ok else (0, 0)
+            cache[key] = (dr, dc)
+        shifts[(f.sensor, f.frame)] = cache[key]
+        reg.shift_m[(f.sensor, f.frame)] = (cache[key][1] * grid.cell, -cache[key][0] * grid.cell)
+    return shifts, reg
+
+
+def shifted(frames, shifts, grid_like):
+    """Per sensor, a Fusion of the frames with their shifts applied (cells leaving the grid dropped)."""
+    fusions = {}
+    for f in frames:
+        fu = fusions.setdefault(f.sensor, grid_like.empty_like())
+        dr, dc = shifts.get((f.sensor, f.frame), (0, 0))
+        r, c = f.rows + dr, f.cols + dc
+        ok = (r >= 0) & (r < fu.rows) & (c >= 0) & (c < fu.cols)
+        fu.add_cells(r[ok], c[ok], f.mean[ok])
+    return fusions
