@@ -203,6 +203,37 @@ def localize_images_dialog():
     return out
 
 
+def sync_streams_dialog():
+    """A session step's INPUT lists the project's layers: a session layer the user loaded is offered,
+    and picking it names the session GeoPackage."""
+    import processing
+    from qgis.core import QgsProcessingContext, QgsVectorLayer
+    from street2gis.processing_provider.layer_inputs import parameter_as_session
+    layer = QgsVectorLayer(f"{CONFIG['session']}|layername=frames_stereo", "frames_stereo (session)", "ogr")
+    QgsProject.instance().addMapLayer(layer)
+    dialog = processing.createAlgorithmDialog("street2gis:sync_streams")
+    dialog.show()
+    dialog.resize(900, 700)
+    wrapper = dialog.mainWidget().wrappers.get("INPUT")
+    widget = wrapper.wrappedWidget()     # a QgsProcessingMapLayerComboBox around a layer combo box
+    from qgis.PyQt.QtWidgets import QComboBox
+    combos = [widget] if isinstance(widget, QComboBox) else widget.findChildren(QComboBox)
+    names = [c.itemText(i) for c in combos for i in range(c.count())]
+    for c in combos:                     # picked as a user does, from the list
+        index = next((i for i in range(c.count()) if "frames_stereo (session)" in c.itemText(i)), -1)
+        if index >= 0:
+            c.setCurrentIndex(index)
+    settle()
+    value = wrapper.parameterValue()
+    context = QgsProcessingContext()
+    context.setProject(QgsProject.instance())
+    session = parameter_as_session(dialog.algorithm(), {"INPUT": value}, "INPUT", context)
+    path = shot(dialog, "desktop_sync_streams_dialog.png")
+    dialog.close()
+    QgsProject.instance().removeMapLayer(layer.id())
+    return {"widget": type(widget).__name__, "offered": names, "picked_session": session, "screenshot": path}
+
+
 def dependency_dialog():
     from street2gis.plugin.dependency_dialog import DependencyDialog
     fake_root = CONFIG["fake_plugin_root"]
@@ -228,7 +259,8 @@ def main():
     iface.mainWindow().setGeometry(QGuiApplication.primaryScreen().geometry())  # no window manager to maximize
     settle(1.0)
     for function in (environment, street_to_gis, calibrate, panel, sync_review, calibration_review,
-                     frame_viewer, mapped_layers, segment_sidewalks_dialog, localize_images_dialog, dependency_dialog):
+                     frame_viewer, mapped_layers, segment_sidewalks_dialog, localize_images_dialog, sync_streams_dialog,
+                     dependency_dialog):
         step(function)
     RESULTS.pop("panel", None)
     with open(CONFIG["messages"]) as f:

@@ -148,6 +148,13 @@ def test_localize_images_dialog_shows_multi_frame_on_by_default(desktop):
     assert step["help_mentions_multi_frame"] and os.path.getsize(step["screenshot"]) > 10_000
 
 
+def test_sync_streams_dialog_offers_a_loaded_session_layer(desktop):
+    step = _step(desktop, "sync_streams_dialog")
+    assert any("frames_stereo (session)" in name for name in step["offered"]), step["offered"]
+    assert step["picked_session"] == desktop["session"]
+    assert os.path.getsize(step["screenshot"]) > 10_000
+
+
 def test_install_dialog_installs_only_on_consent(desktop):
     step = _step(desktop, "dependency_dialog")
     assert not step["target_existed_before_click"]
