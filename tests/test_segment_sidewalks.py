@@ -203,3 +203,29 @@ def test_a_model_for_another_sensor_or_task_is_refused(tmp_path):
         SidewalkModel("stereo", SHIPPED / "street_depth.onnx")
     with pytest.raises(UserError, match="trained for the stereo sensor"):
         SidewalkModel("camera", SHIPPED / shipped_name("stereo"))
+
+
+def test_imu_headings_steady_the_course_of_a_noisy_track():
+    """A ride east, then a right turn south, fixes 10 Hz with 0.3 m white noise; the IMU's yaw exact
+    but 7 degrees off (declination): the IMU heading with its offset to the track's course is within
+    a degree where the 4 m chord of the noisy track is several off."""
+    from street2gis.algorithms.sidewalks.project import imu_headings
+    rng = np.random.default_rng(3)
+    t = np.arange(0, 120, 0.1)
+    heading = np.where(t < 60, 90.0, np.where(t < 64, 90 + (t - 60) / 4 * 90, 180.0))
+    step = 3.0 * 0.1
+    e = np.cumsum(step * np.sin(np.radians(heading)))
+    n = np.cumsum(step * np.cos(np.radians(heading)))
+    ns = (t * 1e9).astype(np.int64)
+    noisy_e, noisy_n = e + rng.normal(0, 0.3, len(t)), n + rng.normal(0, 0.3, len(t))
+    yaw = -(heading - 7.0)                      # counter-clockwise positive, 7 degrees off north
+    query = ns[(t > 5) & (t < 115)][::10]
+    true = np.interp(query, ns, heading)
+    steady = imu_headings(ns, yaw, ns, noisy_e, noisy_n, query, half_s=60.0)
+    chord = track_headings(ns, noisy_e, noisy_n, query)
+
+    def rms(h):
+        return float(np.sqrt(np.mean(((h - true + 180) % 360 - 180) ** 2)))
+    print(f"heading error RMS: IMU {rms(steady):.2f}, chord {rms(chord):.2f} degrees")
+    assert rms(steady) < 1.0 and rms(chord) > 2.5 * rms(steady)
+    assert np.isnan(imu_headings(ns[:1], yaw[:1], ns, noisy_e, noisy_n, query)).all()

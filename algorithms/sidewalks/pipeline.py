@@ -20,11 +20,13 @@ from ..outputs import check_output_path
 from ..progress import SILENT, UserError
 from .evaluate import confusion, scores
 from .masks import SENSORS, SidewalkModel
-from .project import Fusion, camera_ground, lidar_ground, track_headings, track_positions, walkable_ground_depth
+from .project import (Fusion, camera_ground, imu_headings, lidar_ground, track_headings, track_positions,
+                      walkable_ground_depth)
 from .register import FrameCells, register, shifted
 
 FUSION_ORDER = ("lidar", "stereo", "camera")     # the most exact geometry first (Fusion.combined)
 TRACK_SMOOTHING_S = 1.0      # s either side: the fixes a frame's position is fitted to (track_positions)
+IMU_OFFSET_S = 60.0          # s either side: the IMU yaw's offset to the track's course (imu_headings)
 
 SENSOR_CHOICES = SENSORS + ("all",)
 DEPTH_CHOICES = ("ground", "mono", "stereo", "lidar")
@@ -234,6 +236,9 @@ def _segment(session, sensors, depth_source, output, coverage, masks, stage, net
     fusions = {}
     track_ns = traj["host_time_ns"][ok]
     east, north = np.asarray(east)[ok], np.asarray(north)[ok]
+    imu = S.read_layer(session, "imu") if "imu" in S.layer_names(session) else {}
+    if not ("yaw" in imu and "host_time_ns" in imu and len(imu["yaw"]) > 1):
+        imu = None
     mono = MonoDepth() if depth_source == "mono" else None
     calib = _calibration(session)
     runs, layers, log = [], {}, []
@@ -254,8 +259,13 @@ def _segment(session, sensors, depth_source, output, coverage, masks, stage, net
             items = camera_frames(session, s, depth)
         if max_frames and len(items) > max_frames:
             items = [items[i] for i in np.linspace(0, len(items) - 1, max_frames).round().astype(int)]
-        # headings from the track itself (standing still, GNSS course over ground is noise)
+        # headings from the track itself (standing still, GNSS course over ground is noise), steadied by
+        # the IMU's yaw where the session has one
         course = track_headings(track_ns, east, north, [it[1] for it in items])
+        if imu is not None:
+            steady = imu_headings(imu["host_time_ns"], imu["yaw"], track_ns, east, north, [it[1] for it in items],
+                                  IMU_OFFSET_S)
+            course = np.where(np.isfinite(steady), steady, course)
         # positions from the track's fixes near the frame's time, their noise averaged out
         place = track_positions(track_ns, east, north, [it[1] for it in items], TRACK_SMOOTHING_S)
         undistort = Undistorter(manifest_sensors.get(s, {})) if s == "camera" else None

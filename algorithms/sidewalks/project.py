@@ -104,6 +104,43 @@ def track_headings(track_ns, east, north, query_ns, chord_m=4.0):
     return out
 
 
+def imu_headings(imu_ns, yaw_deg, track_ns, east, north, query_ns, half_s=30.0, step_s=0.5, min_speed=1.0):
+    """Compass heading at ``query_ns`` from the IMU's yaw angle (counter-clockwise positive, so the
+    heading is its negative: algorithms/sensors/witmotion.py) plus the offset between the two over the
+    ``half_s`` around each time: the circular mean of (track course - IMU heading) every ``step_s``
+    where the track moves at ``min_speed`` or more (the course is the track_headings chord). The yaw
+    is steady from frame to frame where the course, from positions a metre off, is not; the offset
+    takes the declination and a slow drift of the yaw out. NaN where no moving stretch is that near."""
+    t_imu = np.asarray(imu_ns, np.float64)
+    yaw = np.asarray(yaw_deg, np.float64)
+    ok = np.isfinite(t_imu) & np.isfinite(yaw)
+    t_imu, yaw = t_imu[ok], yaw[ok]
+    q = np.atleast_1d(np.asarray(query_ns, np.float64))
+    if len(t_imu) < 2:
+        return np.full(q.shape, np.nan)
+    unwrapped = np.degrees(np.unwrap(np.radians(-yaw)))
+
+    def heading_at(ns):
+        return np.interp(ns, t_imu, unwrapped)
+    t = np.asarray(track_ns, np.float64)
+    samples = np.arange(t[0], t[-1], step_s * 1e9)
+    e, n = np.asarray(east, np.float64), np.asarray(north, np.float64)
+    speed = np.hypot(np.interp(samples + 0.5e9, t, e) - np.interp(samples - 0.5e9, t, e),
+                     np.interp(samples + 0.5e9, t, n) - np.interp(samples - 0.5e9, t, n))
+    samples = samples[speed >= min_speed]
+    course = track_headings(t, e, n, samples)
+    keep = np.isfinite(course)
+    samples, course = samples[keep], course[keep]
+    diff = np.radians(course - heading_at(samples))
+    out = np.full(q.shape, np.nan)
+    for k, tq in enumerate(q):
+        near = np.abs(samples - tq) <= half_s * 1e9
+        if near.any():
+            offset = np.degrees(np.arctan2(np.sin(diff[near]).mean(), np.cos(diff[near]).mean()))
+            out[k] = (heading_at(tq) + offset) % 360.0
+    return out
+
+
 def track_positions(track_ns, east, north, query_ns, half_s=1.0):
     """Positions (E, N) at ``query_ns`` from the track's fixes: a straight line fitted by least squares
     to the fixes within ``half_s`` of the time (weights falling linearly to the window's ends), so

@@ -36,7 +36,7 @@ SMOOTH_S = 10.0
 COLOURS = 12
 CELLS_PER_SAMPLE = 16.0       # 1 m² of 0.25 m cells: neighbouring cells are not independent
 PRIOR_M = 1.5
-MIN_MARGIN = 10.0
+MIN_MARGIN = 5.0
 RANGE_M = 8.0                 # m: only the cells this near their frame (0: all): the nearest geometry
 MIN_CELLS = 400               # a stretch that saw fewer cells (25 m²) tells nothing
 
