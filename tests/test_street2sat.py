@@ -166,6 +166,86 @@ def test_ground_projection_puts_flat_ground_ahead_of_the_camera():
     assert GROUND_RES * n == 2 * HALF_M
 
 
+def test_fast_ground_projection_equals_splat_ground_bit_for_bit():
+    """ground.project (cached rays, non-ground points dropped before the heading turns them) makes
+    the very floats of the straightforward splat_ground: rough depth with holes, NaN and inf, a
+    coloured image, headings all round, a camera below GROUND_MAX_Z (every row projected) too."""
+    from street2gis.algorithms.camera.projection import splat_ground
+    from street2gis.algorithms.street2sat.ground import opponent, project
+    rng = np.random.default_rng(3)
+    v = np.arange(96)[:, None] - 47.5
+    depth = (np.where(v > 0, 1.2 * 48.0 / np.maximum(v, 1e-3), 30.0) * rng.uniform(0.7, 1.3, (96, 128)))
+    depth[rng.random(depth.shape) < 0.05] = 0.0
+    depth[5, 7], depth[60, 3], depth[70, 9] = np.nan, np.inf, 0.04
+    depth = depth.astype(np.float32)
+    img = rng.integers(0, 256, (96, 128, 3), dtype=np.uint8)
+    for heading, height in ((0.0, 1.2), (37.5, 1.2), (90.0, 1.2), (211.0, 1.2), (359.9, 1.2), (123.0, 0.4)):
+        fx = 64.0 / np.tan(np.radians(45.0))
+        ref = splat_ground(img, depth, (fx, fx, 63.5, 47.5), 0.0, 0.0, height, heading, -32.0, 32.0, 0.5, (128, 128))
+        feats, seen = project(img, depth, heading, height, 90.0)
+        assert seen.sum() > 300
+        assert np.array_equal(seen, ref[3] > 0) and np.array_equal(feats, opponent(ref[:3])), heading
+
+
+def test_windowed_masked_ncc_equals_the_direct_sums():
+    """ground.masked_ncc_shifts (rows-first FFTs, the inverse at the first n x n shifts only:
+    CornerInverse) against the plain sums over each shift (float64 loops) and the full inverse FFT
+    of masked_ncc, on random windows with holes."""
+    from scipy import fft
+    from street2gis.algorithms.street2sat.ground import (CornerInverse, masked_ncc, masked_ncc_shifts,
+                                                         window_planes)
+    rng = np.random.default_rng(5)
+    k, th, tw, n = 3, 11, 14, 5
+    h, w = th + n - 1, tw + n - 1
+    seen_map = rng.random((k, h, w)) > 0.2
+    values = rng.random((k, 3, h, w)).astype(np.float32) * seen_map[:, None]
+    t_seen = rng.random((th, tw)) > 0.4
+    t_vals = rng.random((3, th, tw)).astype(np.float32)
+    shape = (h, w + 1)                             # an odd real axis as well
+    planes = np.stack([window_planes(seen_map[b], values[b]) for b in range(k)], axis=1)
+    spec = fft.rfft2(planes, s=shape, axes=(0, -1))
+    ncc, share = masked_ncc_shifts(fft, spec, t_vals, t_seen, shape, n)
+    m = seen_map.astype(np.float32)
+    full, full_share = masked_ncc(fft, fft.rfft2(m, s=shape), fft.rfft2(values, s=shape),
+                                  fft.rfft2(values * values, s=shape), t_vals, t_seen, shape)
+    assert np.allclose(ncc, full[:, :n, :n], atol=2e-5) and np.allclose(share, full_share[:, :n, :n], atol=1e-6)
+    mt = t_seen.astype(float)
+    for b in range(k):
+        for dr in range(n):
+            for dc in range(n):
+                mm = m[b, dr:dr + th, dc:dc + tw] * mt          # cells both saw
+                num = den = 0.0
+                for c in range(3):
+                    a, t = values[b, c, dr:dr + th, dc:dc + tw].astype(float), t_vals[c].astype(float)
+                    cnt = mm.sum()
+                    ma, mb = (a * mm).sum() / cnt, (t * mm).sum() / cnt
+                    num += ((a - ma) * (t - mb) * mm).sum()
+                    den += np.sqrt(((a - ma) ** 2 * mm).sum() * ((t - mb) ** 2 * mm).sum())
+                assert ncc[b, dr, dc] == pytest.approx(num / den, abs=2e-5)
+                assert share[b, dr, dc] == pytest.approx(mm.sum() / mt.sum(), abs=1e-6)
+    x = fft.rfft2(rng.standard_normal((2, 4, 9, 12)))
+    assert np.allclose(CornerInverse((9, 12), 4)(x), fft.irfft2(x, s=(9, 12))[..., :4, :4], atol=1e-5)
+
+
+def test_greedy_nms_keeps_the_best_apart():
+    """ground_search._nms (a loop that stops after top_k) keeps what the greedy suppression over all
+    candidates keeps, ties included."""
+    from street2gis.algorithms.street2sat.ground_search import _nms
+    rng = np.random.default_rng(2)
+    for trial in range(30):
+        m = int(rng.integers(1, 300))
+        score = np.round(rng.random(m), 2)                      # ties
+        r, c = rng.integers(0, 30, m), rng.integers(0, 30, m)
+        radius, top_k = int(rng.integers(0, 4)), int(rng.integers(1, 40))
+        order = np.argsort(-score)
+        free, ref = np.ones(m, bool), []
+        while len(ref) < top_k and free.any():
+            j = int(np.argmax(free))
+            ref.append(order[j])
+            free &= (np.abs(r[order] - r[order][j]) > radius) | (np.abs(c[order] - c[order][j]) > radius)
+        assert _nms(score, r, c, radius, top_k).tolist() == ref, trial
+
+
 def _cands(scores, xs):
     n = len(scores)
     return Candidates(np.arange(n), np.asarray(scores, float), np.asarray(xs, float), np.zeros(n))

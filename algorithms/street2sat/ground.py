@@ -30,7 +30,7 @@ from scipy import fft
 
 from ..camera.depth import MonoDepth
 from ..camera.images import read_rgb
-from ..camera.projection import splat_ground
+from ..camera.projection import GROUND_MAX_RANGE, GROUND_MAX_Z
 from .composite import best_of, peaks, read_map_raster, write_map_raster
 
 GROUND_RES = 0.5      # m / px of the ground map and of the query's projection
@@ -52,19 +52,92 @@ def opponent(rgb):
     RGB (three nearly equal channels) is a brightness match; chosen on held-out
     seeds 11-14 (single-frame mean error 5.25 m against 6.99 m on RGB)."""
     r, g, b = rgb[0], rgb[1], rgb[2]
-    return np.stack([(r + g + b) / 3.0, r - g, (r + g) / 2.0 - b]).astype(np.float32)
+    if rgb.dtype != np.float32:
+        return np.stack([(r + g + b) / 3.0, r - g, (r + g) / 2.0 - b]).astype(np.float32)
+    out = np.empty(rgb.shape, np.float32)    # the same float32 operations, without the stack's copies
+    np.add(r, g, out=out[0])
+    np.divide(out[0], 2.0, out=out[2])
+    out[2] -= b
+    out[0] += b
+    out[0] /= 3.0
+    np.subtract(r, g, out=out[1])
+    return out
 
 
 def project(street_u8, depth, heading_deg, height_m, fov_deg, res=GROUND_RES, half=HALF_M):
     """One street image with its depth -> (features float32 (3, W, W): ``opponent`` colours of
-    the ground points, seen bool (W, W)), in a north-up square of 2 * half metres centred on the camera."""
+    the ground points, seen bool (W, W)), in a north-up square of 2 * half metres centred on the camera.
+    The ground channels of ``camera.projection.splat_ground`` with the camera at the square's centre,
+    equal to them bit for bit (tests/test_street2sat.py), made faster: the pixels' rays are made once
+    per image size, field of view and camera height (``_Rays``), the points that cannot be ground
+    (above the horizon, higher than GROUND_MAX_Z: both independent of the heading) are dropped before
+    the heading turns the rest."""
     h, w = depth.shape
     rgb = street_u8 if street_u8.shape[:2] == (h, w) else cv2.resize(street_u8, (w, h), interpolation=cv2.INTER_AREA)
-    fx = (w / 2.0) / np.tan(np.radians(fov_deg) / 2.0)
     n = window_px(res, half)
-    s = splat_ground(rgb, depth, (fx, fx, (w - 1) / 2.0, (h - 1) / 2.0), 0.0, 0.0, height_m, float(heading_deg),
-              -half, half, res, (n, n))
-    return opponent(s[:3]), s[3] > 0
+    rays = _Rays.of(h, w, float(fov_deg), float(height_m))
+    # as projection.camera_points, _on_grid and _ground_channels with the camera at (0, 0) and the
+    # grid's top-left corner at (-half, half): the same floating-point operations on each point, the
+    # ones that cannot change a result left out (adding 0.0, subtracting the camera's 0.0)
+    z = np.asarray(depth[rays.first_row:], np.float32).ravel()
+    pz = height_m - rays.a_v * z
+    keep = np.flatnonzero((z > 0.05) & np.isfinite(z) & (pz < GROUND_MAX_Z))
+    z = z[keep]
+    xc = rays.a_u[keep] * z
+    hd = np.radians(float(heading_deg))
+    fwd0, fwd1, right0, right1 = np.sin(hd), np.cos(hd), np.cos(hd), -np.sin(hd)
+    px = xc * right0 + z * fwd0
+    py = xc * right1 + z * fwd1
+    near = _within(px, py, GROUND_MAX_RANGE)
+    px, py, keep = px[near], py[near], keep[near]
+    c = np.floor((px - -half) / res).astype(np.int64)
+    r = np.floor((half - py) / res).astype(np.int64)
+    gidx = r * n + c
+    if half <= GROUND_MAX_RANGE + res:     # else every point within range lies on the grid
+        inside = (r >= 0) & (r < n) & (c >= 0) & (c < n)
+        gidx, keep = gidx[inside], keep[inside]
+    # the colours of the points, per channel (one gather of each channel's plane, not of pixel rows)
+    planes = rgb[rays.first_row:].reshape(-1, 3).T.astype(np.float32) / 255.0
+    colour = np.take(planes, keep, axis=1)
+    cells = n * n
+    gcount = np.bincount(gidx, minlength=cells).astype(np.float32)
+    scale = np.maximum(gcount, 1)
+    mean = np.empty((3, cells), np.float32)
+    for k in range(3):   # cells no point fell in hold 0.0 / 1 = 0.0
+        np.divide(np.bincount(gidx, weights=colour[k], minlength=cells).astype(np.float32), scale, out=mean[k])
+    return opponent(mean.reshape(3, n, n)), (gcount > 0).reshape(n, n)
+
+
+def _within(x, y, radius):
+    """Indices of the points with np.hypot(x, y) < radius, hypot's decision exactly: x*x + y*y decides
+    all but the points within a relative 1e-9 of the radius (hypot is within an ulp of the true
+    distance), hypot those (it costs 15x the squares)."""
+    d2 = x * x + y * y
+    inside = d2 < (radius * (1 - 1e-9)) ** 2
+    edge = np.flatnonzero((d2 < (radius * (1 + 1e-9)) ** 2) & ~inside)
+    if len(edge):
+        inside[edge] = np.hypot(x[edge], y[edge]) < radius
+    return np.flatnonzero(inside)
+
+
+class _Rays:
+    """``project``'s per-pixel geometry of a level pinhole camera (horizontal field of view ``fov_deg``,
+    square pixels, ``height_m`` above the ground): per pixel of the rows that can see the ground,
+    (u - cx) / fx and (v - cy) / fy, the camera-frame x and y of its ray at unit depth."""
+    _cache = {}
+
+    @classmethod
+    def of(cls, h, w, fov_deg, height_m):
+        key = (h, w, fov_deg, height_m)
+        if key not in cls._cache:
+            self = cls._cache[key] = cls()
+            fx = (w / 2.0) / np.tan(np.radians(fov_deg) / 2.0)
+            cx, cy = (w - 1) / 2.0, (h - 1) / 2.0
+            # a camera higher than GROUND_MAX_Z sees the ground below the horizon only (splat_ground)
+            self.first_row = int(np.floor(cy)) + 1 if height_m > GROUND_MAX_Z else 0
+            v, u = np.mgrid[self.first_row:h, 0:w]
+            self.a_u, self.a_v = (u.ravel() - cx) / fx, (v.ravel() - cy) / fx
+        return cls._cache[key]
 
 
 @dataclass
@@ -156,10 +229,99 @@ def masked_ncc(fft, f_mask, f_img, f_img2, rgb, seen, shape):
     si, si2 = corr(f_img, f_mt), corr(f_img2, f_mt)
     st, st2 = corr(f_mask3, f_t), corr(f_mask3, f_t2)
     sit = corr((f_img * f_t).sum(-3), 1.0)     # summed over the channels before the (linear) inverse FFT
+    return _pooled_ncc(overlap, si, si2, st, st2, sit, k)
+
+
+def _pooled_ncc(overlap, si, si2, st, st2, sit, k):
+    """``masked_ncc`` from its correlation terms (channels on axis -3) and the template's seen cells k."""
     n = np.maximum(overlap, 1.0)[..., None, :, :]
     num = sit - (si * st / n).sum(-3)
     den = np.sqrt(np.maximum(si2 - si ** 2 / n, 1e-9) * np.maximum(st2 - st ** 2 / n, 1e-9)).sum(-3)
     return num / np.maximum(den, 1e-9), overlap / k
+
+
+WINDOW_PLANES = 7    # per map cell for ``masked_ncc_shifts``: seen, the 3 seen values, their 3 squares
+
+
+def window_planes(seen, values):
+    """(H, WINDOW_PLANES, W) float32, rows first, of a map given as ``seen`` (H, W) and ``values``
+    (3, H, W): seen (0/1), the seen values and their squares. A window of it is a slice
+    [r:r + h, :, c:c + w], and windows stacked on axis 1 are what ``masked_ncc_shifts`` wants."""
+    m = seen.astype(np.float32)
+    out = np.empty((seen.shape[0], WINDOW_PLANES, seen.shape[1]), np.float32)
+    out[:, 0] = m
+    img = values * m
+    out[:, 1:4] = img.transpose(1, 0, 2)
+    out[:, 4:7] = (img * values).transpose(1, 0, 2)
+    return out
+
+
+def masked_ncc_shifts(fft, spec, rgb, seen, shape, n, workers=1):
+    """``masked_ncc`` at the first n x n shifts only, of K map windows laid out rows first:
+    ``spec`` = rfft2 over axes (0, -1) at ``shape`` of K windows of ``window_planes`` stacked on
+    axis 1, (H, K, 7, Wr). The same sums, with the inverse transforms evaluated at those n x n shifts
+    only (an inverse DFT as two matrix products, ``CornerInverse``, instead of 14 inverse FFTs per
+    window) and the products made in the rows-first layout that needs. Equal to ``masked_ncc``'s
+    first n x n up to float32 rounding (tests/test_street2sat.py). Returns (ncc, share), (K, n, n)."""
+    rgb = np.asarray(rgb, np.float32)
+    tmpl = np.empty((seen.shape[0], 7, seen.shape[1]), np.float32)   # the template's planes, rows first
+    mt = tmpl[:, 0]
+    mt[:] = seen
+    t = np.multiply(rgb.transpose(1, 0, 2), mt[:, None], out=tmpl[:, 1:4])
+    np.multiply(t, rgb.transpose(1, 0, 2), out=tmpl[:, 4:7])
+    k = mt.sum()
+    f_tmpl = np.conj(fft.rfft2(tmpl, s=shape, axes=(0, -1), workers=workers))        # (H, 7, Wr)
+    f_mt, f_t = f_tmpl[:, None, 0], f_tmpl[:, None, 1:4]
+    f_mask, f_img = spec[:, :, 0], spec[:, :, 1:4]
+    # the products, three multiplications: [overlap, si, si2] = the window's 7 planes x the template's
+    # seen, [st, st2] = the window's seen x the template's values and squares, sit summed over the
+    # channels before the (linear) inverse
+    prod = np.empty((spec.shape[0], spec.shape[1], 14, spec.shape[3]), np.complex64)
+    np.multiply(spec, f_mt[:, :, None], out=prod[:, :, :7])
+    np.multiply(f_mask[:, :, None], f_tmpl[:, None, 1:7], out=prod[:, :, 7:13])
+    np.sum(f_img * f_t, axis=2, out=prod[:, :, 13])
+    out = np.moveaxis(CornerInverse(shape, n).of_rows_first(prod), 1, -2)            # (K, 14, n, n)
+    return _pooled_ncc(out[:, 0], out[:, 1:4], out[:, 4:7], out[:, 7:10], out[:, 10:13], out[:, 13], k)
+
+
+class CornerInverse:
+    """The first ``n`` x ``n`` values of irfft2(X, s=shape) as two matrix products (an inverse DFT
+    evaluated at those points only): out = Re(E_rows @ X @ E_cols). A window search keeps 9 x 9 of
+    the ~40 x 40 shifts an inverse FFT makes, so this is several times cheaper than the FFT, and equal
+    to it up to float32 rounding (tests/test_street2sat.py). X is Hermitian along the rows (the
+    rfft2 of real data): the DC and Nyquist columns count once, the others twice."""
+    _cache = {}
+
+    def __new__(cls, shape, n):
+        key = (int(shape[0]), int(shape[1]), int(n))
+        if key not in cls._cache:
+            self = super().__new__(cls)
+            rows, cols = key[:2]
+            kc = np.arange(cols // 2 + 1)
+            w = np.full(len(kc), 2.0)
+            w[0] = 1.0
+            if cols % 2 == 0:
+                w[-1] = 1.0
+            d = np.arange(n)
+            self.e_rows = np.exp(2j * np.pi * np.outer(d, np.arange(rows)) / rows).astype(np.complex64)
+            self.e_cols = (w[:, None] * np.exp(2j * np.pi * np.outer(kc, d) / cols) / (rows * cols)).astype(
+                np.complex64)
+            cls._cache[key] = self
+        return cls._cache[key]
+
+    def __call__(self, x):
+        """(..., rows, cols // 2 + 1) complex -> (..., n, n) float32."""
+        lead = x.shape[:-2]
+        base = np.ascontiguousarray(np.moveaxis(x.reshape(1, -1, *x.shape[-2:]), -2, 0))   # (rows, 1, B, half)
+        return self.of_rows_first(base)[0].transpose(1, 0, 2).reshape(*lead, *self.e_cols.shape[1:] * 2)
+
+    def of_rows_first(self, base):
+        """(rows, K, ..., cols // 2 + 1) -> (K, n, ..., n): the rows axis first, the first product is one
+        per K (each small enough that a threaded BLAS runs it on one thread: on shared cores the threads'
+        waits cost more than the product) and the second one product."""
+        rows, k, lead, half, n = base.shape[0], base.shape[1], base.shape[2:-1], base.shape[-1], self.e_cols.shape[1]
+        y = np.matmul(self.e_rows, base.reshape(rows, k, -1).transpose(1, 0, 2))     # (K, n, ... * half)
+        return (y.reshape(-1, half) @ self.e_cols).real.reshape(k, n, *lead, n)
 
 
 def shrink(ncc, share):

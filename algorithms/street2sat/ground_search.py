@@ -26,7 +26,7 @@ import numpy as np
 from scipy import fft
 from scipy.ndimage import distance_transform_edt, maximum_filter
 
-from .ground import HALF_M, masked_ncc, shrink, window_px
+from .ground import HALF_M, masked_ncc_shifts, shrink, window_planes, window_px
 from .index import DescriptorIndex
 
 # chosen on held-out seeds 11-14 (1 m coarse cells: better shortlist recall, but 5 s of PCA per map load)
@@ -41,6 +41,7 @@ SHORTLIST_POOL = 512   # best anchors the shortlist is picked from, at least SEA
 SEARCH_M = 4.0          # m, verification window around a shortlisted anchor (half its grid and more)
 NMS_M = 2.0            # candidates at least this far apart (as ground.GroundMatcher's peaks)
 MIN_CELL_SHARE = 0.5    # a coarse or fine cell counts as seen when this share of its cells was
+FFT_WORKERS = 1         # threads of a query's small FFTs (on two shared cores more is slower; bench/bench_street2sat.py)
 
 
 def index_settings(half):
@@ -64,12 +65,22 @@ def block_sum(x, f):
 def block_mean(values, weight, f):
     """(C, H, W) values with (H, W) weights -> weighted means over f x f blocks
     (the last partial block dropped) and each block's mean weight."""
-    c, h, w = values.shape
-    h, w = h // f, w // f
-    wt = weight[:h * f, :w * f].astype(np.float32)
-    sw = block_sum(wt, f)
-    sv = block_sum(values[:, :h * f, :w * f] * wt, f)
-    return (sv / np.maximum(sw, 1e-6)).astype(np.float32), sw / (f * f)
+    return block_means(values, weight, (f,))[0]
+
+
+def block_means(values, weight, factors):
+    """``block_mean`` at each of ``factors``, the weighted values made once (for one block_sum each)."""
+    c = values.shape[0]
+    both = np.empty((c + 1, *values.shape[1:]), np.float32)    # weighted values and weights
+    both[c] = weight
+    np.multiply(values, both[c], out=both[:c])
+    out = []
+    for f in factors:
+        h, w = values.shape[1] // f, values.shape[2] // f
+        sums = block_sum(both[:, :h * f, :w * f], f)
+        sv, sw = sums[:c], sums[c]
+        out.append(((sv / np.maximum(sw, 1e-6)).astype(np.float32), sw / (f * f)))
+    return out
 
 
 def centred(values, seen):
@@ -109,8 +120,8 @@ class GroundSearch:
         self.fft, self.gm, self.half = fft, gm, half
         seen = (gm.count > 0).astype(np.float32)
         # coarse map and anchors (coarse top-left corners of the camera's window)
-        self.fc = int(round(COARSE_M / gm.res))
-        self.coarse, share = block_mean(gm.rgb, seen, self.fc)
+        self.fc, self.ff = int(round(COARSE_M / gm.res)), int(round(FINE_M / gm.res))
+        (self.coarse, share), (fine, fshare) = block_means(gm.rgb, seen, (self.fc, self.ff))
         self.coarse_seen = share >= MIN_CELL_SHARE
         self.nc = window_px(COARSE_M, half)
         if stored is not None:
@@ -119,13 +130,13 @@ class GroundSearch:
         else:
             self._fit_anchors(positions, ivf)
         # fine map, padded so every anchor's search window fits
-        self.ff = int(round(FINE_M / gm.res))
-        fine, fshare = block_mean(gm.rgb, seen, self.ff)
         self.nf = window_px(FINE_M, half)
         self.pad = int(round(SEARCH_M / FINE_M))
         p = self.pad
-        self.fine = np.pad(fine, ((0, 0), (p, p + self.nf), (p, p + self.nf)))
-        self.fine_seen = np.pad((fshare >= MIN_CELL_SHARE).astype(np.float32), ((p, p + self.nf), (p, p + self.nf)))
+        # the planes masked_ncc_shifts transforms (seen, seen values, their squares), rows first: a
+        # window is one slice of it, the windows stacked on axis 1 are the batch
+        self.fine_planes = window_planes(np.pad(fshare >= MIN_CELL_SHARE, ((p, p + self.nf), (p, p + self.nf))),
+                                         np.pad(fine, ((0, 0), (p, p + self.nf), (p, p + self.nf))))
 
     def arrays(self):
         """The anchors, the PCA basis and the descriptor index: what a tile map stores, so that
@@ -170,8 +181,8 @@ class GroundSearch:
         desc /= np.maximum(np.linalg.norm(desc, axis=1, keepdims=True), 1e-6)
         self.index = DescriptorIndex(desc, ivf=ivf)
 
-    def _shortlist(self, rgb, seen):
-        v, share = block_mean(rgb, seen, self.fc)
+    def _shortlist(self, v, share):
+        """The shortlisted anchors of a query whose block_mean at COARSE_M is (v, share)."""
         q = centred(v, share >= MIN_CELL_SHARE) @ self.basis
         ids, sc = self.index.scores(q[None])
         if not len(ids):
@@ -186,10 +197,10 @@ class GroundSearch:
         (scores (K, 2p+1, 2p+1), fine top-left row and col of each window's first shift)."""
         if seen.sum() < 10 or not len(self.anchor_rc):
             return None
-        anchors = self._shortlist(rgb, seen)
+        coarse, (t, tshare) = block_means(rgb, seen, (self.fc, self.ff))
+        anchors = self._shortlist(*coarse)
         if not len(anchors):
             return None
-        t, tshare = block_mean(rgb, seen, self.ff)
         tseen = tshare >= MIN_CELL_SHARE
         # only the bounding box of what the query saw is correlated (a quarter to a half of the square)
         rows, cols = np.nonzero(tseen)
@@ -200,19 +211,14 @@ class GroundSearch:
         top = np.round(anchors * (COARSE_M / FINE_M)).astype(int) + (r0, c0)
         shape = (r1 - r0 + 2 * self.pad, c1 - c0 + 2 * self.pad)
         # the windows as slices of the fine map (an index gather of them costs 3x)
-        m = np.stack([self.fine_seen[r:r + shape[0], c:c + shape[1]] for r, c in top])
-        values = np.stack([self.fine[:, r:r + shape[0], c:c + shape[1]] for r, c in top])
-        img = values * m[:, None]
+        planes = np.stack([self.fine_planes[r:r + shape[0], :, c:c + shape[1]] for r, c in top], axis=1)
         # zero padding to FFT-friendly sizes leaves the shifts kept below (no wrap-around) exact
         f = self.fft
         fast = tuple(f.next_fast_len(int(k), real=True) for k in shape)
-
-        def rfft(a):
-            return f.rfft2(a, s=fast, workers=-1)
-        ncc, share = masked_ncc(f, rfft(m), rfft(img), rfft(img * values), t[:, r0:r1, c0:c1], tseen[r0:r1, c0:c1],
-                                fast)
-        n = 2 * self.pad + 1
-        return shrink(ncc[:, :n, :n], share[:, :n, :n]), top - (r0, c0) - self.pad
+        spec = f.rfft2(planes, s=fast, axes=(0, -1), workers=FFT_WORKERS)
+        ncc, share = masked_ncc_shifts(f, spec, t[:, r0:r1, c0:c1], tseen[r0:r1, c0:c1], fast, 2 * self.pad + 1,
+                                       workers=FFT_WORKERS)
+        return shrink(ncc, share), top - (r0, c0) - self.pad
 
     def candidates(self, projections, top_k):
         """``projections``: (rgb, seen) per heading tried. Returns (score, heading index, x, y)
@@ -242,13 +248,15 @@ class GroundSearch:
 
 
 def _nms(score, r, c, radius, top_k):
-    """Indices of the best scores, greedily, none within ``radius`` cells (Chebyshev) of a better one."""
+    """Indices of the best scores, greedily, none within ``radius`` cells (Chebyshev) of a better one.
+    A loop in Python over the scores in order: it stops after ``top_k`` kept, a few dozen looked at
+    (one array operation per kept one over all of them cost more)."""
     order = np.argsort(-score)
-    r, c = r[order], c[order]
-    free = np.ones(len(order), bool)
-    keep = []
-    while len(keep) < top_k and free.any():
-        j = int(np.argmax(free))
-        keep.append(order[j])
-        free &= (np.abs(r - r[j]) > radius) | (np.abs(c - c[j]) > radius)
+    keep, kept = [], []
+    for j, rj, cj in zip(order.tolist(), r[order].tolist(), c[order].tolist()):
+        if all(abs(rj - a) > radius or abs(cj - b) > radius for a, b in kept):
+            keep.append(j)
+            kept.append((rj, cj))
+            if len(keep) == top_k:
+                break
     return np.array(keep, int)

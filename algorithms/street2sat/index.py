@@ -66,4 +66,4 @@ class DescriptorIndex:
             return np.zeros(0, np.int64), np.zeros((len(q), 0), np.float32)
         # one product per cell on a view of its rows: gathering the rows first copies them (4x slower)
         scores = np.concatenate([q @ self.sorted_desc[a:b].T for a, b in spans], axis=1)
-        return self.lists_order[np.concatenate([np.arange(a, b) for a, b in spans])], scores
+        return np.concatenate([self.lists_order[a:b] for a, b in spans]), scores
