@@ -27,17 +27,18 @@ def _bin(n):
     return "tiny"
 
 
-def diagnose(prob, truth, min_pixels=12):
+def diagnose(prob, truth, min_pixels=12, preds=None):
+    """``preds``: per frame the instances to judge (default: the argmax's regions)."""
     from ..algorithms.street2sat.landmarks import instances
     miss = {}
     fp = {}
     tp_by = {}
-    for p, t in zip(prob, truth):
+    for f, (p, t) in enumerate(zip(prob, truth)):
         cmap = p.argmax(0)
-        preds = sorted(instances(cmap, p), key=lambda q: -q[2])
+        frame_preds = sorted(instances(cmap, p) if preds is None else preds[f], key=lambda q: -q[2])
         gts = {int(c): t == c for c in np.unique(t) if c != 0}
         used = {}
-        for c, m, s in preds:
+        for c, m, s in frame_preds:
             g = gts.get(c)
             if g is not None and c not in used:
                 iou = (m & g).sum() / max((m | g).sum(), 1)
@@ -102,6 +103,36 @@ def oracle_class(prob, truth):
     return mask_map50(preds, list(truth))
 
 
+def oracles(prob, truth):
+    """Where the mAP50 is lost: the metric on the true masks (their connected regions per
+    class: what the instance extraction allows), the true masks given the net's class (its
+    majority over the mask) and the net's regions given the true class."""
+    from ..algorithms.street2sat.landmarks import instances, mask_map50
+    true_regions = [instances(t) for t in truth]
+    true_masks_net_class, net_regions_true_class = [], []
+    for p, t in zip(prob, truth):
+        cmap = p.argmax(0)
+        out = []
+        for c in np.unique(t):
+            m = t == c
+            if c == 0 or m.sum() < 12:
+                continue
+            v = cmap[m]
+            v = v[v > 0]
+            if v.size:
+                out.append((int(np.bincount(v).argmax()), m, float(1 - p[0][m].mean())))
+        true_masks_net_class.append(out)
+        out = []
+        for c, m, s in instances(cmap, p):
+            v = t[m]
+            v = v[v > 0]
+            out.append((int(np.bincount(v).argmax()) if v.size else c, m, s))
+        net_regions_true_class.append(out)
+    return {name: dict(zip(("mask_map50", "precision", "recall"), np.round(np.array(mask_map50(preds, list(truth)))[[0, 2, 3]].astype(float), 3).tolist()))
+            for name, preds in (("true_masks", true_regions), ("true_masks_net_class", true_masks_net_class),
+                                ("net_regions_true_class", net_regions_true_class))}
+
+
 def main(argv):
     from ..algorithms.street2sat.models import LandmarkModel
     from ..algorithms.street2sat.landmarks import instances, mask_map50
@@ -115,7 +146,14 @@ def main(argv):
     sizes = [int((t == c).sum()) for t in truth for c in np.unique(t) if c != 0]
     report = {"cache": cache, "frames": len(street), "mask_map50": m50, "precision": prec, "recall": rec,
               "truth_by_size": {b: sum(_bin(n) == b for n in sizes) for b in {_bin(n) for n in sizes}},
-              **diagnose(prob, truth), "oracle_true_class_on_predicted_regions": oracle_class(prob, truth)[0]}
+              **diagnose(prob, truth), "oracle_true_class_on_predicted_regions": oracle_class(prob, truth)[0],
+              "oracles": oracles(prob, truth)}
+    from ..algorithms.street2sat.landmarks import InstanceClassifier
+    clf = InstanceClassifier.beside(model.model.path)
+    if clf is not None:
+        staged = [clf(img, p) for img, p in zip(street, prob)]
+        m, _, sp, sr = mask_map50(staged, list(truth))
+        report["second_stage"] = {"mask_map50": m, "precision": sp, "recall": sr, **diagnose(prob, truth, preds=staged)}
     print(json.dumps(report, indent=1))
     return report
 

@@ -36,6 +36,7 @@ VAL_SEEDS, VAL_FRAMES = [1024, 1025], 30
 MINUTES = 35                 # training budget (STREET2SAT_LM_MINUTES overrides)
 REFINE = 16                  # channels of the full-resolution head (LandmarkUNet ``refine``)
 BACKGROUND_WEIGHT = 0.03     # background is ~99 % of the pixels
+INSTANCE_HIDDEN, INSTANCE_STEPS = 64, 4000   # the second stage's MLP (fit_instance_classifier)
 SMALL_PIXELS = 150           # a landmark of n < SMALL_PIXELS px weighs sqrt(SMALL_PIXELS / n) (at most 4)
 
 
@@ -72,14 +73,78 @@ def predict(model, street, torch, batch=64):
     return np.concatenate(out)
 
 
-def evaluate_map50(prob_fn, street, truth):
+def evaluate_map50(prob_fn, street, truth, classifier=None):
+    """Mask mAP50 (mAP, per class, precision, recall) of the instances of ``prob_fn``'s
+    probabilities: the argmax's regions (``instances``) or, with ``classifier`` (an
+    ``InstanceClassifier``), the second stage's."""
     from ..algorithms.street2sat.landmarks import instances, mask_map50
     preds = []
     for i in range(0, len(street), 64):
         prob = prob_fn(street[i:i + 64])
-        for p in prob:
-            preds.append(instances(p.argmax(0), p))
+        for img, p in zip(street[i:i + 64], prob):
+            preds.append(classifier(img, p) if classifier is not None else instances(p.argmax(0), p))
     return mask_map50(preds, list(truth))
+
+
+def region_table(prob_fn, street, truth, foreground=True):
+    """Every candidate region of ``prob_fn``'s probabilities on frames with known truth:
+    features (N, F), truth class (the landmark covering most of it when landmarks cover at
+    least half of it, else 0) and whether it is that landmark's mask at IoU >= 0.5."""
+    from ..algorithms.street2sat.landmarks import candidate_regions, region_features
+    feats, cls, hit = [], [], []
+    for i in range(0, len(street), 32):
+        prob = prob_fn(street[i:i + 32])
+        for img, p, t in zip(street[i:i + 32], prob, truth[i:i + 32]):
+            for _, m in candidate_regions(p, foreground=foreground):
+                feats.append(region_features(img, p, m))
+                v = t[m]
+                fg = v[v > 0]
+                c = int(np.bincount(fg).argmax()) if fg.size and fg.size >= 0.5 * v.size else 0
+                ok = False
+                if c:
+                    g = t == c
+                    ok = (m & g).sum() / max((m | g).sum(), 1) >= 0.5
+                cls.append(c)
+                hit.append(ok)
+    return np.array(feats, np.float32), np.array(cls, np.int64), np.array(hit, np.float32)
+
+
+def fit_instance_classifier(feats, cls, hit, classes, model_path, hidden=INSTANCE_HIDDEN,
+                            steps=INSTANCE_STEPS, one_per_class=True, seed=0):
+    """The second stage (``InstanceClassifier``) fitted on a region table: an MLP, two hidden
+    ReLU layers (dropout 0.2 in training), cross-entropy on the class and binary cross-entropy
+    on the IoU >= 0.5 hit, Adam 2e-3 decaying linearly, weight decay 1e-3, one thread."""
+    import hashlib
+    import torch
+    from ..algorithms.street2sat.landmarks import INSTANCE_FEATURES, InstanceClassifier
+    torch.set_num_threads(1)
+    torch.manual_seed(seed)
+    mean, std = feats.mean(0), feats.std(0) + 1e-4
+    nn = torch.nn
+    net = nn.Sequential(nn.Linear(feats.shape[1], hidden), nn.ReLU(), nn.Dropout(0.2),
+                        nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, classes + 1))
+    opt = torch.optim.Adam(net.parameters(), 2e-3, weight_decay=1e-3)
+    x = torch.from_numpy((feats - mean) / std)
+    c, h = torch.from_numpy(cls), torch.from_numpy(hit)
+    gen = torch.Generator().manual_seed(seed)
+    for it in range(steps):
+        idx = torch.randint(0, len(x), (256,), generator=gen)
+        o = net(x[idx])
+        loss = (torch.nn.functional.cross_entropy(o[:, :classes], c[idx])
+                + torch.nn.functional.binary_cross_entropy_with_logits(o[:, classes], h[idx]))
+        for g in opt.param_groups:
+            g["lr"] = 2e-3 * (1 - it / steps)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    linear = [m for m in net if isinstance(m, nn.Linear)]
+    params = {"features": INSTANCE_FEATURES, "classes": classes, "foreground_regions": True,
+              "one_per_class": one_per_class, "mean": mean.tolist(), "std": std.tolist(),
+              "layers": [[m.weight.detach().numpy().tolist(), m.bias.detach().numpy().tolist()] for m in linear],
+              "model": Path(model_path).name,
+              "model_sha256": hashlib.sha256(Path(model_path).read_bytes()).hexdigest(),
+              "training_regions": int(len(feats))}
+    return InstanceClassifier(params)
 
 
 def _training_worlds(quick):
@@ -208,7 +273,74 @@ def main(output_dir: Path, quick: bool = False) -> Path:
     print(f"   {'replaced' if better else 'kept'} {previous}; held-out mask mAP50 {m50:.3f}", flush=True)
     if not quick and better:
         plot_curves(curves)
+    if better:   # the previous model's second stage was fitted on the previous model
+        second_stage(output_dir, quick=quick)
     return path
+
+
+def _region_table_cached(model_path, seeds, street, truth, quick):
+    """region_table of a model on the training worlds, cached by the model's hash."""
+    import hashlib
+    from ..algorithms.atomic import atomic_path
+    from ..algorithms.street2sat.models import LandmarkModel
+    from .train_street2sat_generator import CACHE
+    sha = hashlib.sha256(Path(model_path).read_bytes()).hexdigest()[:16]
+    path = Path(CACHE) / f"landmark_regions_{sha}_s{seeds[0]}-{seeds[-1]}_n{len(seeds)}_f{len(street)}.npz"
+    if path.is_file() and not quick:
+        d = np.load(path)
+        return d["feats"], d["cls"], d["hit"]
+    feats, cls, hit = region_table(LandmarkModel(model_path).probabilities, street, truth)
+    if not quick:
+        with atomic_path(path) as tmp:
+            np.savez(tmp, feats=feats, cls=cls, hit=hit)
+    return feats, cls, hit
+
+
+def second_stage(output_dir, quick=False):
+    """Fit the second stage (``InstanceClassifier``) for the model in the output folder on its
+    regions of the training worlds; stored beside it (``landmark_segmentation.instances.json``)
+    only when its validation mask mAP50 beats the argmax's regions. Adds both figures, and the
+    held-out ones, to the model's curves file."""
+    from ..algorithms.street2sat.landmarks import INSTANCE_SUFFIX, InstanceClassifier
+    from ..algorithms.street2sat.models import LandmarkModel
+    from .street2sat_data import LANDMARK_CLASSES, cached_pairs, make_pairs
+    from .train_street2sat_generator import CACHE
+    output_dir = Path(output_dir)
+    model_path = output_dir / NAME
+    seeds, tr_s, tr_m = _training_worlds(quick)
+    feats, cls, hit = _region_table_cached(model_path, seeds, tr_s, tr_m, quick)
+    clf = fit_instance_classifier(feats, cls, hit, len(LANDMARK_CLASSES), model_path,
+                                  steps=200 if quick else INSTANCE_STEPS)
+    clf.params["training_data"] = (f"regions of {NAME} on seeds {seeds[0]}-{seeds[-1]} ({len(tr_s)} frames, "
+                                   f"{len(feats)} regions)")
+    va_s, _, va_m = (cached_pairs(CACHE, [1024], 2, distractors=True) if quick
+                     else cached_pairs(CACHE, VAL_SEEDS, VAL_FRAMES, distractors=True))
+    probs = LandmarkModel(model_path).probabilities
+    plain = evaluate_map50(probs, va_s, va_m)[0]
+    staged = evaluate_map50(probs, va_s, va_m, classifier=clf)[0]
+    better = staged > plain
+    print(f"   second stage, validation mask mAP50 (seeds {VAL_SEEDS}): {staged:.3f} against {plain:.3f} "
+          f"for the argmax's regions", flush=True)
+    ev_seeds = EVAL_SEEDS[:1] if quick else EVAL_SEEDS
+    ev_s, _, ev_m = (make_pairs(ev_seeds, 6, progress=lambda *_: None, evaluation=True, distractors=True) if quick
+                     else cached_pairs(CACHE, ev_seeds, EVAL_FRAMES, distractors=True, evaluation=True))
+    m50, per_class, precision, recall = evaluate_map50(probs, ev_s, ev_m, classifier=clf if better else None)
+    clf.params["validation"] = {"seeds": VAL_SEEDS, "mask_map50": staged, "argmax_regions_mask_map50": plain}
+    target = model_path.with_name(model_path.stem + INSTANCE_SUFFIX)
+    if better:
+        clf.to_json(target)
+    curves_path = output_dir / "landmark_segmentation.curves.json"
+    report = json.loads(curves_path.read_text()) if curves_path.is_file() else {}
+    report["second_stage"] = {
+        "file": target.name if better else None, "training_data": clf.params["training_data"],
+        "validation": clf.params["validation"], "kept": better,
+        "heldout": {"seeds": ev_seeds, "frames": len(ev_s), "distractors": True, "mask_map50": m50,
+                    "mask_precision": precision, "mask_recall": recall, "with_second_stage": better,
+                    "ap50_per_class": {LANDMARK_CLASSES[c]: a for c, a in per_class.items()}}}
+    curves_path.write_text(json.dumps(report, indent=1))
+    print(f"   second stage {'stored as ' + target.name if better else 'not kept'}; held-out mask mAP50 "
+          f"{m50:.3f}", flush=True)
+    return clf if better else None
 
 
 def plot_curves(curves):
@@ -220,3 +352,11 @@ def plot_curves(curves):
                    "val_pixel_acc_landmarks": r["val_pixel_acc_landmarks"],
                    "val_false_landmark_px": r["val_false_landmark_px"]} for r in curves]
     curve.plot()
+
+
+if __name__ == "__main__":   # python -m street2gis.models.train_landmarks --second-stage [output folder]
+    import sys
+    if sys.argv[1:2] == ["--second-stage"]:
+        second_stage(Path(sys.argv[2]) if len(sys.argv) > 2 else Path(__file__).resolve().parent)
+    else:
+        main(Path(sys.argv[1]) if len(sys.argv) > 1 else Path(__file__).resolve().parent)

@@ -90,3 +90,129 @@ def mask_map50(predictions, truths, iou_threshold=0.5, min_pixels=MIN_PIXELS):
     n_pred = sum(len(e["tp"]) for e in per_class.values())
     m = float(np.mean(list(valid.values()))) if valid else float("nan")
     return m, valid, n_tp / max(n_pred, 1), n_tp / max(n_gt, 1)
+
+
+# --- second stage: the instances' class and score from their colour (issue 14) ---------------
+# The segmentation net's per-pixel class decides the colour badly on small landmarks (true
+# masks given the net's class: mAP50 0.54 on the validation worlds; given a classifier of the
+# region's colour statistics: 0.76). The second stage takes the net's regions, describes each
+# by its pixels' colour (absolute, relative to the image and to its surroundings), shape and
+# the net's mean probabilities, and a small MLP (trained on the training worlds' regions,
+# ``models/train_landmarks.fit_instance_classifier``) gives its class and its score.
+
+INSTANCE_FEATURES = "regions-v1"
+INSTANCE_SUFFIX = ".instances.json"   # beside the ONNX: landmark_segmentation.onnx -> landmark_segmentation.instances.json
+_S8 = np.ones((3, 3))
+
+
+def candidate_regions(prob, min_pixels=MIN_PIXELS, foreground=True):
+    """Regions of a probability map (classes, H, W): each class's connected regions of the
+    argmax, then (``foreground``) the connected regions of the argmax's foreground that are
+    not one of those (a landmark the net split between two colours). [(class or -1, mask)]."""
+    cmap = prob.argmax(0)
+    out, seen = [], set()
+    for c in np.unique(cmap):
+        if c == 0:
+            continue
+        lab, n = ndimage.label(cmap == c, structure=_S8)
+        for i in range(1, n + 1):
+            m = lab == i
+            if m.sum() >= min_pixels:
+                out.append((int(c), m))
+                seen.add(m.tobytes())
+    if foreground:
+        lab, n = ndimage.label(cmap > 0, structure=_S8)
+        for i in range(1, n + 1):
+            m = lab == i
+            if m.sum() >= min_pixels and m.tobytes() not in seen:
+                out.append((-1, m))
+    return out
+
+
+def region_features(image, prob, mask):
+    """The features of one region: the net's mean probabilities (and their logs), its pixels'
+    colour (mean, median, 10th / 90th percentiles, spread; relative to the image's mean and
+    to a 2-px ring around it; chromaticity) and its shape (size, box, fill, position)."""
+    px = image[mask].astype(np.float32) / 255
+    g = image.reshape(-1, 3).astype(np.float32).mean(0) / 255 + 1e-2
+    mu = px.mean(0)
+    ring = ndimage.binary_dilation(mask, _S8, iterations=2) & ~mask
+    rc = image[ring].astype(np.float32).mean(0) / 255 if ring.any() else g
+    pm = prob[:, mask].mean(1)
+    ys, xs = np.nonzero(mask)
+    h, w = np.ptp(ys) + 1, np.ptp(xs) + 1
+    n = mask.sum()
+    size = image.shape[0]
+    return np.concatenate([pm, np.log(pm + 1e-4), mu, np.median(px, 0), np.percentile(px, 10, 0),
+                           np.percentile(px, 90, 0), mu / g, mu / (mu.sum() + 1e-3), mu - rc, px.std(0),
+                           [np.log(n), np.log(h), np.log(w), n / (h * w), ys.mean() / size, xs.mean() / size,
+                            prob[:, mask].max(0).mean()]]).astype(np.float32)
+
+
+class InstanceClassifier:
+    """The second stage: region features -> (class, score). An MLP (ReLU) whose last layer
+    gives the class logits (0 = no landmark) and one logit that the region is a landmark's
+    mask at IoU >= 0.5; score = that probability. ``one_per_class``: a class is one landmark
+    in an image, so only its best-scored region is kept. Tied to the segmentation model it was
+    fitted on (its ``model_sha256``)."""
+
+    def __init__(self, params):
+        if params.get("features") != INSTANCE_FEATURES:
+            raise ValueError(f"instance classifier for features {params.get('features')!r}, "
+                             f"expected {INSTANCE_FEATURES!r}")
+        self.params = params
+        self.mean = np.asarray(params["mean"], np.float32)
+        self.std = np.asarray(params["std"], np.float32)
+        self.layers = [(np.asarray(w, np.float32), np.asarray(b, np.float32)) for w, b in params["layers"]]
+        self.classes = int(params["classes"])
+        self.foreground = bool(params.get("foreground_regions", True))
+        self.one_per_class = bool(params.get("one_per_class", False))
+
+    def outputs(self, feats):
+        x = (np.asarray(feats, np.float32) - self.mean) / self.std
+        for i, (w, b) in enumerate(self.layers):
+            x = x @ w.T + b
+            if i < len(self.layers) - 1:
+                x = np.maximum(x, 0)
+        return x
+
+    def __call__(self, image, prob, min_pixels=MIN_PIXELS):
+        """Instances [(class, mask, score)] of one image (H, W, 3 uint8, at the net's size)
+        and its probabilities (classes, H, W)."""
+        regions = candidate_regions(prob, min_pixels, self.foreground)
+        if not regions:
+            return []
+        o = self.outputs(np.stack([region_features(image, prob, m) for _, m in regions]))
+        cls = o[:, 1:self.classes].argmax(1) + 1
+        score = 1.0 / (1.0 + np.exp(-o[:, self.classes]))
+        out = [(int(c), m, float(s)) for (_, m), c, s in zip(regions, cls, score)]
+        if self.one_per_class:
+            best = {}
+            for c, m, s in out:
+                if c not in best or s > best[c][2]:
+                    best[c] = (c, m, s)
+            out = list(best.values())
+        return out
+
+    def to_json(self, path):
+        import json
+        from pathlib import Path
+        from ..atomic import atomic_path
+        with atomic_path(Path(path)) as tmp:
+            Path(tmp).write_text(json.dumps(self.params))
+
+    @classmethod
+    def beside(cls, model_path):
+        """The classifier stored beside a segmentation model (``<name>.instances.json``), or
+        None when there is none or it was fitted on another model."""
+        import hashlib
+        import json
+        from pathlib import Path
+        model_path = Path(model_path)
+        path = model_path.with_name(model_path.stem + INSTANCE_SUFFIX)
+        if not path.is_file():
+            return None
+        params = json.loads(path.read_text())
+        if params.get("model_sha256") != hashlib.sha256(model_path.read_bytes()).hexdigest():
+            return None
+        return cls(params)
