@@ -7,8 +7,12 @@ Misses: ``missed`` (< 20 % of its pixels predicted as any landmark), ``wrong_cla
 it, yet no single region reaches IoU 0.5), ``poor_iou`` (otherwise). False positives:
 ``stray`` (overlaps no landmark), ``wrong_class`` (overlaps a landmark of another class),
 ``extra_piece`` (a further region of a landmark already matched or of its class),
-``poor_iou``. Also two oracles: the predicted foreground's regions given the true class
-(what a perfect colour classifier would give) and the true masks given the predicted class."""
+``poor_iou``. Also oracles: the predicted foreground's regions given the true class
+(what a perfect colour classifier would give), and (``oracles``) the true masks' own regions
+(what the metric and instance extraction allow), the true masks given the net's class and the
+net's regions given the true class. With a second stage beside the model
+(``InstanceClassifier.beside``) its mAP50 and breakdown too (misses still judged on the
+net's argmax)."""
 from __future__ import annotations
 
 import json
