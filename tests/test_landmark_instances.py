@@ -87,3 +87,26 @@ def test_shipped_second_stage_matches_the_shipped_model():
     assert clf is not None, f"{stored.name} was fitted on another model than {path.name}"
     info = json.loads(stored.read_text())
     assert info["validation"]["mask_map50"] > info["validation"]["argmax_regions_mask_map50"]
+
+
+def test_fit_instance_classifier_learns_a_separable_table(tmp_path):
+    """A tiny fit (the trainer's function, 300 steps): features whose first k columns name the
+    class (one-hot) and the next one the IoU hit; the fitted stage reproduces both, and is tied
+    to the given model."""
+    from street2gis.models.train_landmarks import fit_instance_classifier
+    rng = np.random.default_rng(0)
+    n, k = 600, 4
+    cls = rng.integers(0, k, n)
+    hit = (rng.random(n) < 0.5).astype(np.float32)
+    feats = rng.normal(0, 0.1, (n, k + 2)).astype(np.float32)
+    feats[np.arange(n), cls] += 1.0
+    feats[:, k] += hit
+    model = tmp_path / "lm.onnx"
+    model.write_bytes(b"weights")
+    clf = fit_instance_classifier(feats, cls.astype(np.int64), hit, k, model, hidden=16, steps=300)
+    o = clf.outputs(feats)
+    assert (o[:, :k].argmax(1) == cls).mean() > 0.95
+    assert ((o[:, k] > 0) == (hit > 0)).mean() > 0.95
+    clf.to_json(tmp_path / ("lm" + lm.INSTANCE_SUFFIX))
+    again = lm.InstanceClassifier.beside(model)
+    assert np.allclose(again.outputs(feats), o, atol=1e-5)
