@@ -279,9 +279,15 @@ def masked_ncc_shifts(fft, spec, rgb, seen, shape, n, workers=1):
     prod = np.empty((spec.shape[0], spec.shape[1], 14, spec.shape[3]), np.complex64)
     np.multiply(spec, f_mt[:, :, None], out=prod[:, :, :7])
     np.multiply(f_mask[:, :, None], f_tmpl[:, None, 1:7], out=prod[:, :, 7:13])
-    np.sum(f_img * f_t, axis=2, out=prod[:, :, 13])
-    out = np.moveaxis(CornerInverse(shape, n).of_rows_first(prod), 1, -2)            # (K, 14, n, n)
-    return _pooled_ncc(out[:, 0], out[:, 1:4], out[:, 4:7], out[:, 7:10], out[:, 10:13], out[:, 13], k)
+    sit = prod[:, :, 13]
+    np.multiply(f_img[:, :, 0], f_t[:, :, 0], out=sit)
+    for c in (1, 2):
+        sit += f_img[:, :, c] * f_t[:, :, c]
+    out = np.ascontiguousarray(np.moveaxis(CornerInverse(shape, n).of_rows_first(prod), 1, -2))   # (K, 14, n, n)
+    # the overlap is a count of cells (both masks are 0/1): rounded, a share of exactly MIN_OVERLAP is
+    # that, not 0.5 -+ rounding noise (which decides whether the shift counts at all)
+    overlap = np.rint(out[:, 0])
+    return _pooled_ncc(overlap, out[:, 1:4], out[:, 4:7], out[:, 7:10], out[:, 10:13], out[:, 13], k)
 
 
 class CornerInverse:
