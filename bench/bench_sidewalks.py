@@ -150,7 +150,7 @@ def evaluate_masks(seeds=MASK_EVAL_SEEDS, frames=MASK_EVAL_FRAMES):
     return out
 
 
-def evaluate(sessions, output=ROOT / "docs" / "sidewalks_eval.json", orthophoto=True, history=None):
+def evaluate(sessions, output=ROOT / "docs" / "sidewalks_eval.json", orthophoto=True, history=None, fps=None):
     """Every sensor and the fusion of all on each evaluation world; the worst world per figure. With
     ``orthophoto`` the frames are registered to the world's orthophoto (the polygons' figures), and
     the same frames' polygons without it are scored too (``polygon_iou_gnss``), with the frames'
@@ -176,9 +176,12 @@ def evaluate(sessions, output=ROOT / "docs" / "sidewalks_eval.json", orthophoto=
             return real(records, grid, epsg, ortho, **kw)
         P.register = keep
         try:
-            result = P.segment_sidewalks(gpkg, "all", "ground", output=gpkg.parent / "sidewalks.gpkg",
-                                         coverage=gpkg.parent / "sidewalks_coverage.tif",
-                                         report=gpkg.parent / "sidewalks_report.html", truth=truth,
+            tag = "sidewalks_ortho" if orthophoto else "sidewalks"     # the GNSS-only outputs are kept
+            result = P.segment_sidewalks(gpkg, "all", "ground", output=gpkg.parent / f"{tag}.gpkg",
+                                         coverage=gpkg.parent / f"{tag}_coverage.tif",
+                                         report=gpkg.parent / f"{tag}_report.html", truth=truth,
+                                         masks=gpkg.parent / f"{tag}_masks" if orthophoto else None,
+                                         update_session=not orthophoto,
                                          orthophoto=orthophoto_of(gpkg) if orthophoto else None)
         finally:
             P.register = real
@@ -231,7 +234,7 @@ def evaluate(sessions, output=ROOT / "docs" / "sidewalks_eval.json", orthophoto=
                                   for s in SENSORS}
     from street2gis.models.train_sidewalks import TRAIN_SEEDS, VAL_SEEDS, spans
     training = {s: f"{spans(TRAIN_SEEDS[s])} (validation {spans(VAL_SEEDS[s])})" for s in SENSORS}
-    data = {"eval_worlds": [w["world"] for w in worlds], "training_seeds": training,
+    data = {"eval_worlds": [w["world"] for w in worlds], "frames_per_second": fps, "training_seeds": training,
             "summary": summary, "worlds": worlds, "masks_in_memory": masks}
     if history:
         data["history"] = history
@@ -341,6 +344,7 @@ if __name__ == "__main__":
     parser.add_argument("--tune", action="store_true", help="the orthophoto registration on the tuning rides")
     parser.add_argument("--fps", type=float, default=EVAL_FPS, help="frame rate of the evaluation rides")
     parser.add_argument("--no-orthophoto", action="store_true", help="GNSS positions only (no registration)")
+    parser.add_argument("--output", default="", help="the figures' JSON (default docs/sidewalks_eval.json)")
     parser.add_argument("--history", default="", help="keep the figures now in docs/sidewalks_eval.json as a "
                         "history row with this label")
     args = parser.parse_args()
@@ -358,7 +362,11 @@ if __name__ == "__main__":
             history = before.get("history", [])
             if args.history:
                 history = history + [{"label": args.history, "summary": before["summary"], "polygons": {
-                    w["world"]: {k: w["polygon_iou"].get(k) for k in ("iou", "precision", "recall", "reference_seen_share")}
+                    w["world"]: {"iou": w["polygon_iou"]["iou"],
+                                 "precision": w["polygon_iou"]["intersection_m2"] / max(w["polygon_iou"]["polygons_m2"], 1e-9),
+                                 "recall": w["polygon_iou"]["intersection_m2"] / max(w["polygon_iou"]["reference_m2"], 1e-9),
+                                 "reference_seen_share": w["polygon_iou"].get("reference_seen_share")}
                     for w in before["worlds"]}}]
         evaluate([m for m in made if m[1].is_file()] if args.made else make_sessions(args.fps),
-                 orthophoto=not args.no_orthophoto, history=history)
+                 orthophoto=not args.no_orthophoto, history=history, fps=args.fps,
+                 output=Path(args.output) if args.output else ROOT / "docs" / "sidewalks_eval.json")
