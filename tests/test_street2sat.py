@@ -185,6 +185,10 @@ def test_fast_ground_projection_equals_splat_ground_bit_for_bit():
         feats, seen = project(img, depth, heading, height, 90.0)
         assert seen.sum() > 300
         assert np.array_equal(seen, ref[3] > 0) and np.array_equal(feats, opponent(ref[:3])), heading
+        # a square smaller than the ground's range: points beyond its edges are dropped too
+        ref = splat_ground(img, depth, (fx, fx, 63.5, 47.5), 0.0, 0.0, height, heading, -12.0, 12.0, 0.5, (48, 48))
+        feats, seen = project(img, depth, heading, height, 90.0, half=12.0)
+        assert np.array_equal(seen, ref[3] > 0) and np.array_equal(feats, opponent(ref[:3])), heading
 
 
 def test_windowed_masked_ncc_equals_the_direct_sums():
