@@ -72,7 +72,7 @@ class Registration:
                 "whole_ride": self.whole_ride, "windows": self.windows,
                 "parameters": {"max_shift_m": MAX_SHIFT_M, "window_s": WINDOW_S, "step_s": STEP_S,
                                "smooth_s": SMOOTH_S, "colours": COLOURS, "prior_m": PRIOR_M,
-                               "min_margin": MIN_MARGIN}}
+                               "min_margin": MIN_MARGIN, "range_m": RANGE_M, "cells_per_sample": CELLS_PER_SAMPLE}}
 
 
 def orthophoto_labels(path, grid, epsg, margin, colours=COLOURS, seen=None, seed=0):
