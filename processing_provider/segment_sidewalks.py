@@ -8,6 +8,7 @@ from qgis.core import (QgsProcessing, QgsProcessingException, QgsProcessingOutpu
                        QgsProcessingParameterVectorDestination)
 
 from .base import Street2GisAlgorithm
+from .layer_inputs import parameter_as_session, session_parameter
 from .styled_outputs import style_on_completion
 
 SENSORS = ("all", "stereo", "camera", "lidar")
@@ -23,8 +24,9 @@ class SegmentSidewalksAlgorithm(Street2GisAlgorithm):
     ADVANCED = ("MODEL_CAMERA", "MODEL_STEREO", "MODEL_LIDAR", "MAX_FRAMES")
     HELP = (
         "Finds the walkable surfaces (sidewalks and crosswalks) in every frame of a session and maps them.<br>"
-        "<b>INPUT</b>: a session GeoPackage (Import recording, then Sync streams). <b>SENSOR</b>: the stereo "
-        "camera's left image, the wide camera, the LiDAR's reflectivity + range image, or all of them.<br>"
+        "<b>INPUT</b>: a session GeoPackage (Import recording, then Sync streams), or any of its layers "
+        "loaded in the project. <b>SENSOR</b>: the stereo camera's left image, the wide camera, the "
+        "LiDAR's reflectivity + range image, or all of them.<br>"
         "<b>DEPTH_SOURCE</b> places a camera's mask on the map: ground = the flat ground under the level "
         "camera (walkable surfaces are ground), mono = the monocular depth model, stereo = SGBM on the pair, "
         "lidar = the scan through the LiDAR-camera calibration (stereo and lidar: the stereo camera only). "
@@ -50,7 +52,7 @@ class SegmentSidewalksAlgorithm(Street2GisAlgorithm):
         "(0: every frame).")
 
     def initAlgorithm(self, config=None):  # noqa: N802
-        self.addParameter(QgsProcessingParameterFile("INPUT", "Session GeoPackage", extension="gpkg"))
+        self.addParameter(session_parameter())
         for name, label, options, default in (("SENSOR", "Sensor", SENSORS, "all"),
                                               ("DEPTH_SOURCE", "Depth of the camera masks", DEPTHS, "ground")):
             enum = QgsProcessingParameterEnum(name, label, options=list(options), defaultValue=default)
@@ -79,7 +81,7 @@ class SegmentSidewalksAlgorithm(Street2GisAlgorithm):
 
         from ..algorithms.sidewalks.pipeline import segment_sidewalks
         from ..algorithms.simulation.sidewalk_truth import SimulatedTruth
-        session = self.parameterAsFile(parameters, "INPUT", context)
+        session = parameter_as_session(self, parameters, "INPUT", context)
         out = self.parameterAsOutputLayer(parameters, "OUTPUT", context).split("|")[0]
         if not out.lower().endswith(".gpkg"):
             raise QgsProcessingException("OUTPUT must be a GeoPackage (.gpkg).")

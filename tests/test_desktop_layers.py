@@ -177,7 +177,7 @@ def test_session_inputs_take_a_loaded_layer(qgis_app, session_gpkg, tmp_path):
     context = QgsProcessingContext()
     context.setProject(project)
     for alg_id, name in (("sync_streams", "INPUT"), ("detect_audio_events", "INPUT"),
-                         ("calibrate_lidar_camera", "SESSION")):
+                         ("segment_sidewalks", "INPUT"), ("calibrate_lidar_camera", "SESSION")):
         alg = provider.algorithm(alg_id)
         assert alg.parameterDefinition(name).type() == "vector", alg_id
         for value in (layer, layer.id(), layer.source(), str(session_gpkg)):
