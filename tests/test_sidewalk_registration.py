@@ -125,3 +125,33 @@ def test_refuses_an_orthophoto_off_the_ride(city, tmp_path):
         ds.write(np.zeros((3, 64, 64), np.uint8))
     with pytest.raises(UserError, match="ORTHOPHOTO"):
         register(frames, grid, world.crs_epsg, far)
+
+
+def test_a_stretch_stays_near_a_distinct_whole_ride_shift():
+    """The anchored rule (``_stretch_shift``) on made-up evidence surfaces: where the whole ride's
+    shift is distinct, a stretch whose own peak lies far from it (a confidently wrong peak, as on a
+    grid city's parallel kerbs) may not follow that peak beyond ``max_departure_m``; a stretch whose
+    peak barely beats the whole ride's shift keeps the whole ride's; strong nearby evidence still
+    moves it; without a distinct whole-ride shift the old rule (margin over the best a metre away)
+    decides."""
+    from street2gis.algorithms.sidewalks.register import _peak, _stretch_shift
+    cell, s = 0.25, 12
+    rr, cc = np.mgrid[-s:s + 1, -s:s + 1]
+    prior = -0.5 * (np.hypot(rr, cc) * cell / 1.5) ** 2
+
+    def bump(r, c, height, width_m=0.4):
+        return height * np.exp(-0.5 * (np.hypot(rr - r, cc - c) * cell / width_m) ** 2)
+    whole = (2, -1)                                   # 0.5 m south, 0.25 m west
+    wrong = bump(*whole, 20.0) + bump(-6, -1, 60.0)   # its strongest peak 2 m north of the whole ride's
+    (pr, pc), margin = _peak(wrong + prior, cell, s)
+    assert (pr, pc) == (-6, -1) and margin > 5.0      # the unanchored rule follows it
+    got = _stretch_shift(wrong, prior, whole, cell, s, 5.0, anchor_m=0.75, max_departure_m=1.0, depart_margin=2.5)
+    assert got is None or np.hypot(got[0] - whole[0], got[1] - whole[1]) * cell <= 1.0 + 1e-9
+    weak = bump(*whole, 20.0, 0.3) + bump(whole[0] - 4, whole[1], 21.0, 0.3)   # 1 m away, barely higher
+    assert _stretch_shift(weak, prior, whole, cell, s, 5.0, anchor_m=0.75, max_departure_m=1.0,
+                          depart_margin=2.5) is None
+    near = bump(*whole, 10.0) + bump(whole[0] - 2, whole[1] + 1, 60.0)
+    assert _stretch_shift(near, prior, whole, cell, s, 5.0, anchor_m=0.75, max_departure_m=1.0,
+                          depart_margin=2.5) == (whole[0] - 2, whole[1] + 1)
+    assert _stretch_shift(wrong, prior, None, cell, s, 5.0, anchor_m=0.75, max_departure_m=1.0,
+                          depart_margin=2.5) == (-6, -1)
