@@ -1,4 +1,6 @@
 """street2sat core without QGIS: view geometry, TileNumber, mAP50, Viterbi, index."""
+import sys
+
 import cv2
 import numpy as np
 import pytest
@@ -192,8 +194,8 @@ def test_fast_ground_projection_equals_splat_ground_bit_for_bit():
 
 
 def test_windowed_masked_ncc_equals_the_direct_sums():
-    """ground.masked_ncc_shifts (rows-first FFTs, the inverse at the first n x n shifts only:
-    CornerInverse) against the plain sums over each shift (float64 loops) and the full inverse FFT
+    """ground.masked_ncc_shifts (columns-first FFTs, the inverse at the first n x n shifts only:
+    CornerInverse, the template folded into its first product) against the plain sums over each shift (float64 loops) and the full inverse FFT
     of masked_ncc, on random windows with holes."""
     from scipy import fft
     from street2gis.algorithms.street2sat.ground import (CornerInverse, masked_ncc, masked_ncc_shifts,
@@ -206,8 +208,8 @@ def test_windowed_masked_ncc_equals_the_direct_sums():
     t_seen = rng.random((th, tw)) > 0.4
     t_vals = rng.random((3, th, tw)).astype(np.float32)
     shape = (h, w + 1)                             # an odd real axis as well
-    planes = np.stack([window_planes(seen_map[b], values[b]) for b in range(k)], axis=1)
-    spec = fft.rfft2(planes, s=shape, axes=(0, -1))
+    planes = np.stack([window_planes(seen_map[b], values[b]) for b in range(k)], axis=-1)
+    spec = fft.rfft2(planes, s=shape, axes=(1, 0))
     ncc, share = masked_ncc_shifts(fft, spec, t_vals, t_seen, shape, n)
     m = seen_map.astype(np.float32)
     full, full_share = masked_ncc(fft, fft.rfft2(m, s=shape), fft.rfft2(values, s=shape),
@@ -248,6 +250,51 @@ def test_greedy_nms_keeps_the_best_apart():
             ref.append(order[j])
             free &= (np.abs(r[order] - r[order][j]) > radius) | (np.abs(c[order] - c[order][j]) > radius)
         assert _nms(score, r, c, radius, top_k).tolist() == ref, trial
+
+
+def test_shortlist_projection_over_a_band_equals_the_full_product():
+    """ground_search._project (the descriptor times the basis rows of the band of rows or columns the
+    query saw) equals the plain product with the whole basis, for views narrow in rows, in columns,
+    one cell, the whole square and none."""
+    from street2gis.algorithms.street2sat.ground_search import _basis_by_lines, _project, centred
+    rng = np.random.default_rng(4)
+    n, dims = 12, 7
+    basis = rng.standard_normal((3 * n * n, dims)).astype(np.float32)
+    rows, cols = _basis_by_lines(basis, n)
+    masks = [np.zeros((n, n), bool) for _ in range(5)]
+    masks[0][2:5, 1:11] = True            # a band of rows
+    masks[1][:, 7:9] = True               # a band of columns
+    masks[2][6, 3] = True                 # one cell
+    masks[3][:] = True
+    masks[3][0, 0] = False                # (nearly) all
+    for i in (0, 1, 3):
+        masks[i] &= rng.random((n, n)) > 0.2   # with holes
+    for i, seen in enumerate(masks):
+        desc = centred(rng.standard_normal((3, n, n)).astype(np.float32), seen)
+        assert np.allclose(_project(desc, seen, rows, cols), desc @ basis, atol=1e-5), i
+    assert np.array_equal(_project(np.zeros(3 * n * n, np.float32), masks[4], rows, cols), np.zeros(dims))
+
+
+def test_one_blas_thread_is_scoped(monkeypatch):
+    """ground_search.one_blas_thread sets the loaded BLAS libraries to one thread inside and gives
+    them back their setting after (an exception included); with no library to drive it does nothing."""
+    from street2gis.algorithms.street2sat import ground_search as gs
+    libs = gs._blas_libraries()
+    before = [lib.num_threads for lib in libs]
+    with pytest.raises(RuntimeError):
+        with gs.one_blas_thread():
+            assert all(lib.num_threads == 1 for lib in libs)
+            raise RuntimeError
+    assert [lib.num_threads for lib in libs] == before
+    saved, gs._BLAS = gs._BLAS, None
+    try:
+        with monkeypatch.context() as m:
+            m.setitem(sys.modules, "threadpoolctl", None)     # as without threadpoolctl: import fails
+            with gs.one_blas_thread():
+                assert float(np.ones(3) @ np.ones(3)) == 3.0
+            assert gs._BLAS == []
+    finally:
+        gs._BLAS = saved
 
 
 def _cands(scores, xs):

@@ -244,46 +244,51 @@ WINDOW_PLANES = 7    # per map cell for ``masked_ncc_shifts``: seen, the 3 seen 
 
 
 def window_planes(seen, values):
-    """(H, WINDOW_PLANES, W) float32, rows first, of a map given as ``seen`` (H, W) and ``values``
+    """(W, H, WINDOW_PLANES) float32, columns first, of a map given as ``seen`` (H, W) and ``values``
     (3, H, W): seen (0/1), the seen values and their squares. A window of it is a slice
-    [r:r + h, :, c:c + w], and windows stacked on axis 1 are what ``masked_ncc_shifts`` wants."""
+    [c:c + w, r:r + h], and windows stacked on a last axis are what ``masked_ncc_shifts`` wants."""
     m = seen.astype(np.float32)
-    out = np.empty((seen.shape[0], WINDOW_PLANES, seen.shape[1]), np.float32)
-    out[:, 0] = m
+    out = np.empty((seen.shape[1], seen.shape[0], WINDOW_PLANES), np.float32)
+    out[:, :, 0] = m.T
     img = values * m
-    out[:, 1:4] = img.transpose(1, 0, 2)
-    out[:, 4:7] = (img * values).transpose(1, 0, 2)
+    out[:, :, 1:4] = img.transpose(2, 1, 0)
+    out[:, :, 4:7] = (img * values).transpose(2, 1, 0)
     return out
 
 
 def masked_ncc_shifts(fft, spec, rgb, seen, shape, n, workers=1):
-    """``masked_ncc`` at the first n x n shifts only, of K map windows laid out rows first:
-    ``spec`` = rfft2 over axes (0, -1) at ``shape`` of K windows of ``window_planes`` stacked on
-    axis 1, (H, K, 7, Wr). The same sums, with the inverse transforms evaluated at those n x n shifts
-    only (an inverse DFT as two matrix products, ``CornerInverse``, instead of 14 inverse FFTs per
-    window) and the products made in the rows-first layout that needs. Equal to ``masked_ncc``'s
+    """``masked_ncc`` at the first n x n shifts only, of K map windows laid out columns first:
+    ``spec`` = rfft2 over axes (1, 0) at ``shape`` (rows, cols) of K windows of ``window_planes``
+    stacked on a last axis, (cols // 2 + 1, rows, 7, K). The same sums, with the inverse transforms
+    evaluated at those n x n shifts only (an inverse DFT, ``CornerInverse``, instead of 14 inverse
+    FFTs per window), and the template's spectra folded into its first matrix: per frequency column,
+    one product of (template x inverse-DFT rows) with the windows' spectra gives the inverse over the
+    rows of the products, so the products over all windows are never made. Equal to ``masked_ncc``'s
     first n x n up to float32 rounding (tests/test_street2sat.py). Returns (ncc, share), (K, n, n)."""
     rgb = np.asarray(rgb, np.float32)
-    tmpl = np.empty((seen.shape[0], 7, seen.shape[1]), np.float32)   # the template's planes, rows first
-    mt = tmpl[:, 0]
+    h, w = seen.shape
+    tmpl = np.empty((WINDOW_PLANES, h, w), np.float32)        # the template's planes
+    mt = tmpl[0]
     mt[:] = seen
-    t = np.multiply(rgb.transpose(1, 0, 2), mt[:, None], out=tmpl[:, 1:4])
-    np.multiply(t, rgb.transpose(1, 0, 2), out=tmpl[:, 4:7])
+    np.multiply(rgb, mt, out=tmpl[1:4])
+    np.multiply(tmpl[1:4], rgb, out=tmpl[4:7])
     k = mt.sum()
-    f_tmpl = np.conj(fft.rfft2(tmpl, s=shape, axes=(0, -1), workers=workers))        # (H, 7, Wr)
-    f_mt, f_t = f_tmpl[:, None, 0], f_tmpl[:, None, 1:4]
-    f_mask, f_img = spec[:, :, 0], spec[:, :, 1:4]
-    # the products, three multiplications: [overlap, si, si2] = the window's 7 planes x the template's
-    # seen, [st, st2] = the window's seen x the template's values and squares, sit summed over the
-    # channels before the (linear) inverse
-    prod = np.empty((spec.shape[0], spec.shape[1], 14, spec.shape[3]), np.complex64)
-    np.multiply(spec, f_mt[:, :, None], out=prod[:, :, :7])
-    np.multiply(f_mask[:, :, None], f_tmpl[:, None, 1:7], out=prod[:, :, 7:13])
-    sit = prod[:, :, 13]
-    np.multiply(f_img[:, :, 0], f_t[:, :, 0], out=sit)
-    for c in (1, 2):
-        sit += f_img[:, :, c] * f_t[:, :, c]
-    out = np.ascontiguousarray(np.moveaxis(CornerInverse(shape, n).of_rows_first(prod), 1, -2))   # (K, 14, n, n)
+    f = fft.rfft2(tmpl, s=shape, axes=(-2, -1), workers=workers)          # (7, rows, half)
+    f = np.conj(f.transpose(2, 0, 1), order="C")                           # (half, 7, rows)
+    inv = CornerInverse(shape, n)
+    er = inv.e_rows                                                        # (n, rows)
+    half, rows, _, nw = spec.shape
+    y = np.empty((half, n, 14, nw), np.complex64)   # per frequency column: the 14 terms' inverse over rows
+    # [overlap, si, si2]: the window's 7 planes x the template's seen
+    y[:, :, :7] = np.matmul(er[None] * f[:, None, 0], spec.reshape(half, rows, 7 * nw)).reshape(half, n, 7, nw)
+    # [st, st2]: the window's seen x the template's values and squares
+    lb = (er[None, :, None] * f[:, None, 1:7]).reshape(half, n * 6, rows)
+    y[:, :, 7:13] = np.matmul(lb, spec[:, :, 0]).reshape(half, n, 6, nw)
+    # sit: the window's values x the template's, summed over the channels
+    lc = (er[None, :, None] * f[:, None, 1:4]).reshape(half, n, 3 * rows)
+    y[:, :, 13] = np.matmul(lc, spec[:, :, 1:4].transpose(0, 2, 1, 3).reshape(half, 3 * rows, nw))
+    out = (y.reshape(half, -1).T @ inv.e_cols).real.reshape(n, 14, nw, n)      # (row shift, term, K, col shift)
+    out = np.ascontiguousarray(out.transpose(2, 1, 0, 3))                       # (K, 14, n, n)
     # the overlap is a count of cells (both masks are 0/1): rounded, a share of exactly MIN_OVERLAP is
     # that, not 0.5 -+ rounding noise (which decides whether the shift counts at all)
     overlap = np.rint(out[:, 0])
@@ -317,17 +322,7 @@ class CornerInverse:
 
     def __call__(self, x):
         """(..., rows, cols // 2 + 1) complex -> (..., n, n) float32."""
-        lead = x.shape[:-2]
-        base = np.ascontiguousarray(np.moveaxis(x.reshape(1, -1, *x.shape[-2:]), -2, 0))   # (rows, 1, B, half)
-        return self.of_rows_first(base)[0].transpose(1, 0, 2).reshape(*lead, *self.e_cols.shape[1:] * 2)
-
-    def of_rows_first(self, base):
-        """(rows, K, ..., cols // 2 + 1) -> (K, n, ..., n): the rows axis first, the first product is one
-        per K (each small enough that a threaded BLAS runs it on one thread: on shared cores the threads'
-        waits cost more than the product) and the second one product."""
-        rows, k, lead, half, n = base.shape[0], base.shape[1], base.shape[2:-1], base.shape[-1], self.e_cols.shape[1]
-        y = np.matmul(self.e_rows, base.reshape(rows, k, -1).transpose(1, 0, 2))     # (K, n, ... * half)
-        return (y.reshape(-1, half) @ self.e_cols).real.reshape(k, n, *lead, n)
+        return (self.e_rows @ np.asarray(x, np.complex64) @ self.e_cols).real
 
 
 def shrink(ncc, share):

@@ -22,11 +22,13 @@ square root of the anchors.
 """
 from __future__ import annotations
 
+from contextlib import contextmanager
+
 import numpy as np
 from scipy import fft
 from scipy.ndimage import distance_transform_edt, maximum_filter
 
-from .ground import HALF_M, masked_ncc_shifts, shrink, window_planes, window_px
+from .ground import HALF_M, WINDOW_PLANES, masked_ncc_shifts, shrink, window_planes, window_px
 from .index import DescriptorIndex
 
 # chosen on held-out seeds 11-14 (1 m coarse cells: better shortlist recall, but 5 s of PCA per map load)
@@ -129,12 +131,13 @@ class GroundSearch:
             self.index = DescriptorIndex.from_arrays(stored)
         else:
             self._fit_anchors(positions, ivf)
+        self.basis_rows, self.basis_cols = _basis_by_lines(self.basis, self.nc)
         # fine map, padded so every anchor's search window fits
         self.nf = window_px(FINE_M, half)
         self.pad = int(round(SEARCH_M / FINE_M))
         p = self.pad
-        # the planes masked_ncc_shifts transforms (seen, seen values, their squares), rows first: a
-        # window is one slice of it, the windows stacked on axis 1 are the batch
+        # the planes masked_ncc_shifts transforms (seen, seen values, their squares), columns first: a
+        # window is one slice of it, the windows stacked on a last axis are the batch
         self.fine_planes = window_planes(np.pad(fshare >= MIN_CELL_SHARE, ((p, p + self.nf), (p, p + self.nf))),
                                          np.pad(fine, ((0, 0), (p, p + self.nf), (p, p + self.nf))))
 
@@ -183,7 +186,8 @@ class GroundSearch:
 
     def _shortlist(self, v, share):
         """The shortlisted anchors of a query whose block_mean at COARSE_M is (v, share)."""
-        q = centred(v, share >= MIN_CELL_SHARE) @ self.basis
+        seen = share >= MIN_CELL_SHARE
+        q = _project(centred(v, seen), seen, self.basis_rows, self.basis_cols)
         ids, sc = self.index.scores(q[None])
         if not len(ids):
             return np.zeros((0, 2), int)
@@ -210,12 +214,15 @@ class GroundSearch:
         # a coarse anchor's camera window starts at fine cell anchor * (COARSE_M / FINE_M)
         top = np.round(anchors * (COARSE_M / FINE_M)).astype(int) + (r0, c0)
         shape = (r1 - r0 + 2 * self.pad, c1 - c0 + 2 * self.pad)
-        # the windows as slices of the fine map (an index gather of them costs 3x)
-        planes = np.stack([self.fine_planes[r:r + shape[0], :, c:c + shape[1]] for r, c in top], axis=1)
         # zero padding to FFT-friendly sizes leaves the shifts kept below (no wrap-around) exact
         f = self.fft
         fast = tuple(f.next_fast_len(int(k), real=True) for k in shape)
-        spec = f.rfft2(planes, s=fast, axes=(0, -1), workers=FFT_WORKERS)
+        # the windows as slices of the fine map (an index gather of them costs 3x), copied into the
+        # padded batch at once
+        planes = np.zeros((fast[1], fast[0], WINDOW_PLANES, len(top)), np.float32)
+        for i, (r, c) in enumerate(top.tolist()):
+            planes[:shape[1], :shape[0], :, i] = self.fine_planes[c:c + shape[1], r:r + shape[0]]
+        spec = f.rfft2(planes, axes=(1, 0), workers=FFT_WORKERS)
         ncc, share = masked_ncc_shifts(f, spec, t[:, r0:r1, c0:c1], tseen[r0:r1, c0:c1], fast, 2 * self.pad + 1,
                                        workers=FFT_WORKERS)
         return shrink(ncc, share), top - (r0, c0) - self.pad
@@ -223,6 +230,10 @@ class GroundSearch:
     def candidates(self, projections, top_k):
         """``projections``: (rgb, seen) per heading tried. Returns (score, heading index, x, y)
         of the best ``top_k`` camera positions, at least NMS_M apart."""
+        with one_blas_thread():
+            return self._candidates(projections, top_k)
+
+    def _candidates(self, projections, top_k):
         s_all, h_all, r_all, c_all = [], [], [], []
         nms = int(round(NMS_M / FINE_M))
         for h, (rgb, seen) in enumerate(projections):
@@ -245,6 +256,66 @@ class GroundSearch:
         x = self.gm.x0 + c[keep] * FINE_M + self.half
         y = self.gm.y1 - r[keep] * FINE_M - self.half
         return s[keep].astype(float), h[keep].astype(int), x, y
+
+
+def _basis_by_lines(basis, n):
+    """(3 * n * n, dims) basis of descriptors laid out (channel, row, col) -> the same rows laid out
+    (row, channel, col) and (col, channel, row): the rows of a band of the square's rows (or columns)
+    are then one contiguous block."""
+    b = basis.reshape(3, n, n, basis.shape[1])
+    return np.ascontiguousarray(b.transpose(1, 0, 2, 3)), np.ascontiguousarray(b.transpose(2, 0, 1, 3))
+
+
+def _project(desc, seen, basis_rows, basis_cols):
+    """``desc @ basis`` of a (3 * n * n) descriptor that is zero outside the cells ``seen`` (n, n): the
+    product over the band of rows or of columns that holds them (the narrower), a half of the basis
+    or less for one frame's view. The same sums less the zero terms (float32 rounding aside); a
+    query's shortlist reads its 3 MB basis from memory, not from cache, and this halves that."""
+    n = seen.shape[0]
+    rows, cols = np.flatnonzero(seen.any(1)), np.flatnonzero(seen.any(0))
+    if not len(rows):
+        return np.zeros(basis_rows.shape[-1], np.float32)
+    d = desc.reshape(3, n, n)
+    r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+    if r1 - r0 <= c1 - c0:
+        return d[:, r0:r1].transpose(1, 0, 2).ravel() @ basis_rows[r0:r1].reshape(-1, basis_rows.shape[-1])
+    return d[:, :, c0:c1].transpose(2, 0, 1).ravel() @ basis_cols[c0:c1].reshape(-1, basis_cols.shape[-1])
+
+
+_BLAS = None
+
+
+def _blas_libraries():
+    """threadpoolctl's controllers of the loaded BLAS libraries, found once ([] without threadpoolctl)."""
+    global _BLAS
+    if _BLAS is None:
+        try:
+            from threadpoolctl import ThreadpoolController
+            _BLAS = list(ThreadpoolController().select(user_api="blas").lib_controllers)
+        except Exception:     # not installed, or a library it cannot drive: BLAS keeps its threads
+            _BLAS = []
+    return _BLAS
+
+
+@contextmanager
+def one_blas_thread():
+    """BLAS on one thread while a query runs, its setting restored after. A query's matrix products
+    are small (a 3,072 x 256 basis, IVF lists of ~120 rows, the NCC's 9 x 36 inverse DFTs): a threaded
+    BLAS's hand-offs cost more than they save, more so on shared cores (8-13 % of a query on the
+    bench's inputs, docs/street2sat.md). The setting is the process's while the query runs. The
+    libraries are set directly: threadpoolctl's own ``limit`` looks them up on every call (50 us,
+    1 % of a query). Without threadpoolctl this does nothing."""
+    libs = _blas_libraries()
+    before = [lib.num_threads for lib in libs]
+    for lib, n in zip(libs, before):
+        if n != 1:
+            lib.set_num_threads(1)
+    try:
+        yield
+    finally:
+        for lib, n in zip(libs, before):
+            if n != 1:
+                lib.set_num_threads(n)
 
 
 def _nms(score, r, c, radius, top_k):
