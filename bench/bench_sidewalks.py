@@ -365,7 +365,10 @@ if __name__ == "__main__":
                     w["world"]: {"iou": w["polygon_iou"]["iou"],
                                  "precision": w["polygon_iou"]["intersection_m2"] / max(w["polygon_iou"]["polygons_m2"], 1e-9),
                                  "recall": w["polygon_iou"]["intersection_m2"] / max(w["polygon_iou"]["reference_m2"], 1e-9),
-                                 "reference_seen_share": w["polygon_iou"].get("reference_seen_share")}
+                                 "reference_seen_share": w["polygon_iou"].get("reference_seen_share"),
+                                 "iou_gnss_positions": w.get("polygon_iou_gnss", {}).get("iou"),
+                                 "shift_summary": {k: w.get("registration", {}).get(k)
+                                                   for k in ("mean_shift_m", "max_shift_m", "whole_ride")}}
                     for w in before["worlds"]}}]
         evaluate([m for m in made if m[1].is_file()] if args.made else make_sessions(args.fps),
                  orthophoto=not args.no_orthophoto, history=history, fps=args.fps,

@@ -39,9 +39,10 @@ PRIOR_M = 1.5
 MIN_MARGIN = 5.0
 RANGE_M = 8.0                 # m: only the cells this near their frame (0: all): the nearest geometry
 MIN_CELLS = 400               # a stretch that saw fewer cells (25 m²) tells nothing
-ANCHOR_M = 0.0                # m: a stretch's prior around the whole ride's shift (0: prior around zero)
-MAX_DEPARTURE_M = None        # m: the farthest a stretch may depart from the whole ride's shift
+ANCHOR_M = 1.0                # m: a stretch's prior around the whole ride's shift where that one is distinct (0: around zero)
+MAX_DEPARTURE_M = 1.0         # m: the farthest a stretch may depart from a distinct whole-ride shift (None: no cap)
 DEPART_MARGIN = 0.0           # log-evidence a stretch's shift must gain over the whole ride's
+WHOLE_DROP = None             # log-evidence: the most a stretch's shift may lie below the whole ride's peak
 
 
 @dataclass
@@ -77,7 +78,7 @@ class Registration:
                                "smooth_s": SMOOTH_S, "colours": COLOURS, "prior_m": PRIOR_M,
                                "min_margin": MIN_MARGIN, "range_m": RANGE_M, "cells_per_sample": CELLS_PER_SAMPLE,
                                "anchor_m": ANCHOR_M, "max_departure_m": MAX_DEPARTURE_M,
-                               "depart_margin": DEPART_MARGIN}}
+                               "depart_margin": DEPART_MARGIN, "whole_drop": WHOLE_DROP}}
 
 
 def orthophoto_labels(path, grid, epsg, margin, colours=COLOURS, seen=None, seed=0):
@@ -165,7 +166,8 @@ def _peak(surface, cell, shift_cells):
     return (int(i - shift_cells), int(j - shift_cells)), margin
 
 
-def _stretch_shift(local, prior, whole, cell, s, min_margin, anchor_m, max_departure_m, depart_margin):
+def _stretch_shift(local, prior, whole, cell, s, min_margin, anchor_m, max_departure_m, depart_margin,
+                   whole_surface=None, whole_drop=None):
     """A stretch's own shift (d_row, d_col), or None where it should take the whole ride's (or none).
     ``local``: the smoothed evidence around the frame's time; ``whole``: the whole ride's shift where
     that one is distinct, else None. Where it is (anchored registration): the prior is centred on it
@@ -173,10 +175,17 @@ def _stretch_shift(local, prior, whole, cell, s, min_margin, anchor_m, max_depar
     prior around zero), the stretch may not depart from it by more than ``max_departure_m``, and its
     peak must beat the evidence at the whole ride's shift by ``depart_margin`` (a stretch departs
     only on its own evidence). Unanchored (no distinct whole-ride shift, or ``anchor_m`` 0): the
-    peak under the prior around zero if it is ``min_margin`` above the best a metre away."""
+    peak under the prior around zero if it is ``min_margin`` above the best a metre away. With
+    ``whole_drop`` and a distinct whole-ride shift, a stretch's shift is also refused where the whole
+    ride's evidence (``whole_surface``) there is more than ``whole_drop`` below its peak: a shift the
+    rest of the ride finds implausible."""
+    def plausible(best):
+        if best is None or whole is None or whole_drop is None or whole_surface is None:
+            return best
+        return best if whole_surface[best[0] + s, best[1] + s] >= whole_surface.max() - whole_drop else None
     if whole is None or not anchor_m:
         (dr, dc), mg = _peak(local + prior, cell, s)
-        return (dr, dc) if mg >= min_margin else None
+        return plausible((dr, dc)) if mg >= min_margin else None
     rr, cc = np.mgrid[-s:s + 1, -s:s + 1]
     away = np.hypot(rr - whole[0], cc - whole[1]) * cell
     score = local - 0.5 * (away / anchor_m) ** 2
@@ -187,13 +196,13 @@ def _stretch_shift(local, prior, whole, cell, s, min_margin, anchor_m, max_depar
     if best == tuple(whole):
         return None
     gain = float(score[i, j] - score[whole[0] + s, whole[1] + s])
-    return best if gain >= depart_margin else None
+    return plausible(best) if gain >= depart_margin else None
 
 
 def register(frames, grid, epsg, orthophoto, window_s=WINDOW_S, step_s=STEP_S, smooth_s=SMOOTH_S,
              max_shift_m=MAX_SHIFT_M, prior_m=PRIOR_M, min_margin=MIN_MARGIN, cells_per_sample=CELLS_PER_SAMPLE,
              range_m=RANGE_M, per_stretch=True, anchor_m=ANCHOR_M, max_departure_m=MAX_DEPARTURE_M,
-             depart_margin=DEPART_MARGIN, progress=None):
+             depart_margin=DEPART_MARGIN, whole_drop=WHOLE_DROP, progress=None):
     """Per-frame shifts (whole cells) that register the frames' walkable cells to the orthophoto
     (module doc): {(sensor, frame): (d_row, d_col)} and the Registration record (shifts in metres,
     east and north)."""
@@ -256,7 +265,7 @@ def register(frames, grid, epsg, orthophoto, window_s=WINDOW_S, step_s=STEP_S, s
             dr, dc = (wr, wc) if whole_ok else (0, 0)
             if per_stretch:
                 (dr, dc) = _stretch_shift(local, prior, (wr, wc) if whole_ok else None, grid.cell, s, min_margin,
-                                          anchor_m, max_departure_m, depart_margin) or (dr, dc)
+                                          anchor_m, max_departure_m, depart_margin, whole, whole_drop) or (dr, dc)
             cache[key] = (dr, dc)
         shifts[(f.sensor, f.frame)] = cache[key]
         reg.shift_m[(f.sensor, f.frame)] = (cache[key][1] * grid.cell, -cache[key][0] * grid.cell)
