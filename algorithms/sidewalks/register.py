@@ -16,11 +16,17 @@ only weakens it.
 Each stretch's mutual-information surface is taken as evidence: at a frame's
 time the surfaces of the stretches around it are summed with Gaussian weights
 in time (``SMOOTH_S``, the offset varies slowly), scaled by the cells they
-rest on (``CELLS_PER_SAMPLE`` cells count as one independent sample), with a
-prior against large shifts (the receiver's metre: ``PRIOR_M``). The peak is
-kept only where it is distinct: ``MIN_MARGIN`` (log-evidence) above the best
-shift at least a metre away; elsewhere the whole ride's summed surface gives
-the shift, and where that is not distinct either, none is applied."""
+rest on (``CELLS_PER_SAMPLE`` cells count as one independent sample). The
+whole ride's summed surface, under a prior against large shifts (the
+receiver's metre: ``PRIOR_M``), gives the ride's shift where its peak is
+distinct (``MIN_MARGIN`` log-evidence above the best shift at least a metre
+away). Where it is, that shift anchors the stretches (``_stretch_shift``): a
+stretch's prior is centred on it (``ANCHOR_M``) and it may depart from it by
+at most ``MAX_DEPARTURE_M``, so one stretch's confidently wrong peak moves its
+frames no farther (chosen on tuning rides 16, 21, 24, 33: docs/sidewalks.md).
+Where the whole ride is not distinct, a stretch's peak under the prior around
+zero is kept only where it is distinct in turn, and elsewhere none is
+applied."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
