@@ -83,7 +83,7 @@ def world_name(seed, traffic, season, irregular):
     return f"{'irregular' if irregular else 'grid'}-s{seed}-{traffic}-{season}"
 
 
-EVAL_FPS = 1.0       # frames (and LiDAR scans) per second of the evaluation rides (the recorder's default is 2)
+EVAL_FPS = 2.0       # frames (and LiDAR scans) per second of the evaluation rides: the recorder's default
 
 
 def cache_of(fps):
