@@ -169,22 +169,15 @@ def evaluate(sessions, output=ROOT / "docs" / "sidewalks_eval.json", orthophoto=
             continue
         truth = SimulatedTruth.of(gpkg)
         start = time.time()
-        got, real = {}, P.register
-
-        def keep(records, grid, epsg, ortho, **kw):
-            got.update(records=records, grid=grid, epsg=epsg)
-            return real(records, grid, epsg, ortho, **kw)
-        P.register = keep
-        try:
-            tag = "sidewalks_ortho" if orthophoto else "sidewalks"     # the GNSS-only outputs are kept
-            result = P.segment_sidewalks(gpkg, "all", "ground", output=gpkg.parent / f"{tag}.gpkg",
-                                         coverage=gpkg.parent / f"{tag}_coverage.tif",
-                                         report=gpkg.parent / f"{tag}_report.html", truth=truth,
-                                         masks=gpkg.parent / f"{tag}_masks" if orthophoto else None,
-                                         update_session=not orthophoto,
-                                         orthophoto=orthophoto_of(gpkg) if orthophoto else None)
-        finally:
-            P.register = real
+        tag = "sidewalks_ortho" if orthophoto else "sidewalks"     # the GNSS-only outputs are kept
+        result = P.segment_sidewalks(gpkg, "all", "ground", output=gpkg.parent / f"{tag}.gpkg",
+                                     coverage=gpkg.parent / f"{tag}_coverage.tif",
+                                     report=gpkg.parent / f"{tag}_report.html", truth=truth,
+                                     masks=gpkg.parent / f"{tag}_masks" if orthophoto else None,
+                                     update_session=not orthophoto,
+                                     orthophoto=orthophoto_of(gpkg) if orthophoto else None,
+                                     keep_frame_cells=orthophoto)
+        got = result.frame_cells
         entry = {"world": name, "truth": result.truth, "polygon_iou": result.polygon_iou,
                  "sensors": {r.sensor: {k: v for k, v in r.summary().items() if k != "model"} for r in result.runs},
                  "seconds": round(time.time() - start, 1)}
@@ -263,24 +256,13 @@ def captured_frames(gpkg, sensor, folder):
     import pickle
     import tempfile
 
-    from street2gis.algorithms.sidewalks import pipeline as P
-    from street2gis.algorithms.sidewalks.register import Registration
+    from street2gis.algorithms.sidewalks.pipeline import segment_sidewalks
     cache = Path(folder) / "frames.pkl"
     if cache.is_file():
         return pickle.loads(cache.read_bytes())
-    got = {}
-
-    def capture(records, grid, epsg, orthophoto, **kw):
-        got.update(records=records, grid=grid, epsg=epsg)
-        return {}, Registration()
-    real = P.register
-    P.register = capture
-    try:
-        with tempfile.TemporaryDirectory() as tmp:
-            P.segment_sidewalks(gpkg, sensor, "ground", output=Path(tmp) / "s.gpkg", masks=Path(tmp) / "m",
-                                update_session=False, orthophoto=orthophoto_of(gpkg))
-    finally:
-        P.register = real
+    with tempfile.TemporaryDirectory() as tmp:
+        got = segment_sidewalks(gpkg, sensor, "ground", output=Path(tmp) / "s.gpkg", masks=Path(tmp) / "m",
+                                update_session=False, keep_frame_cells=True).frame_cells
     Path(folder).mkdir(parents=True, exist_ok=True)
     cache.write_bytes(pickle.dumps(got))
     return got

@@ -168,11 +168,12 @@ def test_ground_projection_puts_flat_ground_ahead_of_the_camera():
     assert GROUND_RES * n == 2 * HALF_M
 
 
-def test_fast_ground_projection_equals_splat_ground_bit_for_bit():
-    """ground.project (cached rays, non-ground points dropped before the heading turns them) makes
-    the very floats of the straightforward splat_ground: rough depth with holes, NaN and inf, a
-    coloured image, headings all round, a camera below GROUND_MAX_Z (every row projected) too."""
-    from street2gis.algorithms.camera.projection import splat_ground
+def test_fast_ground_projection_equals_splat_bit_for_bit():
+    """camera.projection.splat_ground (cached rays, non-ground points dropped before the heading turns
+    them), and ground.project through it, make the very floats of the straightforward splat's ground
+    channels: rough depth with holes, NaN and inf, a coloured image, headings all round, a camera
+    below GROUND_MAX_Z (every row projected) too, a camera off the grid's origin."""
+    from street2gis.algorithms.camera.projection import splat, splat_ground
     from street2gis.algorithms.street2sat.ground import opponent, project
     rng = np.random.default_rng(3)
     v = np.arange(96)[:, None] - 47.5
@@ -181,16 +182,24 @@ def test_fast_ground_projection_equals_splat_ground_bit_for_bit():
     depth[5, 7], depth[60, 3], depth[70, 9] = np.nan, np.inf, 0.04
     depth = depth.astype(np.float32)
     img = rng.integers(0, 256, (96, 128, 3), dtype=np.uint8)
+    fx = 64.0 / np.tan(np.radians(45.0))
+    k = (fx, fx, 63.5, 47.5)
     for heading, height in ((0.0, 1.2), (37.5, 1.2), (90.0, 1.2), (211.0, 1.2), (359.9, 1.2), (123.0, 0.4)):
-        fx = 64.0 / np.tan(np.radians(45.0))
-        ref = splat_ground(img, depth, (fx, fx, 63.5, 47.5), 0.0, 0.0, height, heading, -32.0, 32.0, 0.5, (128, 128))
+        ref = splat(img, depth, k, 0.0, 0.0, height, heading, -32.0, 32.0, 0.5, (128, 128))[:4]
+        assert np.array_equal(splat_ground(img, depth, k, 0.0, 0.0, height, heading, -32.0, 32.0, 0.5, (128, 128)),
+                              ref), heading
         feats, seen = project(img, depth, heading, height, 90.0)
         assert seen.sum() > 300
         assert np.array_equal(seen, ref[3] > 0) and np.array_equal(feats, opponent(ref[:3])), heading
         # a square smaller than the ground's range: points beyond its edges are dropped too
-        ref = splat_ground(img, depth, (fx, fx, 63.5, 47.5), 0.0, 0.0, height, heading, -12.0, 12.0, 0.5, (48, 48))
+        ref = splat(img, depth, k, 0.0, 0.0, height, heading, -12.0, 12.0, 0.5, (48, 48))[:4]
         feats, seen = project(img, depth, heading, height, 90.0, half=12.0)
         assert np.array_equal(seen, ref[3] > 0) and np.array_equal(feats, opponent(ref[:3])), heading
+        # a camera in map coordinates, the grid not centred on it
+        at = (385_123.4, 6_672_345.6, 385_100.0, 6_672_370.0, 0.25, (160, 200))
+        ref = splat(img, depth, k, at[0], at[1], height, heading, *at[2:])[:4]
+        got = splat_ground(img, depth, k, at[0], at[1], height, heading, *at[2:])
+        assert (ref[3] > 0).sum() > 100 and np.array_equal(got, ref), heading
 
 
 def test_windowed_masked_ncc_equals_the_direct_sums():

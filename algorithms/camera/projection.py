@@ -9,6 +9,7 @@ absolute altitude we trust.
 """
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -75,19 +76,65 @@ def splat(rgb, depth, intrinsics, x, y, height, heading_deg, grid_x0, grid_y0, c
 
 def splat_ground(rgb, depth, intrinsics, x, y, height, heading_deg, grid_x0, grid_y0, cell, shape):
     """The first four channels of ``splat`` only (ground colour and ground coverage),
-    (4, rows, cols): for the street2sat query path, which needs no heights. Pixels
-    above the principal point cannot be ground (a level camera higher than
-    GROUND_MAX_Z sees it only below the horizon), so they are not projected at all."""
-    fx, fy, cx, cy = intrinsics
-    below = depth
-    if height > GROUND_MAX_Z:
-        below = depth.copy()
-        below[:int(np.floor(cy)) + 1] = 0
-    pts, keep = camera_points(below, fx, fy, cx, cy, x, y, height, heading_deg)
-    out = np.zeros((4, *shape), np.float32)
-    if len(pts):
-        _ground_channels(out, rgb, keep, pts, *_on_grid(pts, x, y, grid_x0, grid_y0, cell, shape))
+    (4, rows, cols), equal to them bit for bit (tests/test_street2sat.py): for the street2sat
+    query path, which needs no heights and runs per query, so it is made faster. The pixels'
+    rays are made once per image size, intrinsics and camera height (``_ground_rays``); the
+    points that cannot be ground (above the horizon of a camera higher than GROUND_MAX_Z, or
+    higher than GROUND_MAX_Z: both independent of the heading) are dropped before the heading
+    turns the rest. The floating-point operations on each point are ``splat``'s."""
+    rows, cols = shape
+    first_row, a_u, a_v = _ground_rays(depth.shape, tuple(float(v) for v in intrinsics), height > GROUND_MAX_Z)
+    z = np.asarray(depth[first_row:], np.float32).ravel()
+    pz = height - a_v * z
+    keep = np.flatnonzero((z > 0.05) & np.isfinite(z) & (pz < GROUND_MAX_Z))
+    z = z[keep]
+    xc = a_u[keep] * z
+    hd = np.radians(heading_deg)
+    fwd0, fwd1, right0, right1 = np.sin(hd), np.cos(hd), np.cos(hd), -np.sin(hd)
+    px = x + xc * right0 + z * fwd0
+    py = y + xc * right1 + z * fwd1
+    near = _within(px - x, py - y, GROUND_MAX_RANGE)
+    px, py, keep = px[near], py[near], keep[near]
+    c = np.floor((px - grid_x0) / cell).astype(np.int64)
+    r = np.floor((grid_y0 - py) / cell).astype(np.int64)
+    inside = (r >= 0) & (r < rows) & (c >= 0) & (c < cols)
+    gidx, keep = (r * cols + c)[inside], keep[inside]
+    # the colours of the points, per channel (one gather of each channel's plane, not of pixel rows)
+    planes = rgb[first_row:].reshape(-1, 3).T.astype(np.float32) / 255.0
+    colour = np.take(planes, keep, axis=1)
+    n = rows * cols
+    gcount = np.bincount(gidx, minlength=n).astype(np.float32)
+    scale = np.maximum(gcount, 1)
+    out = np.empty((4, rows, cols), np.float32)
+    for k in range(3):   # cells no point fell in hold 0.0 / 1 = 0.0, as splat's np.where gives
+        np.divide(np.bincount(gidx, weights=colour[k], minlength=n).astype(np.float32), scale,
+                  out=out[k].ravel())
+    out[3].ravel()[:] = np.minimum(np.log1p(gcount) / np.log(16.0), 1.0)
     return out
+
+
+def _within(dx, dy, radius):
+    """Indices of the points with np.hypot(dx, dy) < radius, hypot's decision exactly: dx*dx + dy*dy
+    decides all but the points within a relative 1e-9 of the radius (hypot is within an ulp of the
+    true distance), hypot those (it costs 15x the squares)."""
+    d2 = dx * dx + dy * dy
+    inside = d2 < (radius * (1 - 1e-9)) ** 2
+    edge = np.flatnonzero((d2 < (radius * (1 + 1e-9)) ** 2) & ~inside)
+    if len(edge):
+        inside[edge] = np.hypot(dx[edge], dy[edge]) < radius
+    return np.flatnonzero(inside)
+
+
+@functools.lru_cache(maxsize=16)
+def _ground_rays(shape, intrinsics, above_ground_z):
+    """``splat_ground``'s per-pixel geometry of a level pinhole camera: the first row that can see
+    the ground (a camera higher than GROUND_MAX_Z sees it below the horizon only) and, per pixel
+    from there, (u - cx) / fx and (v - cy) / fy, the camera-frame x and y of its ray at unit depth."""
+    h, w = shape
+    fx, fy, cx, cy = intrinsics
+    first_row = int(np.floor(cy)) + 1 if above_ground_z else 0
+    v, u = np.mgrid[first_row:h, 0:w]
+    return first_row, (u.ravel() - cx) / fx, (v.ravel() - cy) / fy
 
 
 def _on_grid(pts, x, y, grid_x0, grid_y0, cell, shape):

@@ -71,7 +71,7 @@ class SidewalkResult:
     log: list = field(default_factory=list)
     registration: dict | None = None        # the shifts applied to register the frames to ORTHOPHOTO
     frame_shifts: dict | None = None        # (sensor, frame) -> (dE, dN) m
-
+    frame_cells: dict | None = None         # keep_frame_cells: {"records": [FrameCells], "grid": Fusion, "epsg"}
 
     def summary(self):
         return {"output": self.output, "coverage": self.coverage, "masks": self.masks, "crs": self.crs,
@@ -162,14 +162,16 @@ def lidar_image(scan):
 
 def segment_sidewalks(session, sensor="all", depth_source="ground", output=None, coverage=None, masks=None,
                       report=None, models=None, truth=None, update_session=True, max_frames=None,
-                      truth_masks=False, orthophoto=None, progress=SILENT):
+                      truth_masks=False, orthophoto=None, keep_frame_cells=False, progress=SILENT):
     """Masks, projection, fusion, polygons (module doc). ``models``: {sensor: ONNX path} (default the
     shipped ones); ``masks``: the folder of the PNG masks (default ``<session>_sidewalks`` beside it);
     ``max_frames``: at most this many frames per sensor, evenly spaced (None: all); ``truth``: a
     simulated session's truth (algorithms/simulation/sidewalk_truth.py SimulatedTruth) to score against;
     ``truth_masks``: the truth's labels instead of the models' masks (the geometry's ceiling, bench only);
     ``orthophoto``: a raster of the area; the frames' positions are then registered to it before the
-    fusion (register.py) and the shifts applied are in the result and the report."""
+    fusion (register.py) and the shifts applied are in the result and the report; ``keep_frame_cells``:
+    every frame's cells (before any shift), the grid and the EPSG code in ``result.frame_cells``
+    (the bench scores other shifts of the same frames with them)."""
     from .. import session as S
 
     if not session or not Path(session).is_file():
@@ -198,7 +200,7 @@ def segment_sidewalks(session, sensor="all", depth_source="ground", output=None,
     check_output_path(masks, parameter="OUTPUT_MASKS", folder=True)
     with scratch_dir(masks, "street2gis-masks") as stage:
         result, layers = _segment(session, sensors, depth_source, output, coverage, masks, Path(stage), nets,
-                                  truth, max_frames, truth_masks, progress, orthophoto)
+                                  truth, max_frames, truth_masks, progress, orthophoto, keep_frame_cells)
         for s in sensors:        # the masks go into place once everything else is written
             (masks / s).mkdir(exist_ok=True)
             for png in sorted((Path(stage) / s).glob("*.png")):
@@ -212,7 +214,7 @@ def segment_sidewalks(session, sensor="all", depth_source="ground", output=None,
 
 
 def _segment(session, sensors, depth_source, output, coverage, masks, stage, nets, truth, max_frames, truth_masks,
-             progress, orthophoto=None):
+             progress, orthophoto=None, keep_frame_cells=False):
     from pyproj import Transformer
 
     from .. import session as S
@@ -321,7 +323,7 @@ def _segment(session, sensors, depth_source, output, coverage, masks, stage, net
                 pe, pn, pp = camera_ground(pinhole_prob, z, frame.intrinsics, x, y, height, heading)
             cells = fusion.frame_cells(pe, pn, pp)
             fusion.add_cells(*cells)
-            if orthophoto:
+            if orthophoto or keep_frame_cells:
                 records.append(FrameCells(s, fid, host, *cells, x=x, y=y))
             t3 = time.perf_counter()
             run.seconds["read"] += read_s
@@ -373,7 +375,8 @@ def _segment(session, sensors, depth_source, output, coverage, masks, stage, net
     result = SidewalkResult(output=output, coverage=coverage, masks=str(masks), runs=runs, n_polygons=n_poly,
                             area_m2=area, crs=f"EPSG:{epsg}", truth=truth.name() if truth else None, log=log,
                             registration=registration.summary() if registration else None,
-                            frame_shifts=registration.shift_m if registration else None)
+                            frame_shifts=registration.shift_m if registration else None,
+                            frame_cells={"records": records, "grid": grid, "epsg": epsg} if keep_frame_cells else None)
     if truth is not None:
         result.polygon_iou = truth.polygon_iou(output, coverage=coverage)
         log.append(f"polygons: IoU {result.polygon_iou['iou']:.3f} with the world's sidewalks and crosswalks "

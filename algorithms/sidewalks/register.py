@@ -48,7 +48,6 @@ MIN_CELLS = 400               # a stretch that saw fewer cells (25 m²) tells no
 ANCHOR_M = 1.0                # m: a stretch's prior around the whole ride's shift where that one is distinct (0: around zero)
 MAX_DEPARTURE_M = 1.0         # m: the farthest a stretch may depart from a distinct whole-ride shift (None: no cap)
 DEPART_MARGIN = 0.0           # log-evidence a stretch's shift must gain over the whole ride's
-WHOLE_DROP = None             # log-evidence: the most a stretch's shift may lie below the whole ride's peak
 
 
 @dataclass
@@ -84,7 +83,7 @@ class Registration:
                                "smooth_s": SMOOTH_S, "colours": COLOURS, "prior_m": PRIOR_M,
                                "min_margin": MIN_MARGIN, "range_m": RANGE_M, "cells_per_sample": CELLS_PER_SAMPLE,
                                "anchor_m": ANCHOR_M, "max_departure_m": MAX_DEPARTURE_M,
-                               "depart_margin": DEPART_MARGIN, "whole_drop": WHOLE_DROP}}
+                               "depart_margin": DEPART_MARGIN}}
 
 
 def orthophoto_labels(path, grid, epsg, margin, colours=COLOURS, seen=None, seed=0):
@@ -133,9 +132,12 @@ def orthophoto_labels(path, grid, epsg, margin, colours=COLOURS, seen=None, seed
     cv2.setRNGSeed(seed)
     _, _, centres = cv2.kmeans(sample, k, None, (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 0.5),
                                2, cv2.KMEANS_PP_CENTERS)
-    d = ((pixels[:, None, :] - centres[None]) ** 2).sum(-1)
+    nearest = np.empty(len(pixels), np.int32)
+    for i in range(0, len(pixels), 1 << 18):     # in chunks: a long ride's grid holds millions of cells
+        chunk = pixels[i:i + (1 << 18)]
+        nearest[i:i + len(chunk)] = ((chunk[:, None, :] - centres[None]) ** 2).sum(-1).argmin(1)
     labels = np.full((rows, cols), -1, np.int32)
-    labels[ok] = d.argmin(1)
+    labels[ok] = nearest
     return labels, k
 
 
@@ -172,8 +174,7 @@ def _peak(surface, cell, shift_cells):
     return (int(i - shift_cells), int(j - shift_cells)), margin
 
 
-def _stretch_shift(local, prior, whole, cell, s, min_margin, anchor_m, max_departure_m, depart_margin,
-                   whole_surface=None, whole_drop=None):
+def _stretch_shift(local, prior, whole, cell, s, min_margin, anchor_m, max_departure_m, depart_margin):
     """A stretch's own shift (d_row, d_col), or None where it should take the whole ride's (or none).
     ``local``: the smoothed evidence around the frame's time; ``whole``: the whole ride's shift where
     that one is distinct, else None. Where it is (anchored registration): the prior is centred on it
@@ -181,17 +182,10 @@ def _stretch_shift(local, prior, whole, cell, s, min_margin, anchor_m, max_depar
     prior around zero), the stretch may not depart from it by more than ``max_departure_m``, and its
     peak must beat the evidence at the whole ride's shift by ``depart_margin`` (a stretch departs
     only on its own evidence). Unanchored (no distinct whole-ride shift, or ``anchor_m`` 0): the
-    peak under the prior around zero if it is ``min_margin`` above the best a metre away. With
-    ``whole_drop`` and a distinct whole-ride shift, a stretch's shift is also refused where the whole
-    ride's evidence (``whole_surface``) there is more than ``whole_drop`` below its peak: a shift the
-    rest of the ride finds implausible."""
-    def plausible(best):
-        if best is None or whole is None or whole_drop is None or whole_surface is None:
-            return best
-        return best if whole_surface[best[0] + s, best[1] + s] >= whole_surface.max() - whole_drop else None
+    peak under the prior around zero if it is ``min_margin`` above the best a metre away."""
     if whole is None or not anchor_m:
         (dr, dc), mg = _peak(local + prior, cell, s)
-        return plausible((dr, dc)) if mg >= min_margin else None
+        return (dr, dc) if mg >= min_margin else None
     rr, cc = np.mgrid[-s:s + 1, -s:s + 1]
     away = np.hypot(rr - whole[0], cc - whole[1]) * cell
     score = local - 0.5 * (away / anchor_m) ** 2
@@ -202,13 +196,13 @@ def _stretch_shift(local, prior, whole, cell, s, min_margin, anchor_m, max_depar
     if best == tuple(whole):
         return None
     gain = float(score[i, j] - score[whole[0] + s, whole[1] + s])
-    return plausible(best) if gain >= depart_margin else None
+    return best if gain >= depart_margin else None
 
 
 def register(frames, grid, epsg, orthophoto, window_s=WINDOW_S, step_s=STEP_S, smooth_s=SMOOTH_S,
              max_shift_m=MAX_SHIFT_M, prior_m=PRIOR_M, min_margin=MIN_MARGIN, cells_per_sample=CELLS_PER_SAMPLE,
-             range_m=RANGE_M, per_stretch=True, anchor_m=ANCHOR_M, max_departure_m=MAX_DEPARTURE_M,
-             depart_margin=DEPART_MARGIN, whole_drop=WHOLE_DROP, progress=None):
+             range_m=RANGE_M, anchor_m=ANCHOR_M, max_departure_m=MAX_DEPARTURE_M, depart_margin=DEPART_MARGIN,
+             progress=None):
     """Per-frame shifts (whole cells) that register the frames' walkable cells to the orthophoto
     (module doc): {(sensor, frame): (d_row, d_col)} and the Registration record (shifts in metres,
     east and north)."""
@@ -268,11 +262,9 @@ def register(frames, grid, epsg, orthophoto, window_s=WINDOW_S, step_s=STEP_S, s
         if key not in cache:
             wts = [np.exp(-0.5 * ((t - tc) / smooth_s) ** 2) for tc, _ in used]
             local = sum(w * ev for w, (_, ev) in zip(wts, used)) / max(sum(wts), 1e-12) * min(sum(wts), 1.0)
-            dr, dc = (wr, wc) if whole_ok else (0, 0)
-            if per_stretch:
-                (dr, dc) = _stretch_shift(local, prior, (wr, wc) if whole_ok else None, grid.cell, s, min_margin,
-                                          anchor_m, max_departure_m, depart_margin, whole, whole_drop) or (dr, dc)
-            cache[key] = (dr, dc)
+            fallback = (wr, wc) if whole_ok else (0, 0)
+            cache[key] = _stretch_shift(local, prior, (wr, wc) if whole_ok else None, grid.cell, s, min_margin,
+                                        anchor_m, max_departure_m, depart_margin) or fallback
         shifts[(f.sensor, f.frame)] = cache[key]
         reg.shift_m[(f.sensor, f.frame)] = (cache[key][1] * grid.cell, -cache[key][0] * grid.cell)
     return shifts, reg

@@ -30,7 +30,7 @@ from scipy import fft
 
 from ..camera.depth import MonoDepth
 from ..camera.images import read_rgb
-from ..camera.projection import GROUND_MAX_RANGE, GROUND_MAX_Z
+from ..camera.projection import splat_ground
 from .composite import best_of, peaks, read_map_raster, write_map_raster
 
 GROUND_RES = 0.5      # m / px of the ground map and of the query's projection
@@ -66,78 +66,14 @@ def opponent(rgb):
 
 def project(street_u8, depth, heading_deg, height_m, fov_deg, res=GROUND_RES, half=HALF_M):
     """One street image with its depth -> (features float32 (3, W, W): ``opponent`` colours of
-    the ground points, seen bool (W, W)), in a north-up square of 2 * half metres centred on the camera.
-    The ground channels of ``camera.projection.splat_ground`` with the camera at the square's centre,
-    equal to them bit for bit (tests/test_street2sat.py), made faster: the pixels' rays are made once
-    per image size, field of view and camera height (``_Rays``), the points that cannot be ground
-    (above the horizon, higher than GROUND_MAX_Z: both independent of the heading) are dropped before
-    the heading turns the rest."""
+    the ground points, seen bool (W, W)), in a north-up square of 2 * half metres centred on the camera."""
     h, w = depth.shape
     rgb = street_u8 if street_u8.shape[:2] == (h, w) else cv2.resize(street_u8, (w, h), interpolation=cv2.INTER_AREA)
+    fx = (w / 2.0) / np.tan(np.radians(fov_deg) / 2.0)
     n = window_px(res, half)
-    rays = _Rays.of(h, w, float(fov_deg), float(height_m))
-    # as projection.camera_points, _on_grid and _ground_channels with the camera at (0, 0) and the
-    # grid's top-left corner at (-half, half): the same floating-point operations on each point, the
-    # ones that cannot change a result left out (adding 0.0, subtracting the camera's 0.0)
-    z = np.asarray(depth[rays.first_row:], np.float32).ravel()
-    pz = height_m - rays.a_v * z
-    keep = np.flatnonzero((z > 0.05) & np.isfinite(z) & (pz < GROUND_MAX_Z))
-    z = z[keep]
-    xc = rays.a_u[keep] * z
-    hd = np.radians(float(heading_deg))
-    fwd0, fwd1, right0, right1 = np.sin(hd), np.cos(hd), np.cos(hd), -np.sin(hd)
-    px = xc * right0 + z * fwd0
-    py = xc * right1 + z * fwd1
-    near = _within(px, py, GROUND_MAX_RANGE)
-    px, py, keep = px[near], py[near], keep[near]
-    c = np.floor((px - -half) / res).astype(np.int64)
-    r = np.floor((half - py) / res).astype(np.int64)
-    gidx = r * n + c
-    if half <= GROUND_MAX_RANGE + res:     # else every point within range lies on the grid
-        inside = (r >= 0) & (r < n) & (c >= 0) & (c < n)
-        gidx, keep = gidx[inside], keep[inside]
-    # the colours of the points, per channel (one gather of each channel's plane, not of pixel rows)
-    planes = rgb[rays.first_row:].reshape(-1, 3).T.astype(np.float32) / 255.0
-    colour = np.take(planes, keep, axis=1)
-    cells = n * n
-    gcount = np.bincount(gidx, minlength=cells).astype(np.float32)
-    scale = np.maximum(gcount, 1)
-    mean = np.empty((3, cells), np.float32)
-    for k in range(3):   # cells no point fell in hold 0.0 / 1 = 0.0
-        np.divide(np.bincount(gidx, weights=colour[k], minlength=cells).astype(np.float32), scale, out=mean[k])
-    return opponent(mean.reshape(3, n, n)), (gcount > 0).reshape(n, n)
-
-
-def _within(x, y, radius):
-    """Indices of the points with np.hypot(x, y) < radius, hypot's decision exactly: x*x + y*y decides
-    all but the points within a relative 1e-9 of the radius (hypot is within an ulp of the true
-    distance), hypot those (it costs 15x the squares)."""
-    d2 = x * x + y * y
-    inside = d2 < (radius * (1 - 1e-9)) ** 2
-    edge = np.flatnonzero((d2 < (radius * (1 + 1e-9)) ** 2) & ~inside)
-    if len(edge):
-        inside[edge] = np.hypot(x[edge], y[edge]) < radius
-    return np.flatnonzero(inside)
-
-
-class _Rays:
-    """``project``'s per-pixel geometry of a level pinhole camera (horizontal field of view ``fov_deg``,
-    square pixels, ``height_m`` above the ground): per pixel of the rows that can see the ground,
-    (u - cx) / fx and (v - cy) / fy, the camera-frame x and y of its ray at unit depth."""
-    _cache = {}
-
-    @classmethod
-    def of(cls, h, w, fov_deg, height_m):
-        key = (h, w, fov_deg, height_m)
-        if key not in cls._cache:
-            self = cls._cache[key] = cls()
-            fx = (w / 2.0) / np.tan(np.radians(fov_deg) / 2.0)
-            cx, cy = (w - 1) / 2.0, (h - 1) / 2.0
-            # a camera higher than GROUND_MAX_Z sees the ground below the horizon only (splat_ground)
-            self.first_row = int(np.floor(cy)) + 1 if height_m > GROUND_MAX_Z else 0
-            v, u = np.mgrid[self.first_row:h, 0:w]
-            self.a_u, self.a_v = (u.ravel() - cx) / fx, (v.ravel() - cy) / fx
-        return cls._cache[key]
+    s = splat_ground(rgb, depth, (fx, fx, (w - 1) / 2.0, (h - 1) / 2.0), 0.0, 0.0, height_m, float(heading_deg),
+                     -half, half, res, (n, n))
+    return opponent(s[:3]), s[3] > 0
 
 
 @dataclass
