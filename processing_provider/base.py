@@ -109,14 +109,22 @@ class Street2GisAlgorithm(QgsProcessingAlgorithm):
 
     def checkParameterValues(self, parameters, context):  # noqa: N802
         """A raster file that exists but does not open (truncated, damaged) is
-        named as such; QGIS alone reports it "not found"."""
+        named as such, and so is a layer a file lacks (``file.gpkg|layername=X``,
+        with the names it has); QGIS alone reports either "not found"."""
+        from ..algorithms.gis.metrics import LAYER_NAME_KEY, open_vector
         for definition in self.parameterDefinitions():
             value = parameters.get(definition.name())
-            if definition.type() == "raster" and isinstance(value, str) and os.path.isfile(value):
-                try:
+            if not isinstance(value, str):
+                continue
+            try:
+                if definition.type() == "raster" and os.path.isfile(value):
                     check_input_raster(value, parameter=definition.name())
-                except UserError as err:
-                    return False, str(err)
+                elif (definition.type() in ("vector", "source", "layer") and LAYER_NAME_KEY in value
+                      and os.path.isfile(value.split("|")[0])):
+                    open_vector(value, what=f"{definition.name()} file")
+            except UserError as err:   # check_input_raster names the parameter itself
+                text = str(err)
+                return False, text if text.startswith(definition.name()) else f"{definition.name()}: {text}"
         return super().checkParameterValues(parameters, context)
 
     def check_destinations(self, parameters, context):

@@ -1,10 +1,10 @@
 """street2gis:evaluate_gis — a generated class map against a reference
 (class raster or municipal vector layers, any CRS): alignment + SSIM and
 per-class IoU / precision / recall / F1 / boundary F1, as JSON and HTML."""
-from qgis.core import (QgsProcessingOutputFile, QgsProcessingOutputHtml, QgsProcessingOutputNumber,
-                       QgsProcessingOutputRasterLayer, QgsProcessingParameterBoolean,
-                       QgsProcessingParameterFile, QgsProcessingParameterFolderDestination,
-                       QgsProcessingParameterNumber)
+from qgis.core import (QgsProcessing, QgsProcessingOutputFile, QgsProcessingOutputHtml,
+                       QgsProcessingOutputNumber, QgsProcessingOutputRasterLayer, QgsProcessingParameterBoolean,
+                       QgsProcessingParameterFolderDestination, QgsProcessingParameterMapLayer,
+                       QgsProcessingParameterNumber, QgsProcessingParameterVectorLayer)
 
 from .base import Street2GisAlgorithm
 from .layer_inputs import parameter_as_layer_source
@@ -26,6 +26,8 @@ class EvaluateGisAlgorithm(Street2GisAlgorithm):
         "GeoPackage with layers road, sidewalk, crosswalk, building, vegetation, or one layer "
         "with a code/class field) in any CRS: it is reprojected and rasterised onto the "
         "generated raster's grid.<br>"
+        "Both can be picked from the project's layers (a loaded layer of a GeoPackage is scored as "
+        "that one layer) or browsed to as a file (a GeoPackage file: all its layers).<br>"
         "<b>ALIGN</b>: the thesis's alignment — ORB keypoints, Hamming matching with Lowe's "
         "ratio, RANSAC homography with a grid search over N_ORB 500–2000, ratio 0.6–0.8 and "
         "threshold 1–5 px for the best SSIM, then ECC refinement; scores are reported both as "
@@ -38,15 +40,21 @@ class EvaluateGisAlgorithm(Street2GisAlgorithm):
         "compare.png, errors.png, ssim.png and ssim_map.tif (+ style).")
 
     def initAlgorithm(self, config=None):  # noqa: N802
-        self.addParameter(QgsProcessingParameterFile("GENERATED", "Generated class raster or polygons"))
-        self.addParameter(QgsProcessingParameterFile("REFERENCE", "Reference raster or vector layers"))
+        # Map layers, so the dialog lists the loaded ones; a browsed file path stays the whole file
+        # (parameter_as_layer_source's whole_file), as the shipped graphical model passes it.
+        self.addParameter(QgsProcessingParameterMapLayer(
+            "GENERATED", "Generated class raster or polygons",
+            types=[QgsProcessing.TypeRaster, QgsProcessing.TypeVectorPolygon]))
+        self.addParameter(QgsProcessingParameterMapLayer(
+            "REFERENCE", "Reference raster or vector layers",
+            types=[QgsProcessing.TypeRaster, QgsProcessing.TypeVectorAnyGeometry]))
         self.addParameter(QgsProcessingParameterNumber(
             "TOLERANCE", "Boundary F1 tolerance (m)", QgsProcessingParameterNumber.Double,
             defaultValue=1.0, minValue=0.0))
         self.addParameter(QgsProcessingParameterBoolean("ALIGN", "Align (ORB + RANSAC + ECC)",
                                                         defaultValue=True))
-        self.addParameter(QgsProcessingParameterFile("SIDEWALK_NETWORK", "Sidewalk network lines (optional)",
-                                                     optional=True))
+        self.addParameter(QgsProcessingParameterVectorLayer("SIDEWALK_NETWORK", "Sidewalk network lines (optional)",
+                                                            [QgsProcessing.TypeVectorLine], optional=True))
         self.addParameter(QgsProcessingParameterFolderDestination("OUTPUT_FOLDER", "Report folder"))
         self.addOutput(QgsProcessingOutputHtml("OUTPUT_HTML", "Report"))
         self.addOutput(QgsProcessingOutputFile("OUTPUT_JSON", "Report (JSON)"))
@@ -61,11 +69,13 @@ class EvaluateGisAlgorithm(Street2GisAlgorithm):
         from ..algorithms.gis.evaluate import evaluate_gis
         folder = self.parameterAsString(parameters, "OUTPUT_FOLDER", context)
         report = evaluate_gis(
-            generated=parameter_as_layer_source(self, parameters, "GENERATED", context).uri(),
-            reference=parameter_as_layer_source(self, parameters, "REFERENCE", context).uri(), output_folder=folder,
+            generated=parameter_as_layer_source(self, parameters, "GENERATED", context, whole_file=True).uri(),
+            reference=parameter_as_layer_source(self, parameters, "REFERENCE", context, whole_file=True).uri(),
+            output_folder=folder,
             tolerance_m=self.parameterAsDouble(parameters, "TOLERANCE", context),
             align=self.parameterAsBool(parameters, "ALIGN", context),
-            network=_uri_or_none(parameter_as_layer_source(self, parameters, "SIDEWALK_NETWORK", context)),
+            network=_uri_or_none(parameter_as_layer_source(self, parameters, "SIDEWALK_NETWORK", context,
+                                                            whole_file=True)),
             progress=progress)
         s = report.scores
         for name, c in s["classes"].items():

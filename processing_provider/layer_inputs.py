@@ -72,16 +72,21 @@ def layer_source(value, context, provider: str = "ogr") -> LayerSource | None:
     return decode_source(layer.source(), layer.providerType())
 
 
-def parameter_as_layer_source(algorithm, parameters, name, context, provider: str = "ogr") -> LayerSource | None:
+def parameter_as_layer_source(algorithm, parameters, name, context, provider: str = "ogr",
+                              whole_file: bool = False) -> LayerSource | None:
     """Read parameter ``name`` as a LayerSource. Layer parameters (vector, raster,
     map layer, feature source) are resolved by QGIS first (ids, URIs, objects,
-    model inputs); file and string parameters go through ``layer_source``."""
+    model inputs); file and string parameters go through ``layer_source``.
+    ``whole_file``: a plain path to an existing file stands for the whole file
+    (every layer of a GeoPackage), not for the one layer QGIS would open of it."""
     definition = algorithm.parameterDefinition(name)
     value = parameters.get(name)
     if value in (None, "") and definition is not None:
         value = definition.defaultValue()
     if value in (None, ""):
         return None
+    if whole_file and isinstance(_plain(value), str) and os.path.isfile(_plain(value)):
+        return LayerSource(_plain(value), None)
     kind = definition.type() if definition is not None else ""
     if kind in ("vector", "source", "layer", "raster"):
         layer = (algorithm.parameterAsRasterLayer(parameters, name, context) if kind == "raster" else

@@ -240,6 +240,46 @@ def sync_streams_dialog():
             "latency_value": None if latency is None else latency.parameterValue()}
 
 
+def evaluate_gis_dialog():
+    """evaluate_gis's GENERATED and REFERENCE list the project's layers: the polygons mapped_layers
+    loaded and one layer of the world's reference GeoPackage the user added; run with what the
+    dialog holds, the reference is that one layer (buildings), not the whole file."""
+    import processing
+    from qgis.core import QgsVectorLayer
+    from qgis.PyQt.QtWidgets import QComboBox
+    reference = os.path.join(os.path.dirname(CONFIG["orthophoto"]), "reference.gpkg")
+    buildings = QgsVectorLayer(f"{reference}|layername=building", "building (reference)", "ogr")
+    QgsProject.instance().addMapLayer(buildings)
+    polygons = next(lyr for lyr in QgsProject.instance().mapLayers().values()
+                    if lyr.source().split("|")[0].endswith("polygons_desktop.gpkg"))
+    dialog = processing.createAlgorithmDialog("street2gis:evaluate_gis")
+    dialog.show()
+    dialog.resize(900, 700)
+    offered, values = {}, {}
+    for name, wanted in (("GENERATED", polygons.name()), ("REFERENCE", "building (reference)")):
+        wrapper = dialog.mainWidget().wrappers.get(name)
+        widget = wrapper.wrappedWidget()
+        combos = [widget] if isinstance(widget, QComboBox) else widget.findChildren(QComboBox)
+        offered[name] = [c.itemText(i) for c in combos for i in range(c.count())]
+        for c in combos:                 # picked from the list, as a user does
+            index = next((i for i in range(c.count()) if c.itemText(i).startswith(wanted)), -1)
+            if index >= 0:
+                c.setCurrentIndex(index)
+        settle()
+        values[name] = wrapper.parameterValue()
+    path = shot(dialog, "desktop_evaluate_gis_dialog.png")
+    dialog.close()
+    result = processing.run("street2gis:evaluate_gis", {
+        "GENERATED": values["GENERATED"], "REFERENCE": values["REFERENCE"], "ALIGN": False,
+        "OUTPUT_FOLDER": os.path.join(CONFIG["out"], "evaluate_desktop")})
+    with open(result["OUTPUT_JSON"]) as f:
+        classes = json.load(f)["scores"]["classes"]
+    QgsProject.instance().removeMapLayer(buildings.id())
+    return {"offered": offered, "values": {k: str(v) for k, v in values.items()}, "screenshot": path,
+            "polygons_name": polygons.name(),
+            "building_iou": classes["building"]["iou"], "road_iou": classes["road"]["iou"]}
+
+
 def dependency_dialog():
     from street2gis.plugin.dependency_dialog import DependencyDialog
     fake_root = CONFIG["fake_plugin_root"]
@@ -266,7 +306,7 @@ def main():
     settle(1.0)
     for function in (environment, street_to_gis, calibrate, panel, sync_review, calibration_review,
                      frame_viewer, mapped_layers, segment_sidewalks_dialog, localize_images_dialog, sync_streams_dialog,
-                     dependency_dialog):
+                     evaluate_gis_dialog, dependency_dialog):
         step(function)
     RESULTS.pop("panel", None)
     with open(CONFIG["messages"]) as f:

@@ -157,6 +157,16 @@ def test_sync_streams_dialog_offers_a_loaded_session_layer(desktop):
     assert step["latency_field"] and step["latency_advanced"] and step["latency_value"] in (None, "")
 
 
+def test_evaluate_gis_dialog_scores_a_picked_layer(desktop):
+    step = _step(desktop, "evaluate_gis_dialog")
+    assert any(name.startswith("building (reference)") for name in step["offered"]["REFERENCE"]), step["offered"]
+    assert any(name.startswith(step["polygons_name"]) for name in step["offered"]["GENERATED"]), step["offered"]
+    assert os.path.getsize(step["screenshot"]) > 10_000
+    # the picked layer alone is the reference: the buildings score, the roads (not in it) do not
+    assert step["building_iou"] is not None and step["building_iou"] > 0.5, step
+    assert (step["road_iou"] or 0.0) < 0.05, step
+
+
 def test_install_dialog_installs_only_on_consent(desktop):
     step = _step(desktop, "dependency_dialog")
     assert not step["target_existed_before_click"]
