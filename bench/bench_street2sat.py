@@ -118,10 +118,9 @@ def run():
 def _landmark_map50():
     """Mask mAP50 of the shipped landmark model on frames of held-out worlds, as its trainer measures it."""
     from street2gis.algorithms.street2sat.models import LandmarkModel
-    from street2gis.models.street2sat_data import make_pairs
-    from street2gis.models.train_landmarks import EVAL_FRAMES, EVAL_SEEDS, evaluate_map50
-    street, _, truth = make_pairs(EVAL_SEEDS, EVAL_FRAMES, progress=lambda *_: None, evaluation=True,
-                                  distractors=True)
+    from street2gis.models.train_landmarks import EVAL_FRAMES, EVAL_SEEDS, evaluate_map50, landmark_pairs
+    # rendered afresh at 256 px (the model takes them at its own input size), truth at MAP_PX
+    street, truth = landmark_pairs(EVAL_SEEDS, EVAL_FRAMES, evaluation=True, cached=False)
     from street2gis.algorithms.street2sat.landmarks import InstanceClassifier
     model = LandmarkModel()
     # the net's regions through its second stage (the instance classifier shipped beside it), as the trainer scores it

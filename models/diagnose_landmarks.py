@@ -1,5 +1,5 @@
 """Break a landmark model's mask mAP50 misses and false positives down, by the
-landmark's pixel size (at the model's 128 px): ``python -m street2gis.models.diagnose_landmarks
+landmark's pixel size (at MAP_PX = 128 px, whatever the model's input size): ``python -m street2gis.models.diagnose_landmarks
 [cache.npz] [model.onnx]``. Truth instance = one class in one frame (>= MIN_PIXELS px).
 
 Misses: ``missed`` (< 20 % of its pixels predicted as any landmark), ``wrong_class``
@@ -140,9 +140,12 @@ def oracles(prob, truth):
 def main(argv):
     from ..algorithms.street2sat.models import LandmarkModel
     from ..algorithms.street2sat.landmarks import instances, mask_map50
-    cache = argv[0] if argv else ".build/cache/street2sat_pairs_s1024-1025_n2_f30_distractors.npz"
+    from ..algorithms.street2sat.landmarks import MAP_PX
+    from .street2sat_data import masks_at
+    # the validation worlds' render at 256 px: the model takes it at its own input size, judged at MAP_PX
+    cache = argv[0] if argv else ".build/cache/street2sat_pairs_s1024-1025_n2_f30_distractors_px256.npz"
     d = np.load(cache)
-    street, truth = d["street"], d["landmarks"]
+    street, truth = d["street"], masks_at(d["landmarks"], MAP_PX)
     model = LandmarkModel(argv[1] if len(argv) > 1 else None)
     prob = model.probabilities(street)
     preds = [instances(p.argmax(0), p) for p in prob]

@@ -1,6 +1,7 @@
 """Training pairs for the street2sat models, made in memory from simulated
 worlds (training seeds >= 1000 only; seeds 1-99 are held out):
-street image (STREET_PX square, from a 256 x 256 90-degree render) ->
+street image (STREET_PX square, from a 256 x 256 90-degree render, or the render itself:
+``px=RENDER_PX``) ->
 heading-aligned satellite view (the orthophoto square ahead of the camera,
 algorithms/street2sat/views.py) and the per-pixel landmark class.
 
@@ -60,15 +61,19 @@ def sample_poses(world, count, rng):
     return poses
 
 
+RENDER_PX = 256   # the street camera's render; ``px=RENDER_PX`` keeps it (a landmark model's own input size)
+
+
 def make_pairs(seeds, frames_per_world, seasons=("summer", "winter"), progress=print, evaluation=False,
-               distractors=False):
-    """Arrays street (N,128,128,3) u8, sat (N,64,64,3) u8, landmarks (N,128,128) u8 (class).
+               distractors=False, px=STREET_PX):
+    """Arrays street (N,px,px,3) u8, sat (N,64,64,3) u8, landmarks (N,px,px) u8 (class); px is
+    STREET_PX (the generator's input) or RENDER_PX (the render as it is, masks exact).
     ``distractors``: the street images see what a ride sees (algorithms/simulation/realism.py):
     street furniture, parked and moving traffic (light or busy, drawn per world) and the
     camera's effects (exposure and white-balance drift, noise, JPEG); the landmark masks
     stay exact (a car in front of a landmark hides it in the mask too)."""
     from ..algorithms.simulation.realism import build_scene
-    k = CameraIntrinsics.from_fov(256, 256, 90)
+    k = CameraIntrinsics.from_fov(RENDER_PX, RENDER_PX, 90)
     street, sat, marks = [], [], []
     start = time.time()
     for n, seed in enumerate(seeds):
@@ -94,24 +99,33 @@ def make_pairs(seeds, frames_per_world, seasons=("summer", "winter"), progress=p
                     ok, jpg = cv2.imencode(".jpg", np.ascontiguousarray(frame.rgb[:, :, ::-1]),
                                            [cv2.IMWRITE_JPEG_QUALITY, scene.jpeg_quality(i)])
                     rgb = cv2.imdecode(jpg, cv2.IMREAD_COLOR)[:, :, ::-1]
-                street.append(street_input(rgb))
+                street.append(street_input(rgb) if px == STREET_PX else rgb)
                 sat.append(satellite_view(ortho, world.origin_x, world.origin_y, world.cell, x, y, h))
-                marks.append(cv2.resize(lut[frame.landmarks], (STREET_PX, STREET_PX),
-                                        interpolation=cv2.INTER_NEAREST))
+                marks.append(cv2.resize(lut[frame.landmarks], (px, px), interpolation=cv2.INTER_NEAREST))
         progress(f"  world {seed}: {len(street)} pairs, {time.time() - start:.0f} s")
     return np.stack(street), np.stack(sat), np.stack(marks)
 
 
-def cached_pairs(cache: Path, seeds, frames_per_world, progress=print, distractors=False, evaluation=False):
+def masks_at(marks, px):
+    """(N, H, W) class masks at px (nearest: for 256 -> 128 the same pixels as a render's
+    masks made at 128)."""
+    if marks.shape[-1] == px:
+        return marks
+    return np.stack([cv2.resize(m, (px, px), interpolation=cv2.INTER_NEAREST) for m in marks])
+
+
+def cached_pairs(cache: Path, seeds, frames_per_world, progress=print, distractors=False, evaluation=False,
+                 px=STREET_PX):
     """make_pairs, cached in an .npz keyed by its arguments (both trainers share it)."""
     cache = Path(cache)
-    key = f"s{seeds[0]}-{seeds[-1]}_n{len(seeds)}_f{frames_per_world}" + ("_distractors" if distractors else "")
+    key = (f"s{seeds[0]}-{seeds[-1]}_n{len(seeds)}_f{frames_per_world}" + ("_distractors" if distractors else "")
+           + (f"_px{px}" if px != STREET_PX else ""))
     path = cache / f"street2sat_pairs_{key}.npz"
     if path.is_file():
         d = np.load(path)
         return d["street"], d["sat"], d["landmarks"]
     street, sat, marks = make_pairs(seeds, frames_per_world, progress=progress, distractors=distractors,
-                                    evaluation=evaluation)
+                                    evaluation=evaluation, px=px)
     with atomic_path(path) as tmp:
         np.savez(tmp, street=street, sat=sat, landmarks=marks)
     return street, sat, marks

@@ -12,7 +12,11 @@ mask mAP50 on the validation worlds is higher. Single torch thread, MINUTES of
 training. The net has a full-resolution head (REFINE channels; a shipped model
 without one is loaded with the head at zero) and small landmarks weigh more in
 the loss (``pixel_weights``): small landmarks were most of the misses
-(``diagnose_landmarks``, docs/models.md)."""
+(``diagnose_landmarks``, docs/models.md). The model's input is INPUT_PX (256: the render
+itself, the masks exact; ``STREET2SAT_LM_PX=128`` for the old size), independent of the
+generator's STREET_PX; it is judged on maps brought to MAP_PX (``LandmarkModel``'s one
+resize). ``STREET2SAT_LM_HELDOUT=0``: a trial run that chooses on validation only and does
+not look at the held-out worlds."""
 from __future__ import annotations
 
 import json
@@ -24,7 +28,7 @@ import numpy as np
 
 from ..algorithms.model_contract import ModelContract
 from ..algorithms.progress import UserError
-from ..algorithms.street2sat.views import STREET_PX
+from ..algorithms.street2sat.landmarks import MAP_PX, fit_images, fit_maps
 from .export import export_onnx
 
 NAME = "landmark_segmentation.onnx"
@@ -33,50 +37,99 @@ EVAL_FRAMES = 60             # per world and season
 TRAIN_SEEDS = list(range(1000, 1022))   # those with a cached world are used (STREET2SAT_LM_WORLDS: how many)
 TRAIN_FRAMES = 60            # per world and season
 VAL_SEEDS, VAL_FRAMES = [1024, 1025], 30
+CURVE_FRAMES = 40            # validation frames of the curve's per-round pixel figures (a 256 px pass is slow)
 MINUTES = 35                 # training budget (STREET2SAT_LM_MINUTES overrides)
 REFINE = 16                  # channels of the full-resolution head (LandmarkUNet ``refine``)
 BACKGROUND_WEIGHT = 0.03     # background is ~99 % of the pixels
 INSTANCE_HIDDEN, INSTANCE_STEPS = 64, 4000   # the second stage's MLP (fit_instance_classifier)
-SMALL_PIXELS = 150           # a landmark of n < SMALL_PIXELS px weighs sqrt(SMALL_PIXELS / n) (at most 4)
+SMALL_PIXELS = 150           # a landmark of n < SMALL_PIXELS px (at MAP_PX) weighs sqrt(SMALL_PIXELS / n) (at most 4)
+CROP = 128    # training crops of the INPUT_PX frames (the net is fully convolutional): a step costs what a
+              # 128 px frame did, and crops are centred on a landmark (``random_crops``) most of the time
+INPUT_PX = int(os.environ.get("STREET2SAT_LM_PX", "256"))   # the model's input: the render's 256 px (small
+                                                            # landmarks are a few pixels at 128: docs/models.md)
 
 
 def pixel_weights(masks, k):
     """Per-pixel loss weights: background BACKGROUND_WEIGHT, a landmark's pixels
     sqrt(SMALL_PIXELS / its size) clipped to [1, 4], so small landmarks (most of
-    the misses) count as much as a few times their pixels."""
+    the misses) count as much as a few times their pixels (sizes counted at MAP_PX)."""
     out = np.empty(masks.shape, np.float32)
+    area = (masks.shape[-1] / MAP_PX) ** 2
     for i, m in enumerate(masks):
-        n = np.bincount(m.ravel(), minlength=k).astype(np.float32)
+        n = np.bincount(m.ravel(), minlength=k).astype(np.float32) / area
         lut = np.clip(np.sqrt(SMALL_PIXELS / np.maximum(n, 1)), 1.0, 4.0)
         lut[0] = BACKGROUND_WEIGHT
         out[i] = lut[m]
     return out
 
 
-def landmark_contract(info, classes):
+def random_crops(street, masks, weights, size, rng, on_landmark=0.7):
+    """Square crops of ``size`` px of (street, masks, weights): with probability ``on_landmark``
+    (when the frame shows one) around a pixel of one of its landmarks, the landmark drawn
+    uniformly (small ones as often as large), else anywhere."""
+    n, h, w = masks.shape
+    if size >= h and size >= w:
+        return street, masks, weights
+    out = (np.empty((n, size, size, 3), street.dtype), np.empty((n, size, size), masks.dtype),
+           np.empty((n, size, size), weights.dtype))
+    for i in range(n):
+        classes = np.unique(masks[i])[1:]
+        if classes.size and rng.random() < on_landmark:
+            ys, xs = np.nonzero(masks[i] == rng.choice(classes))
+            j = rng.integers(len(ys))
+            y0 = ys[j] - size // 2 + rng.integers(-size // 4, size // 4 + 1)
+            x0 = xs[j] - size // 2 + rng.integers(-size // 4, size // 4 + 1)
+        else:
+            y0, x0 = rng.integers(0, h - size + 1), rng.integers(0, w - size + 1)
+        y0, x0 = int(np.clip(y0, 0, h - size)), int(np.clip(x0, 0, w - size))
+        for o, a in zip(out, (street, masks, weights)):
+            o[i] = a[i, y0:y0 + size, x0:x0 + size]
+    return out
+
+
+def landmark_contract(info, classes, px=INPUT_PX):
     return ModelContract(
         task="landmark_segmentation",
-        inputs=[{"name": "street", "shape": [-1, 3, STREET_PX, STREET_PX], "channels": ["R", "G", "B"],
+        inputs=[{"name": "street", "shape": [-1, 3, px, px], "channels": ["R", "G", "B"],
                  "normalisation": {"scale": 1 / 255, "mean": [0.5] * 3, "std": [0.5] * 3}}],
-        outputs=[{"name": "logits", "shape": [-1, len(classes), STREET_PX, STREET_PX],
+        outputs=[{"name": "logits", "shape": [-1, len(classes), px, px],
                   "meaning": "per-pixel logits of the landmark classes (argmax = class, 0 = none); "
                              "a class is a landmark colour, unique within a world"}],
         classes={str(k): v for k, v in classes.items()}, training_data=info, version="1")
 
 
-def predict(model, street, torch, batch=64):
+def predict(model, street, torch, batch=16, px=INPUT_PX, out_px=MAP_PX):
+    """The torch model's probabilities as ``LandmarkModel.probabilities`` gives the exported one's:
+    street images of any size fitted to its input ``px``, maps brought to ``out_px``."""
     out = []
     with torch.no_grad():
         for i in range(0, len(street), batch):
-            x = torch.from_numpy(street[i:i + batch].astype(np.float32).transpose(0, 3, 1, 2) / 127.5 - 1)
-            out.append(torch.softmax(model(x), 1).numpy())
+            s = fit_images(street[i:i + batch], px)
+            x = torch.from_numpy(s.astype(np.float32).transpose(0, 3, 1, 2) / 127.5 - 1)
+            out.append(fit_maps(torch.softmax(model(x), 1).numpy(), out_px))
     return np.concatenate(out)
+
+
+def landmark_pairs(seeds, frames, evaluation=False, cached=True):
+    """(street at the render's 256 px, landmark classes at MAP_PX: the metric's truth) of
+    worlds with distractors, cached unless ``cached=False`` (one render serves every model
+    input size; the trainer, its second stage and the bench score the same way)."""
+    from .street2sat_data import RENDER_PX, cached_pairs, make_pairs, masks_at
+    from .train_street2sat_generator import CACHE
+    if not cached:
+        s, _, m = make_pairs(seeds, frames, progress=lambda *_: None, evaluation=True, distractors=True,
+                             px=RENDER_PX)
+    else:
+        s, _, m = cached_pairs(CACHE, seeds, frames, distractors=True, evaluation=evaluation, px=RENDER_PX)
+    return s, masks_at(m, MAP_PX)
 
 
 def evaluate_map50(prob_fn, street, truth, classifier=None):
     """Mask mAP50 (mAP, per class, precision, recall) of the instances of ``prob_fn``'s
     probabilities: the argmax's regions (``instances``) or, with ``classifier`` (an
-    ``InstanceClassifier``), the second stage's."""
+    ``InstanceClassifier``), the second stage's. ``street`` at any size (the render's 256 px),
+    ``truth`` at MAP_PX; ``prob_fn`` gives maps at MAP_PX (``LandmarkModel.probabilities``,
+    ``predict``)."""
     from ..algorithms.street2sat.landmarks import instances, mask_map50
     preds = []
     for i in range(0, len(street), 64):
@@ -147,51 +200,55 @@ def fit_instance_classifier(feats, cls, hit, classes, model_path, hidden=INSTANC
     return InstanceClassifier(params)
 
 
-def _training_worlds(quick):
-    """(seeds, street, landmarks) of the training worlds, one cache file per world: those
-    already made (``STREET2SAT_LM_WORLDS`` worlds at most, made when missing)."""
-    from .street2sat_data import cached_pairs
+def _training_worlds(quick, px=MAP_PX):
+    """(seeds, street at the render's 256 px, landmarks at ``px``) of the training worlds, one
+    cache file per world (``STREET2SAT_LM_WORLDS`` worlds at most, made when missing)."""
+    from .street2sat_data import RENDER_PX, cached_pairs, masks_at
     from .train_street2sat_generator import CACHE
-    if quick:
-        s, _, m = cached_pairs(CACHE, [1000], 4, distractors=True)
-        return [1000], s, m
     want = int(os.environ.get("STREET2SAT_LM_WORLDS", str(len(TRAIN_SEEDS))))
-    seeds = TRAIN_SEEDS[:want]
-    parts = [cached_pairs(CACHE, [seed], TRAIN_FRAMES, distractors=True) for seed in seeds]
-    return seeds, np.concatenate([p[0] for p in parts]), np.concatenate([p[2] for p in parts])
+    seeds = [1000] if quick else TRAIN_SEEDS[:want]
+    parts = [cached_pairs(CACHE, [seed], 4 if quick else TRAIN_FRAMES, distractors=True, px=RENDER_PX)
+             for seed in seeds]
+    return seeds, np.concatenate([p[0] for p in parts]), masks_at(np.concatenate([p[2] for p in parts]), px)
 
 
 def main(output_dir: Path, quick: bool = False) -> Path:
     import torch
     from .onnx_weights import freeze_norms, load_onnx_weights
-    from .street2sat_data import LANDMARK_CLASSES, cached_pairs, make_pairs
+    from .street2sat_data import LANDMARK_CLASSES
     from .street2sat_nets import LandmarkUNet
-    from .train_street2sat_generator import CACHE
     torch.set_num_threads(1)
     torch.manual_seed(1)
     rng = np.random.default_rng(1)
     budget = 12.0 if quick else 60.0 * float(os.environ.get("STREET2SAT_LM_MINUTES", str(MINUTES)))
-    seeds, tr_s, tr_m = _training_worlds(quick)
-    va_s, _, va_m = (cached_pairs(CACHE, [1024], 2, distractors=True) if quick
-                     else cached_pairs(CACHE, VAL_SEEDS, VAL_FRAMES, distractors=True))
+    px = INPUT_PX
+    seeds, tr_s, tr_m = _training_worlds(quick, px)    # masks at the input size (exact from the render)
+    tr_s = fit_images(tr_s, px)
+    va_s, va_m = landmark_pairs([1024], 2) if quick else landmark_pairs(VAL_SEEDS, VAL_FRAMES)
+    heldout = os.environ.get("STREET2SAT_LM_HELDOUT", "1") != "0"
     output_dir = Path(output_dir)
     previous = output_dir / NAME
     k = len(LANDMARK_CLASSES)
     model = LandmarkUNet(k, refine=REFINE)
-    example = [torch.zeros(1, 3, STREET_PX, STREET_PX)]
+    example = [torch.zeros(1, 3, px, px)]
     init = os.environ.get("STREET2SAT_LM_INIT", "previous")
-    from_previous = init != "scratch" and previous.is_file()
-    if from_previous:
+    init_path = Path(init) if init not in ("scratch", "previous") else previous
+    from_previous = init != "scratch" and init_path.is_file()
+    if from_previous:     # fully convolutional: a 128 px model's weights load into a 256 px one
+        from ..algorithms.onnx_runner import OnnxModel
+        init_px = OnnxModel(init_path, task="landmark_segmentation").input_spec()["shape"][-1]
+        init_example = [torch.zeros(1, 3, init_px, init_px)]
         try:
-            load_onnx_weights(model, previous, example)
+            load_onnx_weights(model, init_path, init_example)
         except UserError:   # a model without the full-resolution head: its layers, the head at zero
             base = LandmarkUNet(k)
-            load_onnx_weights(base, previous, example)
+            load_onnx_weights(base, init_path, init_example)
             model.load_state_dict(base.state_dict(), strict=False)
     lr0 = float(os.environ.get("STREET2SAT_LM_LR", "1e-3" if from_previous else "4e-3"))
     opt = torch.optim.Adam(model.parameters(), lr=lr0)
     ce = torch.nn.CrossEntropyLoss(reduction="none")
     curves, start, epoch, done, batch = [], time.time(), 0, False, min(16, len(tr_s))
+    crop = int(os.environ.get("STREET2SAT_LM_CROP", str(CROP)))
     last_log = start   # a curve point every 1/12 of the budget (a "round")
     while not done:
         epoch += 1
@@ -211,14 +268,15 @@ def main(output_dir: Path, quick: bool = False) -> Path:
                 break
             for g in opt.param_groups:
                 g["lr"] = lr0 * min(1.0, 2.0 * (1.0 - elapsed / budget))
-            s = tr_s[idx].astype(np.float32) / 127.5 - 1
-            m = tr_m[idx]
+            w = pixel_weights(tr_m[idx], k)      # on the whole frame: a landmark cut by a crop is not small
+            s, m, w = random_crops(tr_s[idx], tr_m[idx], w, min(crop, px), rng)
+            s = s.astype(np.float32) / 127.5 - 1
             flip = rng.random(len(idx)) < 0.5
-            s[flip], m[flip] = s[flip][:, :, ::-1], m[flip][:, :, ::-1]
+            s[flip], m[flip], w[flip] = s[flip][:, :, ::-1], m[flip][:, :, ::-1], w[flip][:, :, ::-1]
             s = np.clip((s + 1) * rng.uniform(0.85, 1.15, (len(idx), 1, 1, 1)) - 1, -1, 1).astype(np.float32)
             x = torch.from_numpy(np.ascontiguousarray(s.transpose(0, 3, 1, 2)))
             y = torch.from_numpy(np.ascontiguousarray(m).astype(np.int64))
-            w = torch.from_numpy(pixel_weights(np.ascontiguousarray(m), k))
+            w = torch.from_numpy(np.ascontiguousarray(w))
             loss = (ce(model(x), y) * w).sum() / w.sum()
             opt.zero_grad(); loss.backward(); opt.step()
             total += loss.item(); count += 1
@@ -228,10 +286,8 @@ def main(output_dir: Path, quick: bool = False) -> Path:
         if count == 0:      # the budget ran out at the start of a round: no new curve point
             break
         model.eval()
-        with torch.no_grad():
-            x = torch.from_numpy(va_s[:256].astype(np.float32).transpose(0, 3, 1, 2) / 127.5 - 1)
-            pred = model(x).argmax(1).numpy()
-        truth = va_m[:256]
+        pred = predict(model, va_s[:CURVE_FRAMES], torch, px=px).argmax(1)
+        truth = va_m[:CURVE_FRAMES]
         fg = truth > 0
         row = {"round": epoch, "frames": count * batch, "seconds": round(time.time() - start, 1), "train_ce": total / max(count, 1),
                "val_pixel_acc_landmarks": float((pred[fg] == truth[fg]).mean()) if fg.any() else float("nan"),
@@ -240,31 +296,33 @@ def main(output_dir: Path, quick: bool = False) -> Path:
         print(f"   epoch {epoch}: {json.dumps(row)}", flush=True)
     seconds = time.time() - start
     model.eval()
-    val_new = evaluate_map50(lambda s: predict(model, s, torch), va_s, va_m)[0]
+    val_new = evaluate_map50(lambda s: predict(model, s, torch, px=px), va_s, va_m)[0]
     val_old = None
     if previous.is_file():
         from ..algorithms.street2sat.models import LandmarkModel
         val_old = evaluate_map50(LandmarkModel(previous).probabilities, va_s, va_m)[0]
     print(f"   validation mask mAP50 (seeds {VAL_SEEDS}): new {val_new:.3f}, previous {val_old}", flush=True)
     ev_seeds = EVAL_SEEDS[:1] if quick else EVAL_SEEDS
-    ev_s, _, ev_m = (make_pairs(ev_seeds, 6, progress=lambda *_: None, evaluation=True, distractors=True) if quick
-                     else cached_pairs(CACHE, ev_seeds, EVAL_FRAMES, distractors=True, evaluation=True))
-    m50, per_class, precision, recall = evaluate_map50(lambda s: predict(model, s, torch), ev_s, ev_m)
+    m50, per_class, precision, recall, ev_n = float("nan"), {}, float("nan"), float("nan"), 0
+    if heldout:
+        ev_s, ev_m = landmark_pairs(ev_seeds, 6 if quick else EVAL_FRAMES, evaluation=True, cached=not quick)
+        m50, per_class, precision, recall = evaluate_map50(lambda s: predict(model, s, torch, px=px), ev_s, ev_m)
+        ev_n = len(ev_s)
     output_dir.mkdir(parents=True, exist_ok=True)
-    start_from = (f"fine-tuned from the previous model ({previous.name}, norms kept)" if from_previous
-                  else "from random weights")
+    start_from = (f"fine-tuned from {init_path.name} (norms kept)" if from_previous else "from random weights")
     info = (f"small U-Net on simulated worlds with street furniture, traffic and camera effects, seeds "
             f"{seeds[0]}-{seeds[-1]} (both seasons, {len(tr_s)} frames, exact landmark masks from the renderer), "
             f"{start_from}, {sum(r['frames'] for r in curves) / len(tr_s):.1f} epochs, {seconds:.0f} s on one "
-            f"CPU thread; validation mask mAP50 {val_new:.3f} on seeds {VAL_SEEDS}; held-out mask mAP50 "
-            f"{m50:.3f} on seeds {ev_seeds} (with distractors)")
+            f"CPU thread, {px} px input; validation mask mAP50 {val_new:.3f} on seeds {VAL_SEEDS}"
+            + (f"; held-out mask mAP50 {m50:.3f} on seeds {ev_seeds} (with distractors)" if heldout else ""))
     better = val_old is None or val_new > val_old
     target = output_dir / NAME if better else output_dir / (NAME + ".rejected.onnx")
-    path = export_onnx(model, example_inputs=example, path=target, contract=landmark_contract(info, LANDMARK_CLASSES))
+    path = export_onnx(model, example_inputs=example, path=target,
+                       contract=landmark_contract(info, LANDMARK_CLASSES, px))
     report = {"model": NAME, "training_data": info, "curves": curves,
               "validation": {"seeds": VAL_SEEDS, "frames": len(va_s), "mask_map50": val_new,
                              "previous_model_mask_map50": val_old, "replaced_previous": better},
-              "heldout": {"seeds": ev_seeds, "frames": len(ev_s), "distractors": True, "mask_map50": m50,
+              "heldout": {"seeds": ev_seeds, "frames": ev_n, "distractors": True, "mask_map50": m50,
                           "mask_precision": precision, "mask_recall": recall,
                           "ap50_per_class": {LANDMARK_CLASSES[c]: a for c, a in per_class.items()}}}
     curves_path = output_dir / ("landmark_segmentation.curves.json" if better
@@ -274,7 +332,7 @@ def main(output_dir: Path, quick: bool = False) -> Path:
     if not quick and better:
         plot_curves(curves)
     if better:   # the previous model's second stage was fitted on the previous model
-        second_stage(output_dir, quick=quick)
+        second_stage(output_dir, quick=quick, heldout=heldout)
     return path
 
 
@@ -296,15 +354,14 @@ def _region_table_cached(model_path, seeds, street, truth, quick):
     return feats, cls, hit
 
 
-def second_stage(output_dir, quick=False):
+def second_stage(output_dir, quick=False, heldout=True):
     """Fit the second stage (``InstanceClassifier``) for the model in the output folder on its
     regions of the training worlds; stored beside it (``landmark_segmentation.instances.json``)
     only when its validation mask mAP50 beats the argmax's regions. Adds both figures, and the
     held-out ones, to the model's curves file."""
     from ..algorithms.street2sat.landmarks import INSTANCE_SUFFIX, InstanceClassifier
     from ..algorithms.street2sat.models import LandmarkModel
-    from .street2sat_data import LANDMARK_CLASSES, cached_pairs, make_pairs
-    from .train_street2sat_generator import CACHE
+    from .street2sat_data import LANDMARK_CLASSES
     output_dir = Path(output_dir)
     model_path = output_dir / NAME
     seeds, tr_s, tr_m = _training_worlds(quick)
@@ -313,8 +370,7 @@ def second_stage(output_dir, quick=False):
                                   steps=200 if quick else INSTANCE_STEPS)
     clf.params["training_data"] = (f"regions of {NAME} on seeds {seeds[0]}-{seeds[-1]} ({len(tr_s)} frames, "
                                    f"{len(feats)} regions)")
-    va_s, _, va_m = (cached_pairs(CACHE, [1024], 2, distractors=True) if quick
-                     else cached_pairs(CACHE, VAL_SEEDS, VAL_FRAMES, distractors=True))
+    va_s, va_m = landmark_pairs([1024], 2) if quick else landmark_pairs(VAL_SEEDS, VAL_FRAMES)
     probs = LandmarkModel(model_path).probabilities
     plain = evaluate_map50(probs, va_s, va_m)[0]
     staged = evaluate_map50(probs, va_s, va_m, classifier=clf)[0]
@@ -322,9 +378,11 @@ def second_stage(output_dir, quick=False):
     print(f"   second stage, validation mask mAP50 (seeds {VAL_SEEDS}): {staged:.3f} against {plain:.3f} "
           f"for the argmax's regions", flush=True)
     ev_seeds = EVAL_SEEDS[:1] if quick else EVAL_SEEDS
-    ev_s, _, ev_m = (make_pairs(ev_seeds, 6, progress=lambda *_: None, evaluation=True, distractors=True) if quick
-                     else cached_pairs(CACHE, ev_seeds, EVAL_FRAMES, distractors=True, evaluation=True))
-    m50, per_class, precision, recall = evaluate_map50(probs, ev_s, ev_m, classifier=clf if better else None)
+    m50, per_class, precision, recall, ev_n = float("nan"), {}, float("nan"), float("nan"), 0
+    if heldout:
+        ev_s, ev_m = landmark_pairs(ev_seeds, 6 if quick else EVAL_FRAMES, evaluation=True, cached=not quick)
+        m50, per_class, precision, recall = evaluate_map50(probs, ev_s, ev_m, classifier=clf if better else None)
+        ev_n = len(ev_s)
     clf.params["validation"] = {"seeds": VAL_SEEDS, "mask_map50": staged, "argmax_regions_mask_map50": plain}
     target = model_path.with_name(model_path.stem + INSTANCE_SUFFIX)
     if better:
@@ -334,7 +392,7 @@ def second_stage(output_dir, quick=False):
     report["second_stage"] = {
         "file": target.name if better else None, "training_data": clf.params["training_data"],
         "validation": clf.params["validation"], "kept": better,
-        "heldout": {"seeds": ev_seeds, "frames": len(ev_s), "distractors": True, "mask_map50": m50,
+        "heldout": {"seeds": ev_seeds, "frames": ev_n, "distractors": True, "mask_map50": m50,
                     "mask_precision": precision, "mask_recall": recall, "with_second_stage": better,
                     "ap50_per_class": {LANDMARK_CLASSES[c]: a for c, a in per_class.items()}}}
     curves_path.write_text(json.dumps(report, indent=1))
@@ -357,6 +415,7 @@ def plot_curves(curves):
 if __name__ == "__main__":   # python -m street2gis.models.train_landmarks --second-stage [output folder]
     import sys
     if sys.argv[1:2] == ["--second-stage"]:
-        second_stage(Path(sys.argv[2]) if len(sys.argv) > 2 else Path(__file__).resolve().parent)
+        second_stage(Path(sys.argv[2]) if len(sys.argv) > 2 else Path(__file__).resolve().parent,
+                     heldout=os.environ.get("STREET2SAT_LM_HELDOUT", "1") != "0")
     else:
         main(Path(sys.argv[1]) if len(sys.argv) > 1 else Path(__file__).resolve().parent)

@@ -2,10 +2,40 @@
 class map, and the mask mAP50 used to evaluate that model."""
 from __future__ import annotations
 
+import cv2
 import numpy as np
 from scipy import ndimage
 
-MIN_PIXELS = 12     # a landmark instance smaller than this (at 128 px) is ignored
+MIN_PIXELS = 12     # a landmark instance smaller than this (at MAP_PX) is ignored
+MAP_PX = 128        # class maps are judged at this size (MIN_PIXELS, the metric's truth), whatever the
+                    # model's own input size: a model's maps are brought to it (``fit_maps``)
+
+
+def fit_images(images, px):
+    """(N, H, W, 3) uint8 street images -> (N, px, px, 3): a landmark model's input size
+    (area when shrinking, bilinear when enlarging; unchanged when already px)."""
+    images = np.asarray(images)
+    if images.shape[1] == px and images.shape[2] == px:
+        return images
+    interp = cv2.INTER_AREA if images.shape[1] > px else cv2.INTER_LINEAR
+    return np.stack([cv2.resize(np.ascontiguousarray(im), (px, px), interpolation=interp) for im in images])
+
+
+def fit_maps(maps, px):
+    """(N, C, H, W) float maps (probabilities) -> (N, C, px, px): a model's output brought to
+    the size its consumers judge (MAP_PX); area when shrinking, bilinear when enlarging."""
+    if maps.shape[-1] == px and maps.shape[-2] == px:
+        return maps
+    n, c, h, w = maps.shape
+    if h % px == 0 and w % px == 0:       # the usual case (256 -> 128): an exact block mean
+        return maps.reshape(n, c, px, h // px, px, w // px).mean((3, 5))
+    interp = cv2.INTER_AREA if h > px else cv2.INTER_LINEAR
+    out = np.empty((n, c, px, px), maps.dtype)
+    for i in range(n):
+        for j in range(0, c, 4):     # cv2's area resize takes at most 4 channels
+            part = np.ascontiguousarray(np.moveaxis(maps[i, j:j + 4], 0, -1))
+            out[i, j:j + 4] = np.moveaxis(cv2.resize(part, (px, px), interpolation=interp).reshape(px, px, -1), -1, 0)
+    return out
 
 
 def instances(class_map, prob=None, min_pixels=MIN_PIXELS):
@@ -132,7 +162,10 @@ def candidate_regions(prob, min_pixels=MIN_PIXELS, foreground=True):
 def region_features(image, prob, mask):
     """The features of one region: the net's mean probabilities (and their logs), its pixels'
     colour (mean, median, 10th / 90th percentiles, spread; relative to the image's mean and
-    to a 2-px ring around it; chromaticity) and its shape (size, box, fill, position)."""
+    to a 2-px ring around it; chromaticity) and its shape (size, box, fill, position). The
+    image is brought to the mask's size (a model's input may be larger than its maps)."""
+    if image.shape[:2] != mask.shape:
+        image = fit_images(image[None], mask.shape[0])[0]
     px = image[mask].astype(np.float32) / 255
     g = image.reshape(-1, 3).astype(np.float32).mean(0) / 255 + 1e-2
     mu = px.mean(0)
@@ -177,11 +210,12 @@ class InstanceClassifier:
         return x
 
     def __call__(self, image, prob, min_pixels=MIN_PIXELS):
-        """Instances [(class, mask, score)] of one image (H, W, 3 uint8, at the net's size)
-        and its probabilities (classes, H, W)."""
+        """Instances [(class, mask, score)] of one image (H, W, 3 uint8, any size) and its
+        probabilities (classes, h, w; the image is brought to h, w)."""
         regions = candidate_regions(prob, min_pixels, self.foreground)
         if not regions:
             return []
+        image = fit_images(image[None], prob.shape[-1])[0]
         o = self.outputs(np.stack([region_features(image, prob, m) for _, m in regions]))
         cls = o[:, 1:self.classes].argmax(1) + 1
         score = 1.0 / (1.0 + np.exp(-o[:, self.classes]))

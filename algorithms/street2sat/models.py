@@ -7,6 +7,7 @@ import numpy as np
 
 from ..onnx_runner import OnnxModel, shipped_model, softmax
 from ..progress import UserError
+from .landmarks import MAP_PX, fit_images, fit_maps
 from .views import VIEW_AHEAD_M, VIEW_PX, VIEW_SIDE_M
 
 GENERATOR_TASK = "street_to_satellite"
@@ -59,15 +60,21 @@ class LandmarkModel:
         return {"file": self.model.path.name, "task": c.task, "version": c.version,
                 "classes": {str(k): v for k, v in self.classes.items()}}
 
+    # The model's input size is its own (its contract's ``input_px``: 128 or 256 px); every
+    # consumer passes street images of any square size and gets maps at ``px`` (MAP_PX, the
+    # size landmarks_seen and the metric judge): fit_images to the input, fit_maps back.
     def logits(self, street_u8):
-        """(N, H, W, 3) uint8 -> (N, classes, H, W) float32 logits."""
-        out = self.model.run({self.model.input_spec()["name"]: street_u8}, batch_size=16)
+        """(N, H, W, 3) uint8, any size -> (N, classes, input_px, input_px) float32 logits."""
+        out = self.model.run({self.model.input_spec()["name"]: fit_images(street_u8, self.input_px)},
+                             batch_size=16)
         return out[self.model.contract.outputs[0]["name"]]
 
-    def probabilities(self, street_u8):
-        """(N, H, W, 3) uint8 -> (N, classes, H, W) softmax probabilities."""
-        return softmax(self.logits(street_u8), axis=1)
+    def probabilities(self, street_u8, px=MAP_PX):
+        """(N, H, W, 3) uint8 -> (N, classes, px, px) softmax probabilities."""
+        return fit_maps(softmax(self.logits(street_u8), axis=1), px)
 
-    def __call__(self, street_u8):
-        """(N, H, W, 3) uint8 -> (N, H, W) uint8 class maps."""
-        return self.logits(street_u8).argmax(1).astype(np.uint8)
+    def __call__(self, street_u8, px=MAP_PX):
+        """(N, H, W, 3) uint8 -> (N, px, px) uint8 class maps."""
+        if self.input_px == px:
+            return self.logits(street_u8).argmax(1).astype(np.uint8)
+        return self.probabilities(street_u8, px).argmax(1).astype(np.uint8)
