@@ -11,7 +11,7 @@ Usage:
   eval_street2sat.py [--worlds NAME ...] [--set tuning|evaluation|all] [--simulate-only]
                      [--calibrate] [--variants NAME ...] [--cache DIR] [--out FILE] [--landmarks ONNX]
 --calibrate fits models/street2sat_confidence.json on the tuning worlds (only them).
---landmarks: another landmark model (tile maps and results cached under its name; needs --out):
+--landmarks: another landmark model (tile maps and results cached under its name and hash; needs --out):
 to compare a retrained model with the shipped one before shipping it.
 Run under `nice -n 10`; pairs and tile maps are cached under --cache."""
 import argparse
@@ -175,7 +175,13 @@ def candidate_recall(res, truth, within_m=5.0):
 
 
 def _model_tag(landmarks):
-    return "" if landmarks is None else "_lm-" + Path(landmarks).stem
+    """Cache names of another landmark model: its name and its bytes' hash (a model retrained under
+    the same name must not reuse the tile maps and results of the one before: the tile map's model
+    check compares the contract, not the weights)."""
+    if landmarks is None:
+        return ""
+    import hashlib
+    return f"_lm-{Path(landmarks).stem}-{hashlib.sha256(Path(landmarks).read_bytes()).hexdigest()[:8]}"
 
 
 def _features(res):
