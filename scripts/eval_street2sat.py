@@ -11,7 +11,7 @@ Usage:
   eval_street2sat.py [--worlds NAME ...] [--set tuning|evaluation|all] [--simulate-only]
                      [--calibrate] [--variants NAME ...] [--cache DIR] [--out FILE] [--landmarks ONNX]
 --calibrate fits models/street2sat_confidence.json on the tuning worlds (only them).
---landmarks: another landmark model (tile maps and results cached under its name and hash; needs --out):
+--landmarks: another landmark model (tile maps and results are cached under the model's name and hash; needs --out):
 to compare a retrained model with the shipped one before shipping it.
 Run under `nice -n 10`; pairs and tile maps are cached under --cache."""
 import argparse
@@ -175,13 +175,15 @@ def candidate_recall(res, truth, within_m=5.0):
 
 
 def _model_tag(landmarks):
-    """Cache names of another landmark model: its name and its bytes' hash (a model retrained under
-    the same name must not reuse the tile maps and results of the one before: the tile map's model
-    check compares the contract, not the weights)."""
-    if landmarks is None:
-        return ""
+    """Cache names of the landmark model used (the shipped one without ``--landmarks``): its name and
+    its bytes' hash, so that a model retrained under the same name (the shipped one included) gets
+    tile maps and results of its own: nothing else tells a tile map's landmark model from another's
+    (tilemap_info keeps its file name and contract, not its weights)."""
     import hashlib
-    return f"_lm-{Path(landmarks).stem}-{hashlib.sha256(Path(landmarks).read_bytes()).hexdigest()[:8]}"
+    from street2gis.algorithms.onnx_runner import shipped_model
+    from street2gis.algorithms.street2sat.models import LANDMARK_FILE
+    path = Path(landmarks) if landmarks else shipped_model(LANDMARK_FILE)
+    return f"_lm-{path.stem}-{hashlib.sha256(path.read_bytes()).hexdigest()[:8]}"
 
 
 def _features(res):
