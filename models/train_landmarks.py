@@ -12,8 +12,9 @@ mask mAP50 on the validation worlds is higher. Single torch thread, MINUTES of
 training. The net has a full-resolution head (REFINE channels; a shipped model
 without one is loaded with the head at zero) and small landmarks weigh more in
 the loss (``pixel_weights``): small landmarks were most of the misses
-(``diagnose_landmarks``, docs/models.md). The model's input is INPUT_PX (256: the render
-itself, the masks exact; ``STREET2SAT_LM_PX=128`` for the old size), independent of the
+(``diagnose_landmarks``, docs/models.md). The model's input is INPUT_PX (128, the shipped
+model's; ``STREET2SAT_LM_PX=256`` for the render itself: a higher mask mAP50 but a slightly
+worse localisation on the tuning worlds and 4x the cost, docs/models.md), independent of the
 generator's STREET_PX; it is judged on maps brought to MAP_PX (``LandmarkModel``'s one
 resize). ``STREET2SAT_LM_HELDOUT=0``: a trial run that chooses on validation only and does
 not look at the held-out worlds."""
@@ -45,8 +46,8 @@ INSTANCE_HIDDEN, INSTANCE_STEPS = 64, 4000   # the second stage's MLP (fit_insta
 SMALL_PIXELS = 150           # a landmark of n < SMALL_PIXELS px (at MAP_PX) weighs sqrt(SMALL_PIXELS / n) (at most 4)
 CROP = 128    # training crops of the INPUT_PX frames (the net is fully convolutional): a step costs what a
               # 128 px frame did, and crops are centred on a landmark (``random_crops``) most of the time
-INPUT_PX = int(os.environ.get("STREET2SAT_LM_PX", "256"))   # the model's input: the render's 256 px (small
-                                                            # landmarks are a few pixels at 128: docs/models.md)
+INPUT_PX = int(os.environ.get("STREET2SAT_LM_PX", "128"))   # the model's input; 256 (the render) finds more
+                                                            # small landmarks but localises no better: docs/models.md
 
 
 def pixel_weights(masks, k):
