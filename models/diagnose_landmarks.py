@@ -139,8 +139,7 @@ def oracles(prob, truth):
 
 def main(argv):
     from ..algorithms.street2sat.models import LandmarkModel
-    from ..algorithms.street2sat.landmarks import instances, mask_map50
-    from ..algorithms.street2sat.landmarks import MAP_PX
+    from ..algorithms.street2sat.landmarks import MAP_PX, instances, mask_map50
     from .street2sat_data import masks_at
     # the validation worlds' render at 256 px: the model takes it at its own input size, judged at MAP_PX
     cache = argv[0] if argv else ".build/cache/street2sat_pairs_s1024-1025_n2_f30_distractors_px256.npz"

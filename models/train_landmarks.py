@@ -14,7 +14,7 @@ without one is loaded with the head at zero) and small landmarks weigh more in
 the loss (``pixel_weights``): small landmarks were most of the misses
 (``diagnose_landmarks``, docs/models.md). The model's input is INPUT_PX (128, the shipped
 model's; ``STREET2SAT_LM_PX=256`` for the render itself: a higher mask mAP50 but a slightly
-worse localisation on the tuning worlds and 4x the cost, docs/models.md), independent of the
+worse localisation on the tuning worlds and 6-8x the cost, docs/models.md), independent of the
 generator's STREET_PX; it is judged on maps brought to MAP_PX (``LandmarkModel``'s one
 resize). ``STREET2SAT_LM_HELDOUT=0``: a trial run that chooses on validation only and does
 not look at the held-out worlds."""
@@ -118,11 +118,25 @@ def landmark_pairs(seeds, frames, evaluation=False, cached=True):
     from .street2sat_data import RENDER_PX, cached_pairs, make_pairs, masks_at
     from .train_street2sat_generator import CACHE
     if not cached:
-        s, _, m = make_pairs(seeds, frames, progress=lambda *_: None, evaluation=True, distractors=True,
+        s, _, m = make_pairs(seeds, frames, progress=lambda *_: None, evaluation=evaluation, distractors=True,
                              px=RENDER_PX)
     else:
         s, _, m = cached_pairs(CACHE, seeds, frames, distractors=True, evaluation=evaluation, px=RENDER_PX)
     return s, masks_at(m, MAP_PX)
+
+
+def _validation_pairs(quick):
+    return landmark_pairs([1024], 2) if quick else landmark_pairs(VAL_SEEDS, VAL_FRAMES)
+
+
+def _heldout_map50(prob_fn, quick, heldout, classifier=None):
+    """(seeds, frames, mAP50, per class, precision, recall) on the held-out worlds, or NaNs
+    and no frames when ``heldout`` is off (a trial run)."""
+    seeds = EVAL_SEEDS[:1] if quick else EVAL_SEEDS
+    if not heldout:
+        return seeds, 0, float("nan"), {}, float("nan"), float("nan")
+    street, truth = landmark_pairs(seeds, 6 if quick else EVAL_FRAMES, evaluation=True, cached=not quick)
+    return (seeds, len(street)) + tuple(evaluate_map50(prob_fn, street, truth, classifier=classifier))
 
 
 def evaluate_map50(prob_fn, street, truth, classifier=None):
@@ -225,7 +239,7 @@ def main(output_dir: Path, quick: bool = False) -> Path:
     px = INPUT_PX
     seeds, tr_s, tr_m = _training_worlds(quick, px)    # masks at the input size (exact from the render)
     tr_s = fit_images(tr_s, px)
-    va_s, va_m = landmark_pairs([1024], 2) if quick else landmark_pairs(VAL_SEEDS, VAL_FRAMES)
+    va_s, va_m = _validation_pairs(quick)
     heldout = os.environ.get("STREET2SAT_LM_HELDOUT", "1") != "0"
     output_dir = Path(output_dir)
     previous = output_dir / NAME
@@ -303,12 +317,8 @@ def main(output_dir: Path, quick: bool = False) -> Path:
         from ..algorithms.street2sat.models import LandmarkModel
         val_old = evaluate_map50(LandmarkModel(previous).probabilities, va_s, va_m)[0]
     print(f"   validation mask mAP50 (seeds {VAL_SEEDS}): new {val_new:.3f}, previous {val_old}", flush=True)
-    ev_seeds = EVAL_SEEDS[:1] if quick else EVAL_SEEDS
-    m50, per_class, precision, recall, ev_n = float("nan"), {}, float("nan"), float("nan"), 0
-    if heldout:
-        ev_s, ev_m = landmark_pairs(ev_seeds, 6 if quick else EVAL_FRAMES, evaluation=True, cached=not quick)
-        m50, per_class, precision, recall = evaluate_map50(lambda s: predict(model, s, torch, px=px), ev_s, ev_m)
-        ev_n = len(ev_s)
+    ev_seeds, ev_n, m50, per_class, precision, recall = _heldout_map50(
+        lambda s: predict(model, s, torch, px=px), quick, heldout)
     output_dir.mkdir(parents=True, exist_ok=True)
     start_from = (f"fine-tuned from {init_path.name} (norms kept)" if from_previous else "from random weights")
     info = (f"small U-Net on simulated worlds with street furniture, traffic and camera effects, seeds "
@@ -371,19 +381,15 @@ def second_stage(output_dir, quick=False, heldout=True):
                                   steps=200 if quick else INSTANCE_STEPS)
     clf.params["training_data"] = (f"regions of {NAME} on seeds {seeds[0]}-{seeds[-1]} ({len(tr_s)} frames, "
                                    f"{len(feats)} regions)")
-    va_s, va_m = landmark_pairs([1024], 2) if quick else landmark_pairs(VAL_SEEDS, VAL_FRAMES)
+    va_s, va_m = _validation_pairs(quick)
     probs = LandmarkModel(model_path).probabilities
     plain = evaluate_map50(probs, va_s, va_m)[0]
     staged = evaluate_map50(probs, va_s, va_m, classifier=clf)[0]
     better = staged > plain
     print(f"   second stage, validation mask mAP50 (seeds {VAL_SEEDS}): {staged:.3f} against {plain:.3f} "
           f"for the argmax's regions", flush=True)
-    ev_seeds = EVAL_SEEDS[:1] if quick else EVAL_SEEDS
-    m50, per_class, precision, recall, ev_n = float("nan"), {}, float("nan"), float("nan"), 0
-    if heldout:
-        ev_s, ev_m = landmark_pairs(ev_seeds, 6 if quick else EVAL_FRAMES, evaluation=True, cached=not quick)
-        m50, per_class, precision, recall = evaluate_map50(probs, ev_s, ev_m, classifier=clf if better else None)
-        ev_n = len(ev_s)
+    ev_seeds, ev_n, m50, per_class, precision, recall = _heldout_map50(
+        probs, quick, heldout, classifier=clf if better else None)
     clf.params["validation"] = {"seeds": VAL_SEEDS, "mask_map50": staged, "argmax_regions_mask_map50": plain}
     target = model_path.with_name(model_path.stem + INSTANCE_SUFFIX)
     if better:

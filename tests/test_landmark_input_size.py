@@ -1,5 +1,5 @@
-"""A landmark model's input size is its own (its contract's shape: the shipped one 256 px,
-a user's may be 128 or anything): every consumer feeds it images at that size and gets class
+"""A landmark model's input size is its own (its contract's shape: the shipped one 128 px,
+a 256 px one trained by ``STREET2SAT_LM_PX=256``, a user's anything): every consumer feeds it images at that size and gets class
 maps at MAP_PX, the size landmarks_seen and the metric judge (``LandmarkModel``'s one resize)."""
 import cv2
 import numpy as np
