@@ -23,9 +23,10 @@ EVAL_ROUTE_M = 300.0
 SENSORS = ("camera", "stereo", "lidar")
 
 
-def evaluation_session(seed, traffic, season, irregular, folder, fps=0.5, route_m=EVAL_ROUTE_M):
-    """A simulated ride (traffic, camera effects) imported, synchronised and LiDAR-camera calibrated
-    (from the recording's calibration scenes): the session GeoPackage."""
+def evaluation_session(seed, traffic, season, irregular, folder, fps=0.5, route_m=EVAL_ROUTE_M, orthophoto_changes=0.0):
+    """A simulated ride (traffic, camera effects; the orthophoto ``orthophoto_changes`` % out of date)
+    imported, synchronised and LiDAR-camera calibrated (from the recording's calibration scenes): the
+    session GeoPackage."""
     from street2gis.algorithms.io.recording_reader import import_recording
     from street2gis.algorithms.simulation.recording import SimulationOptions, simulate_recording
     from street2gis.algorithms.sync import sync_streams
@@ -35,7 +36,8 @@ def evaluation_session(seed, traffic, season, irregular, folder, fps=0.5, route_
         return calibrated(with_mount_heights(gpkg))
     simulate_recording(folder, SimulationOptions(
         seed=seed, route_length_m=route_m, direction="clockwise", season=season, traffic=traffic,
-        camera_effects=True, irregular=irregular, stereo_fps=fps, camera_fps=fps, lidar_hz=fps))
+        camera_effects=True, irregular=irregular, stereo_fps=fps, camera_fps=fps, lidar_hz=fps,
+        orthophoto_changes=orthophoto_changes))
     tmp = folder / "session.tmp.gpkg"
     import_recording(folder / "recording", tmp)
     sync_streams(tmp)
@@ -150,6 +152,15 @@ def evaluate_masks(seeds=MASK_EVAL_SEEDS, frames=MASK_EVAL_FRAMES):
     return out
 
 
+def shipped_digests():
+    """{sensor: SHA-256 of the shipped mask model}: which models the recorded figures are of (the test
+    of the record, tests/test_sidewalks_record.py, holds them to the files)."""
+    import hashlib
+
+    from street2gis.algorithms.sidewalks.masks import shipped_name
+    return {s: hashlib.sha256((ROOT / "models" / shipped_name(s)).read_bytes()).hexdigest() for s in SENSORS}
+
+
 def evaluate(sessions, output=ROOT / "docs" / "sidewalks_eval.json", orthophoto=True, history=None, fps=None):
     """Every sensor and the fusion of all on each evaluation world; the worst world per figure. With
     ``orthophoto`` the frames are registered to the world's orthophoto (the polygons' figures), and
@@ -228,7 +239,7 @@ def evaluate(sessions, output=ROOT / "docs" / "sidewalks_eval.json", orthophoto=
     from street2gis.models.train_sidewalks import TRAIN_SEEDS, VAL_SEEDS, spans
     training = {s: f"{spans(TRAIN_SEEDS[s])} (validation {spans(VAL_SEEDS[s])})" for s in SENSORS}
     data = {"eval_worlds": [w["world"] for w in worlds], "frames_per_second": fps, "training_seeds": training,
-            "summary": summary, "worlds": worlds, "masks_in_memory": masks}
+            "models": shipped_digests(), "summary": summary, "worlds": worlds, "masks_in_memory": masks}
     if history:
         data["history"] = history
     atomic_write_text(output, json.dumps(data, indent=1))
@@ -239,16 +250,23 @@ def evaluate(sessions, output=ROOT / "docs" / "sidewalks_eval.json", orthophoto=
 # 16's 40 m ride of the tests, three 300 m rides of street2sat's benchmark cache (seeds 21, 24: grid; 33:
 # irregular; their stereo camera at 2 fps, the wide camera and LiDAR at 0.2), and 300 m grid rides with
 # every sensor made by evaluation_session: seed 17 at 1 fps (light, winter), 18 at 2 fps (busy, summer)
-# and 19 at 2 fps (light, winter; the check of the round that chose the Markov track and range weights)
+# and 19 at 2 fps (light, winter; the check of the round that chose the Markov track and range weights);
+# since 2026-12-25 also 20 (grid, its orthophoto 20 % out of date) and 27 (irregular, busy), 2 fps
 TUNE_RIDES = (("seed16-40m", ROOT / ".build" / "sw_register_tune" / "seed16-ride" / "session.gpkg", "all"),
               ("grid-s21-300m", ROOT / ".build" / "cache" / "s2s_eval" / "grid-s21-300m_clockwise" / "session.gpkg", "stereo"),
               ("grid-s24-300m-winter-busy", ROOT / ".build" / "cache" / "s2s_eval" / "grid-s24-300m-winter-busy_clockwise" / "session.gpkg", "stereo"),
               ("irregular-s33-300m-busy", ROOT / ".build" / "cache" / "s2s_eval" / "irregular-s33-300m-busy_clockwise" / "session.gpkg", "stereo"),
               ("grid-s17-1fps", ROOT / ".build" / "sw_register_tune" / "s17-1fps" / "session.gpkg", "all"),
               ("grid-s18-2fps-busy", ROOT / ".build" / "sw_tune3" / "s18-2fps" / "session.gpkg", "all"),
-              ("grid-s19-2fps-winter", ROOT / ".build" / "sw_tune3" / "s19-2fps" / "session.gpkg", "all"))
-TUNE_SESSIONS = {"grid-s17-1fps": ((17, "light", "winter", False), 1.0), "grid-s18-2fps-busy": ((18, "busy", "summer", False), 2.0),
-                 "grid-s19-2fps-winter": ((19, "light", "winter", False), 2.0)}
+              ("grid-s19-2fps-winter", ROOT / ".build" / "sw_tune3" / "s19-2fps" / "session.gpkg", "all"),
+              ("grid-s20-2fps-changes20", ROOT / ".build" / "sw_tune3" / "s20-2fps-changes20" / "session.gpkg", "all"),
+              ("irregular-s27-2fps-busy", ROOT / ".build" / "sw_tune3" / "s27-2fps-irregular" / "session.gpkg", "all"))
+# name: ((seed, traffic, season, irregular), frames per second, orthophoto out of date by %)
+TUNE_SESSIONS = {"grid-s17-1fps": ((17, "light", "winter", False), 1.0, 0.0),
+                 "grid-s18-2fps-busy": ((18, "busy", "summer", False), 2.0, 0.0),
+                 "grid-s19-2fps-winter": ((19, "light", "winter", False), 2.0, 0.0),
+                 "grid-s20-2fps-changes20": ((20, "light", "summer", False), 2.0, 20.0),
+                 "irregular-s27-2fps-busy": ((27, "busy", "summer", True), 2.0, 0.0)}
 
 
 def orthophoto_of(gpkg):
@@ -310,8 +328,8 @@ def tune_registration(rides=TUNE_RIDES, grid=None, folder=ROOT / ".build" / "sw_
     with tempfile.TemporaryDirectory() as tmp:
         for name, gpkg, sensor in rides:
             if not gpkg.is_file() and name in TUNE_SESSIONS:
-                spec, fps = TUNE_SESSIONS[name]
-                gpkg = evaluation_session(*spec, gpkg.parent, fps=fps)
+                spec, fps, changes = TUNE_SESSIONS[name]
+                gpkg = evaluation_session(*spec, gpkg.parent, fps=fps, orthophoto_changes=changes)
             if not gpkg.is_file():
                 print(f"   {name}: no session {gpkg}", flush=True)
                 continue

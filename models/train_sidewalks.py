@@ -1,7 +1,7 @@
 """Train the three sidewalk mask models (wide camera, stereo left camera,
 LiDAR reflectivity + range image) on simulated rides with traffic, street
-furniture and camera effects (models/sidewalk_data.py; seeds 1000 and up, each
-sensor its own, TRAIN_SEEDS; validation on seed 1900, and 1901 for the camera) and
+furniture and camera effects (models/sidewalk_data.py; seeds 1000 and up,
+TRAIN_SEEDS; validation on seeds 1900 and 1901) and
 export models/sidewalk_<sensor>.onnx with the contract (algorithms/sidewalks/masks.py). A small U-Net per sensor
 (models/street2gis_nets.py), BCE + soft Dice loss on random crops, one torch
 thread, a wall-clock budget per model (BUDGET_MINUTES; STREET2GIS_SIDEWALK_MINUTES
@@ -26,13 +26,14 @@ from ..algorithms.sidewalks.masks import MASK_CLASSES, SENSORS, TASK, WALKABLE_C
 from .export import export_onnx
 from .street2gis_train_common import Curve, WallClockSchedule, torch_single_thread
 
-# Each sensor's training worlds (seed % 2 picks the irregular city) and validation worlds. The camera's
-# 16 worlds (6 grid, 10 irregular: its worst evaluation worlds were irregular) leave out 1013 and 1019,
+# The training worlds (seed % 2 picks the irregular city) and validation worlds, the same for every sensor
+# since 2026-12-25 (the stereo camera and LiDAR had 1000-1006 and 1900 before). The 16 worlds (6 grid,
+# 10 irregular: the camera's worst evaluation worlds were irregular) leave out 1013 and 1019,
 # whose irregular cities the layout generator failed on when the shipped model was trained (a shapely
 # TopologicalError in layout_irregular.streetscape, since fixed); kept so that `make train` remakes it.
-CAMERA_SEEDS = tuple(range(1000, 1012)) + (1015, 1017, 1021, 1023)
-TRAIN_SEEDS = {"camera": CAMERA_SEEDS, "stereo": tuple(range(1000, 1007)), "lidar": tuple(range(1000, 1007))}
-VAL_SEEDS = {"camera": (1900, 1901), "stereo": (1900,), "lidar": (1900,)}
+WORLD_SEEDS = tuple(range(1000, 1012)) + (1015, 1017, 1021, 1023)
+TRAIN_SEEDS = {"camera": WORLD_SEEDS, "stereo": WORLD_SEEDS, "lidar": WORLD_SEEDS}
+VAL_SEEDS = {"camera": (1900, 1901), "stereo": (1900, 1901), "lidar": (1900, 1901)}
 FRAMES_PER_WORLD = 32
 MEAN, STD = [0.5, 0.5, 0.5], [0.25, 0.25, 0.25]
 CROPS = {"camera": (160, 224), "stereo": (160, 160), "lidar": (64, 256)}    # (h, w) training crops
@@ -41,9 +42,17 @@ CROPS = {"camera": (160, 224), "stereo": (160, 160), "lidar": (64, 256)}    # (h
 HALF = {"camera": True, "stereo": True, "lidar": False}
 WIDTHS = {"camera": (8, 16, 32, 48, 64), "stereo": (8, 16, 32, 48, 64), "lidar": (12, 24, 32, 48, 64)}
 BATCH = 8
-# after the data (rendering: about 1 min a world and sensor on the shared machine, once with the cache);
-# the camera's 32 minutes from the shipped model are the run that made it (2,239 steps under the load)
-BUDGET_MINUTES = {"camera": 32.0, "stereo": 8.0, "lidar": 6.0}
+# after the data (rendering: 5-60 s a world and sensor, once with the cache); each budget is the run that
+# made the shipped model from the one before: the camera's 2,239 steps under the load, the stereo
+# camera's 21,908 and the LiDAR's 5,949 steps (2026-12-25, one thread each on a quiet machine)
+BUDGET_MINUTES = {"camera": 32.0, "stereo": 30.0, "lidar": 30.0}
+# The loss weighs each pixel by the ground distance it sees (GROUND_WEIGHT_M: weight 1 there, clipped to
+# GROUND_WEIGHT_CLIP): in the map a far pixel decides a cell almost alone where tens of near ones share
+# theirs, and the far sidewalks were where the fused polygons failed (docs/sidewalks.md). The stereo
+# camera's rows by the flat ground under the level camera, the LiDAR's pixels by their range; the wide
+# camera (its lens distorts the rows) unweighted.
+GROUND_WEIGHT_M = 10.0
+GROUND_WEIGHT_CLIP = (0.25, 2.0)
 
 
 def contract(sensor, norm, info):
@@ -76,9 +85,31 @@ def to_input(sensor, x, norm):
             / np.array(norm["std"], np.float32)[None, :, None, None]).astype(np.float32)
 
 
-def dice(prob, truth):
+def dice(prob, truth, weight=None):
     p, t = prob > 0.5, truth.astype(bool)
-    return float(2 * (p & t).sum() / max(p.sum() + t.sum(), 1))
+    w = np.ones(p.shape, np.float32) if weight is None else np.broadcast_to(weight, p.shape)
+    return float(2 * (w * (p & t)).sum() / max((w * p).sum() + (w * t).sum(), 1e-9))
+
+
+def pixel_weights(sensor, x):
+    """(n, h, w) loss weights of the samples ``x`` (as rendered): the ground distance each pixel sees
+    over GROUND_WEIGHT_M, clipped (GROUND_WEIGHT_CLIP; rows above the horizon and LiDAR pixels without a
+    return take the lower bound); the wide camera's all 1."""
+    from ..algorithms.sidewalks.project import ground_depth
+    from ..algorithms.simulation.recording import SimulationOptions
+    from ..algorithms.simulation.render import CameraIntrinsics
+    lo, hi = GROUND_WEIGHT_CLIP
+    if sensor == "lidar":
+        ground = np.asarray(x[:, 1], np.float32)
+    elif sensor == "stereo":
+        opt = SimulationOptions()
+        k = CameraIntrinsics.from_hfov(*opt.stereo_size, opt.stereo_hfov_deg)
+        n, h, w = np.asarray(x).shape[:3]
+        ground = np.broadcast_to(ground_depth((h, w), (k.fx, k.fy, k.cx, k.cy), opt.camera_height_m,
+                                              max_range=1e9), (n, h, w))
+    else:
+        return np.ones(np.asarray(x).shape[:3], np.float32)
+    return np.clip(ground / GROUND_WEIGHT_M, lo, hi).astype(np.float32)
 
 
 def spans(seeds):
@@ -155,6 +186,8 @@ def train_one(sensor, train, val, budget_s, quick, rng, previous=None):
     xt = torch.from_numpy(to_input(sensor, x, norm))
     yt = torch.from_numpy(y.astype(np.float32))[:, None]
     xv = torch.from_numpy(to_input(sensor, val[0], norm))
+    wt = torch.from_numpy(pixel_weights(sensor, x))[:, None]
+    wv = pixel_weights(sensor, val[0])
     model = SidewalkNet(xt.shape[1], WIDTHS[sensor], half=HALF[sensor])
     if start:
         load_onnx_weights(model, previous, [xt[:1]])
@@ -171,7 +204,7 @@ def train_one(sensor, train, val, budget_s, quick, rng, previous=None):
         model.eval()
         with torch.no_grad():
             pv = torch.sigmoid(torch.cat([model(xv[i:i + 4]) for i in range(0, len(xv), 4)])).numpy()[:, 0]
-        return dice(pv, val[1])
+        return dice(pv, val[1], wv)
 
     best = (val_dice(), 0, copy.deepcopy(model.state_dict())) if start else (-1.0, 0, None)
     initial = best[0]
@@ -187,12 +220,13 @@ def train_one(sensor, train, val, budget_s, quick, rng, previous=None):
         c0 = rng.integers(0, w - cw + 1, BATCH)
         xb = torch.stack([xt[i, :, r:r + ch, c:c + cw] for i, r, c in zip(idx, r0, c0)])
         yb = torch.stack([yt[i, :, r:r + ch, c:c + cw] for i, r, c in zip(idx, r0, c0)])
+        wb = torch.stack([wt[i, :, r:r + ch, c:c + cw] for i, r, c in zip(idx, r0, c0)])
         if rng.random() < 0.5:
-            xb, yb = xb.flip(-1), yb.flip(-1)
+            xb, yb, wb = xb.flip(-1), yb.flip(-1), wb.flip(-1)
         logit = model(xb)
         prob = torch.sigmoid(logit)
-        bce = torch.nn.functional.binary_cross_entropy_with_logits(logit, yb)
-        soft_dice = 1 - (2 * (prob * yb).sum() + 1) / (prob.sum() + yb.sum() + 1)
+        bce = (torch.nn.functional.binary_cross_entropy_with_logits(logit, yb, reduction="none") * wb).sum() / wb.sum()
+        soft_dice = 1 - (2 * (wb * prob * yb).sum() + 1) / ((wb * prob).sum() + (wb * yb).sum() + 1)
         loss = bce + soft_dice
         opt.zero_grad()
         loss.backward()
@@ -251,7 +285,8 @@ def main(output_dir: Path, quick: bool = False) -> Path:
                 f"traffic {'/'.join(traffic)}, furniture on some, camera effects), {len(train[sensor][0])} "
                 f"{sensor} frames; {steps} steps Adam batch {BATCH} on {CROPS[sensor][0]}x{CROPS[sensor][1]} crops; "
                 f"validation Dice {best:.4f} (seed{'s' if len(val_seeds[sensor]) > 1 else ''} {val_names}, "
-                f"step {best_step}){before}")
+                f"step {best_step}{', pixels weighted by the ground distance they see' if sensor != 'camera' else ''})"
+                f"{before}")
         c = 2 if sensor == "lidar" else 3
         example = torch.zeros(1, c, *train[sensor][1].shape[1:])
         path = export_onnx(model, example_inputs=[example], path=output_dir / shipped_name(sensor),

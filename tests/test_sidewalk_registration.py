@@ -11,7 +11,7 @@ import pytest
 from street2gis.algorithms.progress import UserError
 from street2gis.algorithms.sidewalks.masks import walkable
 from street2gis.algorithms.sidewalks.project import Fusion
-from street2gis.algorithms.sidewalks.register import FrameCells, register, shifted
+from street2gis.algorithms.sidewalks.register import MAX_DEPARTURE_M, FrameCells, register, shifted
 
 SEED = 16
 SPEED_M_S = 3.5
@@ -189,12 +189,12 @@ def test_the_markov_track_follows_a_wandering_shift_past_a_wrong_stretch():
 def test_the_markov_track_is_held_near_a_distinct_whole_ride_shift(city):
     """``max_departure_m`` bounds how far the Markov track may take a frame from a distinct whole-ride
     shift: with 0 every frame gets the whole ride's shift; without a cap the wandering offset moves
-    them apart; the default cap (1 m) keeps every frame within it."""
+    them apart; the default cap (MAX_DEPARTURE_M) keeps every frame within it."""
     world, paths, loop = city
     frames, grid, _, _ = ride(world, loop, bias)
-    for cap in (0.0, None, 1.0):
+    for cap in (0.0, None, MAX_DEPARTURE_M):
         shifts, reg = register(frames, grid, world.crs_epsg, paths["orthophoto"],
-                               **({} if cap == 1.0 else {"max_departure_m": cap}))
+                               **({} if cap == MAX_DEPARTURE_M else {"max_departure_m": cap}))
         assert reg.whole_ride["applied"] and reg.summary()["parameters"]["max_departure_m"] == cap
         wx, wy = reg.whole_ride["shift_m"]
         away = np.array([np.hypot(dx - wx, dy - wy) for dx, dy in reg.shift_m.values()])

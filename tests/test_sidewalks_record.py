@@ -1,0 +1,47 @@
+"""The sidewalk evaluation of record (docs/sidewalks_eval.json, written by
+`bench/bench_sidewalks.py --evaluate` on the simulated sessions of worlds 11-15,
+traffic and camera effects on): it is of the models that ship, its worlds are none
+the models trained on, and it holds issue 18's targets on every world. Re-run the
+evaluation after retraining a mask model, or this fails."""
+import hashlib
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+from street2gis.algorithms.sidewalks.masks import SENSORS, shipped_name
+
+ROOT = Path(__file__).resolve().parents[1]
+RECORD = ROOT / "docs" / "sidewalks_eval.json"
+THESIS_DICE = {"camera": 0.9676, "stereo": 0.9384, "lidar": 0.8452}     # METHOD.md section 4
+POLYGON_IOU = 0.75
+
+
+@pytest.fixture(scope="module")
+def record():
+    return json.loads(RECORD.read_text())
+
+
+def test_the_record_is_of_the_shipped_models(record):
+    for s in SENSORS:
+        digest = hashlib.sha256((ROOT / "models" / shipped_name(s)).read_bytes()).hexdigest()
+        assert record["models"][s] == digest, f"{s}: re-run bench/bench_sidewalks.py --evaluate"
+
+
+def test_the_evaluation_worlds_are_not_training_worlds(record):
+    from street2gis.models.train_sidewalks import TRAIN_SEEDS, VAL_SEEDS
+    seeds = {int(re.search(r"-s(\d+)-", w).group(1)) for w in record["eval_worlds"]}
+    assert len(seeds) == len(record["eval_worlds"]) >= 5
+    for s in SENSORS:
+        assert not seeds & (set(TRAIN_SEEDS[s]) | set(VAL_SEEDS[s]))
+
+
+def test_every_world_holds_the_targets(record):
+    for world in record["worlds"]:
+        assert "camera effects on" in world["truth"], world["world"]
+        for s in SENSORS:
+            assert world["sensors"][s]["frames_scored"] >= 50, (world["world"], s)
+            assert world["sensors"][s]["pooled"]["dice"] >= THESIS_DICE[s], (world["world"], s)
+        iou = world["polygon_iou"]
+        assert iou["corridor_m"] == 15.0 and iou["iou"] >= POLYGON_IOU, world["world"]
