@@ -43,9 +43,9 @@ HALF = {"camera": True, "stereo": True, "lidar": False}
 WIDTHS = {"camera": (8, 16, 32, 48, 64), "stereo": (8, 16, 32, 48, 64), "lidar": (12, 24, 32, 48, 64)}
 BATCH = 8
 # after the data (rendering: 5-60 s a world and sensor, once with the cache); each budget is the run that
-# made the shipped model from the one before: the camera's 2,239 steps under the load, the stereo
-# camera's 21,908 and the LiDAR's 5,949 steps (2026-12-25, one thread each on a quiet machine)
-BUDGET_MINUTES = {"camera": 32.0, "stereo": 30.0, "lidar": 30.0}
+# made the shipped model from the one before (2026-12-25, one thread each on a quiet machine): the
+# camera's 13,419 steps, the stereo camera's 21,908 and the LiDAR's 5,949
+BUDGET_MINUTES = {"camera": 28.0, "stereo": 30.0, "lidar": 30.0}
 # The loss weighs each pixel by the ground distance it sees (GROUND_WEIGHT_M: weight 1 there, clipped to
 # GROUND_WEIGHT_CLIP): in the map a far pixel decides a cell almost alone where tens of near ones share
 # theirs, and the far sidewalks were where the fused polygons failed (docs/sidewalks.md). The stereo
