@@ -5,18 +5,19 @@ none the models trained on, and it holds what docs/sidewalks.md says of issue 18
 targets: stereo and LiDAR Dice above the thesis on every world; the wide camera's
 Dice and the polygons' IoU on all but the one world each that misses (issue 18
 asks for all). Re-run the evaluation after retraining a mask model, or this fails."""
-import hashlib
 import json
 import re
 from pathlib import Path
 
 import pytest
 
-from street2gis.algorithms.sidewalks.masks import SENSORS, shipped_name
+from street2gis.algorithms.sidewalks.masks import SENSORS
+from street2gis.bench.bench_sidewalks import shipped_digests
+
+from .test_segment_sidewalks import DICE_MIN as THESIS_DICE      # the thesis's Dice per sensor
 
 ROOT = Path(__file__).resolve().parents[1]
 RECORD = ROOT / "docs" / "sidewalks_eval.json"
-THESIS_DICE = {"camera": 0.9676, "stereo": 0.9384, "lidar": 0.8452}     # METHOD.md section 4
 POLYGON_IOU = 0.75
 
 
@@ -26,9 +27,9 @@ def record():
 
 
 def test_the_record_is_of_the_shipped_models(record):
+    shipped = shipped_digests()
     for s in SENSORS:
-        digest = hashlib.sha256((ROOT / "models" / shipped_name(s)).read_bytes()).hexdigest()
-        assert record["models"][s] == digest, f"{s}: re-run bench/bench_sidewalks.py --evaluate"
+        assert record["models"][s] == shipped[s], f"{s}: re-run bench/bench_sidewalks.py --evaluate"
 
 
 def test_the_evaluation_worlds_are_not_training_worlds(record):
