@@ -1,7 +1,7 @@
 """Sidewalk segmentation figures (issue 18): time per frame of
 segment_sidewalks' core (masks of one sensor, then projection and fusion)
 against the mask model alone, on a simulated session; and the evaluation on
-simulated rides whose worlds no training used (``--evaluate``: seeds 11-15 and 41-44,
+simulated rides whose worlds no training used (``--evaluate``: seeds 11-15 and 41-48,
 traffic and camera effects, written to docs/sidewalks_eval.json and quoted
 in docs/sidewalks.md). Training uses seeds 1000 and up (models/train_sidewalks.py)."""
 import argparse
@@ -18,11 +18,15 @@ ROOT = Path(__file__).resolve().parents[1]
 CACHE = ROOT / ".build" / "sidewalk_eval"
 # (seed, traffic, season, irregular city): every one with camera effects
 # 41-44 were added on 2026-12-25 as a blind check, recorded and scored once after every choice of that
-# round had been made on the tuning rides (11-15 had been seen by then)
+# round had been made on the tuning rides (11-15 had been seen by then); 45-48 (the conditions 11-44 had
+# least: light winter, a busy summer irregular city) on the second round of 2026-12-25, recorded before the
+# wide camera's retraining and scored once after it
 EVAL_WORLDS = ((11, "light", "summer", False), (12, "busy", "summer", False), (13, "busy", "winter", False),
                (14, "light", "summer", True), (15, "busy", "winter", True),
                (41, "busy", "winter", False), (42, "light", "summer", True), (43, "light", "summer", False),
-               (44, "busy", "winter", True))
+               (44, "busy", "winter", True),
+               (45, "light", "winter", False), (46, "light", "winter", True), (47, "busy", "summer", True),
+               (48, "busy", "winter", False))
 EVAL_ROUTE_M = 300.0
 SENSORS = ("camera", "stereo", "lidar")
 

@@ -32,8 +32,12 @@ from .street2gis_train_common import Curve, WallClockSchedule, torch_single_thre
 # whose irregular cities the layout generator failed on when the shipped model was trained (a shapely
 # TopologicalError in layout_irregular.streetscape, since fixed); kept so that `make train` remakes it.
 WORLD_SEEDS = tuple(range(1000, 1012)) + (1015, 1017, 1021, 1023)
-TRAIN_SEEDS = {"camera": WORLD_SEEDS, "stereo": WORLD_SEEDS, "lidar": WORLD_SEEDS}
-VAL_SEEDS = {"camera": (1900, 1901), "stereo": (1900, 1901), "lidar": (1900, 1901)}
+# The wide camera (since the second run of 2026-12-25) on 24 worlds more and two validation worlds more:
+# its errors on validation world 1901 were snowed-over yards beside the sidewalks (both packed snow in
+# winter), a cue it learns only from more winter rides.
+CAMERA_SEEDS = WORLD_SEEDS + tuple(range(1024, 1048))
+TRAIN_SEEDS = {"camera": CAMERA_SEEDS, "stereo": WORLD_SEEDS, "lidar": WORLD_SEEDS}
+VAL_SEEDS = {"camera": (1900, 1901, 1902, 1903), "stereo": (1900, 1901), "lidar": (1900, 1901)}
 FRAMES_PER_WORLD = 32
 MEAN, STD = [0.5, 0.5, 0.5], [0.25, 0.25, 0.25]
 CROPS = {"camera": (160, 224), "stereo": (160, 160), "lidar": (64, 256)}    # (h, w) training crops
@@ -44,8 +48,8 @@ WIDTHS = {"camera": (8, 16, 32, 48, 64), "stereo": (8, 16, 32, 48, 64), "lidar":
 BATCH = 8
 # after the data (rendering: 5-60 s a world and sensor, once with the cache); each budget is the run that
 # made the shipped model from the one before (2026-12-25, one thread each on a quiet machine): the
-# camera's 13,419 steps, the stereo camera's 21,908 and the LiDAR's 5,949
-BUDGET_MINUTES = {"camera": 28.0, "stereo": 30.0, "lidar": 30.0}
+# camera's 14,032 steps (on its 40 worlds), the stereo camera's 21,908 and the LiDAR's 5,949
+BUDGET_MINUTES = {"camera": 36.0, "stereo": 30.0, "lidar": 30.0}
 # The loss weighs each pixel by the ground distance it sees (GROUND_WEIGHT_M: weight 1 there, clipped to
 # GROUND_WEIGHT_CLIP): in the map a far pixel decides a cell almost alone where tens of near ones share
 # theirs, and the far sidewalks were where the fused polygons failed (docs/sidewalks.md). The stereo

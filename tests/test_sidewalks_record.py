@@ -1,6 +1,6 @@
 """The sidewalk evaluation of record (docs/sidewalks_eval.json, written by
 `bench/bench_sidewalks.py --evaluate` on the simulated sessions of worlds 11-15 and
-41-44, traffic and camera effects on): it is of the models that ship, its worlds are
+41-48, traffic and camera effects on): it is of the models that ship, its worlds are
 none the models trained on, and it holds what docs/sidewalks.md says of issue 18's
 targets: stereo and LiDAR Dice above the thesis on every world; the wide camera's
 Dice and the polygons' IoU on all but the one world each that misses (issue 18
@@ -42,7 +42,7 @@ def test_the_evaluation_worlds_are_not_training_worlds(record):
 
 def test_the_worlds_hold_the_targets_as_documented(record):
     worlds = record["worlds"]
-    assert len(worlds) >= 9
+    assert len(worlds) >= 13
     for world in worlds:
         assert "camera effects on" in world["truth"], world["world"]
         assert world["polygon_iou"]["corridor_m"] == 15.0
