@@ -101,6 +101,15 @@ def cache_of(fps):
     return CACHE if fps == 0.5 else ROOT / ".build" / f"sidewalk_eval_{fps:g}fps"
 
 
+def newer_than_the_models(path, code=False):
+    """Whether a kept result exists and is newer than every mask model (and with ``code``, than the
+    sidewalk pipeline's modules): one made before a retraining is made again."""
+    inputs = list((ROOT / "models").glob("sidewalk_*.onnx"))
+    if code:
+        inputs += list((ROOT / "algorithms" / "sidewalks").glob("*.py"))
+    return Path(path).is_file() and Path(path).stat().st_mtime > max(p.stat().st_mtime for p in inputs)
+
+
 def make_sessions(fps=EVAL_FPS):
     out = []
     for spec in EVAL_WORLDS:
@@ -182,8 +191,7 @@ def evaluate(sessions, output=ROOT / "docs" / "sidewalks_eval.json", orthophoto=
     worlds = []
     for name, gpkg in sessions:
         done = gpkg.parent / ("sidewalks_world_ortho.json" if orthophoto else "sidewalks_world.json")
-        inputs = list((ROOT / "models").glob("sidewalk_*.onnx")) + list((ROOT / "algorithms" / "sidewalks").glob("*.py"))
-        if done.is_file() and done.stat().st_mtime > max(p.stat().st_mtime for p in inputs):
+        if newer_than_the_models(done, code=True):
             worlds.append(json.loads(done.read_text()))
             continue
         truth = SimulatedTruth.of(gpkg)
@@ -234,7 +242,7 @@ def evaluate(sessions, output=ROOT / "docs" / "sidewalks_eval.json", orthophoto=
         summary["polygons_gnss_positions"] = {"mean_iou": float(np.mean(gnss)), "worst_iou": float(np.min(gnss)),
                                               "worst_world": worlds[int(np.argmin(gnss))]["world"]}
     cache = CACHE / "masks_in_memory.json"
-    if cache.is_file() and cache.stat().st_mtime > max(p.stat().st_mtime for p in (ROOT / "models").glob("sidewalk_*.onnx")):
+    if newer_than_the_models(cache):
         masks = json.loads(cache.read_text())
     else:
         masks = evaluate_masks()
@@ -285,13 +293,14 @@ def orthophoto_of(gpkg):
 
 
 def captured_frames(gpkg, sensor, folder):
-    """segment_sidewalks' per-frame cells of a ride (with the shipped models), kept in ``folder``."""
+    """segment_sidewalks' per-frame cells of a ride (with the shipped models), kept in ``folder``
+    until a mask model or the pipeline changes."""
     import pickle
     import tempfile
 
     from street2gis.algorithms.sidewalks.pipeline import segment_sidewalks
     cache = Path(folder) / "frames.pkl"
-    if cache.is_file():
+    if newer_than_the_models(cache, code=True):
         return pickle.loads(cache.read_bytes())
     with tempfile.TemporaryDirectory() as tmp:
         got = segment_sidewalks(gpkg, sensor, "ground", output=Path(tmp) / "s.gpkg", masks=Path(tmp) / "m",
