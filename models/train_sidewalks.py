@@ -1,7 +1,7 @@
 """Train the three sidewalk mask models (wide camera, stereo left camera,
 LiDAR reflectivity + range image) on simulated rides with traffic, street
 furniture and camera effects (models/sidewalk_data.py; seeds 1000 and up,
-TRAIN_SEEDS; validation on seeds 1900 and 1901) and
+TRAIN_SEEDS; validation on seeds 1900 and up, VAL_SEEDS) and
 export models/sidewalk_<sensor>.onnx with the contract (algorithms/sidewalks/masks.py). A small U-Net per sensor
 (models/street2gis_nets.py), BCE + soft Dice loss on random crops, one torch
 thread, a wall-clock budget per model (BUDGET_MINUTES; STREET2GIS_SIDEWALK_MINUTES
