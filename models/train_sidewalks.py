@@ -26,9 +26,9 @@ from ..algorithms.sidewalks.masks import MASK_CLASSES, SENSORS, TASK, WALKABLE_C
 from .export import export_onnx
 from .street2gis_train_common import Curve, WallClockSchedule, torch_single_thread
 
-# The training worlds (seed % 2 picks the irregular city) and validation worlds, the same for every sensor
-# since 2026-12-25 (the stereo camera and LiDAR had 1000-1006 and 1900 before). The 16 worlds (6 grid,
-# 10 irregular: the camera's worst evaluation worlds were irregular) leave out 1013 and 1019,
+# The training worlds (seed % 2 picks the irregular city) and validation worlds: WORLD_SEEDS the stereo
+# camera's and the LiDAR's since 2026-12-25 (1000-1006 and 1900 before) and the first of the camera's. The
+# 16 worlds (6 grid, 10 irregular: the camera's worst evaluation worlds were irregular) leave out 1013 and 1019,
 # whose irregular cities the layout generator failed on when the shipped model was trained (a shapely
 # TopologicalError in layout_irregular.streetscape, since fixed); kept so that `make train` remakes it.
 WORLD_SEEDS = tuple(range(1000, 1012)) + (1015, 1017, 1021, 1023)
