@@ -20,13 +20,16 @@ CACHE = ROOT / ".build" / "sidewalk_eval"
 # 41-44 were added on 2026-12-25 as a blind check, recorded and scored once after every choice of that
 # round had been made on the tuning rides (11-15 had been seen by then); 45-48 (the conditions 11-44 had
 # least: light winter, a busy summer irregular city) on the second round of 2026-12-25, recorded before the
-# wide camera's retraining and scored once after it
+# wide camera's retraining and scored once after it; 49-52 (busy winter and light summer, each city) on
+# 2026-12-25's third round, recorded before the frames' Doppler positions were tried and scored once after
 EVAL_WORLDS = ((11, "light", "summer", False), (12, "busy", "summer", False), (13, "busy", "winter", False),
                (14, "light", "summer", True), (15, "busy", "winter", True),
                (41, "busy", "winter", False), (42, "light", "summer", True), (43, "light", "summer", False),
                (44, "busy", "winter", True),
                (45, "light", "winter", False), (46, "light", "winter", True), (47, "busy", "summer", True),
-               (48, "busy", "winter", False))
+               (48, "busy", "winter", False),
+               (49, "busy", "winter", False), (50, "busy", "winter", True), (51, "light", "summer", False),
+               (52, "light", "summer", True))
 EVAL_ROUTE_M = 300.0
 SENSORS = ("camera", "stereo", "lidar")
 
@@ -157,7 +160,7 @@ def evaluate_masks(seeds=MASK_EVAL_SEEDS, frames=MASK_EVAL_FRAMES):
         for s in SENSORS:
             x, y = samples[s]
             prob = np.concatenate([nets[s](x[i:i + 4]) for i in range(0, len(x), 4)])
-            per = [confusion(p >= 0.5, t) for p, t in zip(prob, y)]
+            per = [confusion(nets[s].mask(p), t) for p, t in zip(prob, y)]
             pooled = scores(*np.sum(per, axis=0).tolist())
             frames_scores = [scores(*c) for c in per]
             entry["sensors"][s] = {"pooled": pooled, "mean_per_frame": {

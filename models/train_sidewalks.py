@@ -11,7 +11,9 @@ comma list of the sensors to train.
 A model already in the output folder is the start (STREET2GIS_SIDEWALK_INIT=scratch
 starts afresh): its weights are loaded (models/onnx_weights.py, norms kept as
 exported), and the new model replaces it only when its validation Dice is higher;
-the state with the best validation Dice along the run is the one exported."""
+the state with the best validation Dice along the run is the one exported. Then the model's
+decision threshold (the mask's, in the contract's output entry) is chosen on the validation worlds
+as the plugin runs it (decision_threshold), also for a model kept as it was."""
 from __future__ import annotations
 
 import copy
@@ -34,8 +36,8 @@ from .street2gis_train_common import Curve, WallClockSchedule, torch_single_thre
 WORLD_SEEDS = tuple(range(1000, 1012)) + (1015, 1017, 1021, 1023)
 # The wide camera (since the second run of 2026-12-25) on 24 worlds more and two validation worlds more:
 # its errors on validation world 1901 were snowed-over yards beside the sidewalks (both packed snow in
-# winter), a cue it learns only from more winter rides.
-CAMERA_SEEDS = WORLD_SEEDS + tuple(range(1024, 1048))
+# winter), a cue it learns only from more winter rides; 24 more again (1048-1071) on the third run.
+CAMERA_SEEDS = WORLD_SEEDS + tuple(range(1024, 1072))
 TRAIN_SEEDS = {"camera": CAMERA_SEEDS, "stereo": WORLD_SEEDS, "lidar": WORLD_SEEDS}
 VAL_SEEDS = {"camera": (1900, 1901, 1902, 1903), "stereo": (1900, 1901), "lidar": (1900, 1901)}
 FRAMES_PER_WORLD = 32
@@ -167,6 +169,41 @@ def load_data(seeds, val_seeds, frames, cache, sensors=SENSORS):
     return train, val, rides
 
 
+# The mask's decision thresholds tried on the validation worlds (decision_threshold), and the gain in
+# pooled validation Dice one must show over 0.5 to be taken: a few validation worlds' noise is not a
+# better operating point (2026-12-25: the camera's 0.6 gained 0.0004 there and lost on 15 of 17
+# evaluation worlds).
+THRESHOLDS = tuple(round(t, 2) for t in np.arange(0.30, 0.701, 0.05))
+MIN_THRESHOLD_GAIN = 0.001
+
+
+def decision_threshold(path, sensor, val):
+    """Choose the threshold of THRESHOLDS with the best pooled validation Dice of the model at ``path``
+    run as the plugin runs it (algorithms/sidewalks/masks.py, its mirror-image mean), 0.5 unless it
+    gains MIN_THRESHOLD_GAIN over it, and write it into the model's contract (``decision_threshold`` of
+    its output): the mask's operating point. The probabilities themselves, which the map's fusion
+    takes, are left as they are. -> (threshold, {threshold: Dice})."""
+    import onnx
+
+    from ..algorithms.sidewalks.evaluate import confusion, scores
+    from ..algorithms.sidewalks.masks import SidewalkModel
+    from .contract import attach_contract
+    net = SidewalkModel(sensor, path, threads=1)
+    x, y = val
+    prob = np.concatenate([net(x[i:i + 4]) for i in range(0, len(x), 4)])
+    truth = y.astype(bool)
+    by = {t: scores(*confusion(prob >= t, truth))["dice"] for t in THRESHOLDS}
+    best = max(THRESHOLDS, key=lambda t: (by[t], -abs(t - 0.5)))      # a tie goes to the nearer to 0.5
+    if by[best] < by[0.5] + MIN_THRESHOLD_GAIN:
+        best = 0.5
+    meta = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
+    c = ModelContract.from_metadata(meta, source=str(path))
+    if c.outputs[0].get("decision_threshold") != best:
+        c.outputs[0]["decision_threshold"] = best
+        attach_contract(path, c)
+    return best, by
+
+
 def previous_model(path):
     """(the contract's normalisation, its validation Dice from training_data) of a shipped model, or None."""
     import re
@@ -280,6 +317,7 @@ def main(output_dir: Path, quick: bool = False) -> Path:
             print(f"   {sensor}: validation Dice {best:.4f} not above the model in {output_dir} "
                   f"({initial:.4f}, seeds {val_names}) after {steps} steps: it is kept", flush=True)
             path = output_dir / shipped_name(sensor)
+            _threshold(path, sensor, val[sensor], val_names)
             continue
         prior = previous_model(previous) if previous is not None and previous.is_file() else None
         before = (f"; from the previous model (its training: {prior[1]:.4f}), "
@@ -296,4 +334,11 @@ def main(output_dir: Path, quick: bool = False) -> Path:
         path = export_onnx(model, example_inputs=[example], path=output_dir / shipped_name(sensor),
                            contract=contract(sensor, norm, info), dynamic_hw=True)
         print(f"   {sensor}: {path} ({steps} steps, validation Dice {best:.4f} at step {best_step})", flush=True)
+        _threshold(path, sensor, val[sensor], val_names)
     return path
+
+
+def _threshold(path, sensor, val, val_names):
+    best, by = decision_threshold(path, sensor, val)
+    print(f"   {sensor}: decision threshold {best:.2f} (validation Dice, seeds {val_names}, with the mirror image: "
+          + ", ".join(f"{t:.2f} {d:.4f}" for t, d in by.items()) + ")", flush=True)

@@ -14,7 +14,8 @@ from street2gis.algorithms.progress import UserError
 from street2gis.algorithms.sidewalks import evaluate as E
 from street2gis.algorithms.sidewalks.masks import SENSORS, SidewalkModel, shipped_name, walkable
 from street2gis.algorithms.sidewalks.project import (KERB_HEIGHT_M, Fusion, camera_ground, ground_depth,
-                                                      track_headings, track_positions, walkable_ground_depth)
+                                                      doppler_positions, track_headings, track_positions,
+                                                      walkable_ground_depth)
 
 # the thesis's Dice (METHOD.md §4): wide camera, ZED stereo, LiDAR reflectivity
 DICE_MIN = {"camera": 0.9676, "stereo": 0.9384, "lidar": 0.8452}
@@ -179,6 +180,50 @@ def test_track_positions_average_the_fixes_noise():
     np.testing.assert_allclose(sparse[0], np.interp(q, t[::20], east[::20]))
 
 
+def test_doppler_positions_share_the_fixes_wandering_error():
+    """A curving 4 m/s ride, its 10 Hz fixes off by the simulated receiver's error (a 60 s Gauss-Markov
+    wander plus white noise, gnss_sim) and its velocity good to 0.05 m/s: with the integrated velocity
+    anchored to the fixes, frames within 10 s of each other share their error (what is left after its
+    20 s running mean is taken out, which no registration of a stretch can take out, is far smaller than
+    with the fitted fixes). A slow stretch without a heading follows the fixes; a gap cuts the track
+    into pieces."""
+    from street2gis.algorithms.simulation.gnss_sim import _gauss_markov
+    rng = np.random.default_rng(4)
+    dt = 0.1
+    s = np.arange(0, 180, dt)
+    course = 90.0 + 40.0 * np.sin(s / 20.0)                   # compass degrees
+    speed = np.where(s < 5, s * 0.8, 4.0)                     # sets off, then rides
+    ve, vn = speed * np.sin(np.radians(course)), speed * np.cos(np.radians(course))
+    east_true, north_true = np.cumsum(ve) * dt, np.cumsum(vn) * dt
+    err = [_gauss_markov(rng, s.size, dt, 0.63, 60.0) + rng.normal(0, 0.3, s.size) for _ in range(2)]
+    east, north = east_true + err[0], north_true + err[1]
+    noisy_ve, noisy_vn = ve + rng.normal(0, 0.05, s.size), vn + rng.normal(0, 0.05, s.size)
+    heading = np.degrees(np.arctan2(noisy_ve, noisy_vn))
+    heading[speed < 0.6] = np.nan                              # heading_of_motion drops a slow course
+    t = s * 1e9
+    q = np.arange(1.05, 179, 0.5) * 1e9
+    truth = np.interp(q, t, east_true), np.interp(q, t, north_true)
+
+    def local_error(e, n):
+        d = np.column_stack([e - truth[0], n - truth[1]])
+        running = np.array([d[np.abs(q - k) <= 10e9].mean(0) for k in q])
+        return np.sqrt(((d - running) ** 2).sum(1).mean())
+    fitted = track_positions(t, east, north, q, 1.0)
+    doppler = doppler_positions(t, east, north, np.hypot(noisy_ve, noisy_vn), heading, q, 60.0, 1.0)
+    assert local_error(*doppler) < 0.3 * local_error(*fitted)
+    slow = q < 5e9
+    assert np.max(np.hypot(doppler[0] - truth[0], doppler[1] - truth[1])[slow]) < 3.0
+    # a 10 s gap: the pieces are anchored on their own fixes (a shift of the second piece's fixes moves
+    # only the second piece's positions)
+    keep = (s < 80) | (s > 90)
+    moved_east = east + np.where(s > 90, 5.0, 0.0)
+    a = doppler_positions(t[keep], east[keep], north[keep], np.hypot(noisy_ve, noisy_vn)[keep], heading[keep], q)
+    b = doppler_positions(t[keep], moved_east[keep], north[keep], np.hypot(noisy_ve, noisy_vn)[keep], heading[keep],
+                          q)
+    np.testing.assert_allclose(b[0][q < 79e9], a[0][q < 79e9])
+    np.testing.assert_allclose(b[0][q > 91e9] - a[0][q > 91e9], 5.0)
+
+
 def test_mount_height_from_the_rig_manifest():
     from street2gis.algorithms.sidewalks.pipeline import mount_height
     assert mount_height({"camera": {"mount_height_m": 1.05}}, "camera", 1.2) == 1.05
@@ -223,6 +268,38 @@ def test_a_model_for_another_sensor_or_task_is_refused(tmp_path):
         SidewalkModel("stereo", SHIPPED / "street_depth.onnx")
     with pytest.raises(UserError, match="trained for the stereo sensor"):
         SidewalkModel("camera", SHIPPED / shipped_name("stereo"))
+
+
+@shipped
+def test_the_mask_takes_the_models_decision_threshold(tmp_path):
+    """The contract's decision_threshold is the mask's operating point (the shipped models carry the one
+    chosen on their validation worlds); a model without one masks at 0.5; a threshold that is no
+    probability is refused."""
+    import json
+    import shutil
+
+    import onnx
+    from street2gis.models.contract import attach_contract
+    from street2gis.algorithms.model_contract import ModelContract
+
+    def with_threshold(value):
+        path = tmp_path / f"stereo_{value}.onnx"
+        shutil.copy(SHIPPED / shipped_name("stereo"), path)
+        c = ModelContract.from_metadata({p.key: p.value for p in onnx.load(str(path)).metadata_props})
+        c.outputs[0].pop("decision_threshold", None)
+        if value is not None:
+            c.outputs[0]["decision_threshold"] = value
+        attach_contract(path, c)
+        return path
+    assert SidewalkModel("stereo").threshold == json.loads(
+        {p.key: p.value for p in onnx.load(str(SHIPPED / shipped_name("stereo"))).metadata_props}["outputs"]
+    )[0].get("decision_threshold", 0.5)
+    prob = np.array([0.45, 0.55, 0.65, 0.75])
+    assert SidewalkModel("stereo", with_threshold(None)).mask(prob).tolist() == [False, True, True, True]
+    assert SidewalkModel("stereo", with_threshold(0.7)).mask(prob).tolist() == [False, False, False, True]
+    for bad in (1.5, "high"):
+        with pytest.raises(UserError, match="decision_threshold"):
+            SidewalkModel("stereo", with_threshold(bad))
 
 
 def test_imu_headings_steady_the_course_of_a_noisy_track():

@@ -12,7 +12,10 @@ sensor (any ONNX model with the contract, algorithms/model_contract.py):
   input entry: camera, stereo or lidar);
 - ``classes``: {"0": "not_walkable", "1": "walkable"}; the input entry's
   ``walkable_classes`` names the class-table classes (algorithms/classes.py)
-  that the model calls walkable.
+  that the model calls walkable;
+- optional, in the output entry: ``decision_threshold``, the probability from
+  which a pixel's mask is walkable (default 0.5; the trainer chooses it on
+  the validation worlds). The map's fusion takes the probabilities.
 """
 from __future__ import annotations
 
@@ -69,6 +72,13 @@ class SidewalkModel:
         self.activation = self.output.get("activation", "sigmoid")
         if self.activation not in ACTIVATIONS:
             raise UserError(f"{name}: output activation {self.activation!r} is not one of {ACTIVATIONS}.")
+        try:
+            self.threshold = float(self.output.get("decision_threshold", 0.5))
+        except (TypeError, ValueError):
+            self.threshold = float("nan")
+        if not 0.0 < self.threshold < 1.0:
+            raise UserError(f"{name}: the output's decision_threshold must be a probability between 0 and 1, "
+                            f"not {self.output.get('decision_threshold')!r}.")
 
     @property
     def name(self):
@@ -90,6 +100,10 @@ class SidewalkModel:
         if y.shape[1:] != (h, w):
             y = np.stack([cv2.resize(p, (w, h), interpolation=cv2.INTER_LINEAR) for p in y])
         return y
+
+    def mask(self, probabilities):
+        """Walkable probabilities -> the mask (bool) at the model's decision threshold."""
+        return np.asarray(probabilities) >= self.threshold
 
     def _probabilities(self, batch):
         y = self.model.run({self.input["name"]: batch}, batch_size=4)[self.output["name"]]

@@ -20,12 +20,14 @@ from ..outputs import check_output_path
 from ..progress import SILENT, UserError
 from .evaluate import confusion, scores
 from .masks import SENSORS, SidewalkModel
-from .project import (Fusion, camera_ground, imu_headings, lidar_ground, track_headings, track_positions,
-                      walkable_ground_depth)
+from .project import (Fusion, camera_ground, doppler_positions, imu_headings, lidar_ground, track_headings,
+                      track_positions, walkable_ground_depth)
 from .register import FrameCells, register, shifted
 
 FUSION_ORDER = ("lidar", "stereo", "camera")     # the most exact geometry first (Fusion.combined)
 TRACK_SMOOTHING_S = 1.0      # s either side: the fixes a frame's position is fitted to (track_positions)
+DOPPLER_ANCHOR_S = 60.0      # s either side: the fixes the integrated velocity is anchored to (doppler_positions;
+                             # about a standalone fix's error correlation time; chosen on tuning rides 17-20, 27)
 IMU_OFFSET_S = 60.0          # s either side: the IMU yaw's offset to the track's course (imu_headings)
 
 SENSOR_CHOICES = SENSORS + ("all",)
@@ -238,6 +240,9 @@ def _segment(session, sensors, depth_source, output, coverage, masks, stage, net
     fusions = {}
     track_ns = traj["host_time_ns"][ok]
     east, north = np.asarray(east)[ok], np.asarray(north)[ok]
+    velocity = None          # the receiver's speed and heading of motion, where the track has them
+    if "speed" in traj and "heading" in traj and np.isfinite(np.asarray(traj["heading"], float)[ok]).any():
+        velocity = (np.asarray(traj["speed"], float)[ok], np.asarray(traj["heading"], float)[ok])
     imu = S.read_layer(session, "imu") if "imu" in S.layer_names(session) else {}
     if not ("yaw" in imu and "host_time_ns" in imu and len(imu["yaw"]) > 1):
         imu = None
@@ -268,8 +273,12 @@ def _segment(session, sensors, depth_source, output, coverage, masks, stage, net
             steady = imu_headings(imu["host_time_ns"], imu["yaw"], track_ns, east, north, [it[1] for it in items],
                                   IMU_OFFSET_S)
             course = np.where(np.isfinite(steady), steady, course)
-        # positions from the track's fixes near the frame's time, their noise averaged out
-        place = track_positions(track_ns, east, north, [it[1] for it in items], TRACK_SMOOTHING_S)
+        # positions: the receiver's velocity integrated, anchored to the fixes of the minute around the
+        # frame (the fixes' slowly wandering error shared by neighbouring frames); without velocities the
+        # fixes near the frame's time, their noise averaged out
+        times = [it[1] for it in items]
+        place = (doppler_positions(track_ns, east, north, *velocity, times, DOPPLER_ANCHOR_S, TRACK_SMOOTHING_S)
+                 if velocity is not None else track_positions(track_ns, east, north, times, TRACK_SMOOTHING_S))
         undistort = Undistorter(manifest_sensors.get(s, {})) if s == "camera" else None
         rows = {"frame": [], "host_time_ns": [], "file": [], "walkable_percent": [], "dice": []}
         lonlat = ([], [])
@@ -295,7 +304,7 @@ def _segment(session, sensors, depth_source, output, coverage, masks, stage, net
             t1 = time.perf_counter()        # rendering the truth's labels is no part of the step's time
             prob = true.astype(np.float32) if truth_masks else nets[s](x_in[None])[0]
             t2 = time.perf_counter()
-            mask = prob >= 0.5
+            mask = prob >= 0.5 if truth_masks else nets[s].mask(prob)
             name = f"{fid:06d}.png"
             _write_png(folder / name, mask)
             x, y = to_map.transform(lon, lat)

@@ -172,6 +172,66 @@ def track_positions(track_ns, east, north, query_ns, half_s=1.0):
     return out_e, out_n
 
 
+def doppler_positions(track_ns, east, north, speed, heading, query_ns, anchor_half_s=60.0, smoothing_s=1.0,
+                      max_gap_s=2.0):
+    """Positions (E, N) at ``query_ns`` from the receiver's velocity (``speed`` m/s along the compass
+    ``heading`` of motion) integrated along the track, anchored to the fixes by the mean of their
+    offset from it within ``anchor_half_s`` (weights falling linearly to the window's ends).
+
+    A standalone fix's error wanders over tens of seconds (multipath, atmosphere) while its Doppler
+    velocity is good to a few cm/s, so the integrated velocity has the path's shape within a few
+    centimetres over a minute and the fixes only have to say where it lies: every frame of that
+    minute then carries the same offset, which one registration to the orthophoto can take out.
+    Where the heading is unknown (slow: ``heading_of_motion`` drops it) the step is the fixes' own,
+    fitted over ``smoothing_s`` (track_positions); the track is cut at gaps over ``max_gap_s`` and
+    each piece anchored on its own fixes. Queries outside the track are interpolated as there."""
+    t = np.asarray(track_ns, np.float64)
+    e, n = np.asarray(east, np.float64), np.asarray(north, np.float64)
+    sp, hd = np.asarray(speed, np.float64), np.asarray(heading, np.float64)
+    ok = np.isfinite(t) & np.isfinite(e) & np.isfinite(n)
+    t, e, n, sp, hd = t[ok], e[ok], n[ok], sp[ok], hd[ok]
+    q = np.atleast_1d(np.asarray(query_ns, np.float64))
+    if len(t) < 3:
+        return track_positions(t, e, n, q, smoothing_s)
+    s = (t - t[0]) / 1e9
+    moving = np.isfinite(sp) & np.isfinite(hd)
+    ve, vn = np.where(moving, sp * np.sin(np.radians(hd)), 0.0), np.where(moving, sp * np.cos(np.radians(hd)), 0.0)
+    fe, fn = track_positions(t, e, n, t, smoothing_s)
+    dt = np.diff(s)
+    both = moving[1:] & moving[:-1]
+    step_e = np.where(both, 0.5 * (ve[1:] + ve[:-1]) * dt, np.diff(fe))
+    step_n = np.where(both, 0.5 * (vn[1:] + vn[:-1]) * dt, np.diff(fn))
+    cut = dt > max_gap_s
+    step_e[cut] = step_n[cut] = 0.0
+    path_e = np.concatenate([[0.0], np.cumsum(step_e)])
+    path_n = np.concatenate([[0.0], np.cumsum(step_n)])
+    piece = np.concatenate([[0], np.cumsum(cut)])
+    anchor_e, anchor_n = np.empty_like(s), np.empty_like(s)
+    for p in np.unique(piece):
+        m = piece == p
+        anchor_e[m] = _triangle_mean(s[m], e[m] - path_e[m], anchor_half_s)
+        anchor_n[m] = _triangle_mean(s[m], n[m] - path_n[m], anchor_half_s)
+    return np.interp(q, t, path_e + anchor_e), np.interp(q, t, path_n + anchor_n)
+
+
+def _triangle_mean(s, v, half):
+    """At each time of ``s`` (sorted, s), the mean of ``v`` weighted by max(0, 1 - |ds| / half),
+    from running sums (linear in the number of samples)."""
+    c0 = np.concatenate([[0.0], np.cumsum(np.ones_like(v))])
+    c1 = np.concatenate([[0.0], np.cumsum(s)])
+    v0 = np.concatenate([[0.0], np.cumsum(v)])
+    v1 = np.concatenate([[0.0], np.cumsum(s * v)])
+    lo = np.searchsorted(s, s - half, side="right")
+    mid = np.searchsorted(s, s, side="right")
+    hi = np.searchsorted(s, s + half, side="left")
+    # left (s_j <= s_i): 1 - (s_i - s_j) / half; right (s_j > s_i): 1 - (s_j - s_i) / half
+    a = 1.0 - s / half
+    b = 1.0 + s / half
+    num = a * (v0[mid] - v0[lo]) + (v1[mid] - v1[lo]) / half + b * (v0[hi] - v0[mid]) - (v1[hi] - v1[mid]) / half
+    den = a * (c0[mid] - c0[lo]) + (c1[mid] - c1[lo]) / half + b * (c0[hi] - c0[mid]) - (c1[hi] - c1[mid]) / half
+    return num / den
+
+
 class Fusion:
     """Per-cell frame counts and walkable votes over a north-up grid (upper-left corner x0, y0)."""
 
