@@ -49,8 +49,9 @@ HALF = {"camera": True, "stereo": True, "lidar": False}
 WIDTHS = {"camera": (8, 16, 32, 48, 64), "stereo": (8, 16, 32, 48, 64), "lidar": (12, 24, 32, 48, 64)}
 BATCH = 8
 # after the data (rendering: 5-60 s a world and sensor, once with the cache); each budget is the run that
-# made the shipped model from the one before (2026-12-25, one thread each on a quiet machine): the
-# camera's 14,032 steps (on its 40 worlds), the stereo camera's 21,908 and the LiDAR's 5,949
+# made the shipped model from the one before (2026-12-25, on a quiet machine): the camera's 21,274 steps
+# on its 64 worlds (two torch threads; one thread makes about 14,000 in that time), the stereo camera's
+# 21,908 and the LiDAR's 5,949 (one thread each)
 BUDGET_MINUTES = {"camera": 36.0, "stereo": 30.0, "lidar": 30.0}
 # The loss weighs each pixel by the ground distance it sees (GROUND_WEIGHT_M: weight 1 there, clipped to
 # GROUND_WEIGHT_CLIP): in the map a far pixel decides a cell almost alone where tens of near ones share
@@ -198,7 +199,7 @@ def decision_threshold(path, sensor, val):
         best = 0.5
     meta = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
     c = ModelContract.from_metadata(meta, source=str(path))
-    if c.outputs[0].get("decision_threshold") != best:
+    if c.outputs[0].get("decision_threshold", 0.5) != best:
         c.outputs[0]["decision_threshold"] = best
         attach_contract(path, c)
     return best, by

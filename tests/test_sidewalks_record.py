@@ -1,10 +1,9 @@
 """The sidewalk evaluation of record (docs/sidewalks_eval.json, written by
 `bench/bench_sidewalks.py --evaluate` on the simulated sessions of worlds 11-15 and
-41-48, traffic and camera effects on): it is of the models that ship, its worlds are
+41-52, traffic and camera effects on): it is of the models that ship, its worlds are
 none the models trained on, and it holds what docs/sidewalks.md says of issue 18's
-targets: stereo and LiDAR Dice above the thesis on every world; the wide camera's
-Dice and the polygons' IoU on all but the one world each that misses (issue 18
-asks for all). Re-run the evaluation after retraining a mask model, or this fails."""
+targets: every sensor's Dice above the thesis's and the fused polygons' IoU at 0.75 or
+more on every world. Re-run the evaluation after retraining a mask model, or this fails."""
 import json
 import re
 from pathlib import Path
@@ -42,15 +41,11 @@ def test_the_evaluation_worlds_are_not_training_worlds(record):
 
 def test_the_worlds_hold_the_targets_as_documented(record):
     worlds = record["worlds"]
-    assert len(worlds) >= 13
+    assert len(worlds) >= 17
     for world in worlds:
         assert "camera effects on" in world["truth"], world["world"]
         assert world["polygon_iou"]["corridor_m"] == 15.0
         for s in SENSORS:
             assert world["sensors"][s]["frames_scored"] >= 50, (world["world"], s)
-        for s in ("stereo", "lidar"):
             assert world["sensors"][s]["pooled"]["dice"] >= THESIS_DICE[s], (world["world"], s)
-    camera_misses = [w["world"] for w in worlds if w["sensors"]["camera"]["pooled"]["dice"] < THESIS_DICE["camera"]]
-    polygon_misses = [w["world"] for w in worlds if w["polygon_iou"]["iou"] < POLYGON_IOU]
-    assert len(camera_misses) <= 1, camera_misses
-    assert len(polygon_misses) <= 1, polygon_misses
+        assert world["polygon_iou"]["iou"] >= POLYGON_IOU, world["world"]
