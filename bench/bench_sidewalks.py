@@ -1,7 +1,7 @@
 """Sidewalk segmentation figures (issue 18): time per frame of
 segment_sidewalks' core (masks of one sensor, then projection and fusion)
 against the mask model alone, on a simulated session; and the evaluation on
-simulated rides whose worlds no training used (``--evaluate``: seeds 11-15 and 41-48,
+simulated rides whose worlds no training used (``--evaluate``: seeds 11-15 and 41-52,
 traffic and camera effects, written to docs/sidewalks_eval.json and quoted
 in docs/sidewalks.md). Training uses seeds 1000 and up (models/train_sidewalks.py)."""
 import argparse

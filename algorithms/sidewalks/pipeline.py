@@ -304,7 +304,7 @@ def _segment(session, sensors, depth_source, output, coverage, masks, stage, net
             t1 = time.perf_counter()        # rendering the truth's labels is no part of the step's time
             prob = true.astype(np.float32) if truth_masks else nets[s](x_in[None])[0]
             t2 = time.perf_counter()
-            mask = prob >= 0.5 if truth_masks else nets[s].mask(prob)
+            mask = nets[s].mask(prob)        # the truth's labels are 0 / 1: any threshold keeps them
             name = f"{fid:06d}.png"
             _write_png(folder / name, mask)
             x, y = to_map.transform(lon, lat)
