@@ -121,10 +121,10 @@ def _landmark_map50():
     from street2gis.models.train_landmarks import EVAL_FRAMES, EVAL_SEEDS, evaluate_map50, landmark_pairs
     # rendered afresh at 256 px (the model takes them at its own input size), truth at MAP_PX
     street, truth = landmark_pairs(EVAL_SEEDS, EVAL_FRAMES, evaluation=True, cached=False)
-    from street2gis.algorithms.street2sat.landmarks import InstanceClassifier
-    model = LandmarkModel()
-    # the net's regions through its second stage (the instance classifier shipped beside it), as the trainer scores it
-    m50 = evaluate_map50(model.probabilities, street, truth, classifier=InstanceClassifier.beside(model.model.path))[0]
+    from street2gis.algorithms.street2sat.landmarks import INSTANCE_FLIP, InstanceScorer
+    model = LandmarkModel(flip=INSTANCE_FLIP)
+    # the net's regions through its second stage (the scorer shipped beside it), as the trainer scores it
+    m50 = evaluate_map50(model.probabilities, street, truth, scorer=InstanceScorer.beside(model.model.path))[0]
     return Figure(f"landmark model mask mAP50, held-out seeds {EVAL_SEEDS[0]}-{EVAL_SEEDS[-1]} with traffic, "
                   f"furniture and camera effects ({len(street)} frames)", m50, "",
                   "thesis paper (YOLOv8-seg, real images)", 0.75, "thesis 0.75", lower_is_better=False)

@@ -11,7 +11,7 @@ it, yet no single region reaches IoU 0.5), ``poor_iou`` (otherwise). False posit
 (what a perfect colour classifier would give), and (``oracles``) the true masks' own regions
 (what the metric and instance extraction allow), the true masks given the net's class and the
 net's regions given the true class. With a second stage beside the model
-(``InstanceClassifier.beside``) its mAP50 and breakdown too (misses still judged on the
+(``InstanceScorer.beside``) its mAP50 and breakdown too (misses still judged on the
 net's argmax)."""
 from __future__ import annotations
 
@@ -145,7 +145,8 @@ def main(argv):
     cache = argv[0] if argv else ".build/cache/street2sat_pairs_s1024-1025_n2_f30_distractors_px256.npz"
     d = np.load(cache)
     street, truth = d["street"], masks_at(d["landmarks"], MAP_PX)
-    model = LandmarkModel(argv[1] if len(argv) > 1 else None)
+    from ..algorithms.street2sat.landmarks import INSTANCE_FLIP
+    model = LandmarkModel(argv[1] if len(argv) > 1 else None, flip=INSTANCE_FLIP)
     prob = model.probabilities(street)
     preds = [instances(p.argmax(0), p) for p in prob]
     m50, _, prec, rec = mask_map50(preds, list(truth))
@@ -154,10 +155,10 @@ def main(argv):
               "truth_by_size": {b: sum(_bin(n) == b for n in sizes) for b in {_bin(n) for n in sizes}},
               **diagnose(prob, truth), "oracle_true_class_on_predicted_regions": oracle_class(prob, truth)[0],
               "oracles": oracles(prob, truth)}
-    from ..algorithms.street2sat.landmarks import InstanceClassifier
-    clf = InstanceClassifier.beside(model.model.path)
-    if clf is not None:
-        staged = [clf(img, p) for img, p in zip(street, prob)]
+    from ..algorithms.street2sat.landmarks import InstanceScorer
+    scorer = InstanceScorer.beside(model.model.path)
+    if scorer is not None:
+        staged = [scorer(p) for p in prob]
         m, _, sp, sr = mask_map50(staged, list(truth))
         report["second_stage"] = {"mask_map50": m, "precision": sp, "recall": sr, **diagnose(prob, truth, preds=staged)}
     print(json.dumps(report, indent=1))

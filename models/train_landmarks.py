@@ -12,12 +12,14 @@ mask mAP50 on the validation worlds is higher. Single torch thread, MINUTES of
 training. The net has a full-resolution head (REFINE channels; a shipped model
 without one is loaded with the head at zero) and small landmarks weigh more in
 the loss (``pixel_weights``): small landmarks were most of the misses
-(``diagnose_landmarks``, docs/models.md). The model's input is INPUT_PX (128, the shipped
-model's; ``STREET2SAT_LM_PX=256`` for the render itself: a higher mask mAP50 but a slightly
-worse localisation on the tuning worlds and 6-8x the cost, docs/models.md), independent of the
-generator's STREET_PX; it is judged on maps brought to MAP_PX (``LandmarkModel``'s one
-resize). ``STREET2SAT_LM_HELDOUT=0``: a trial run that chooses on validation only and does
-not look at the held-out worlds."""
+(``diagnose_landmarks``, docs/models.md). The model's input is INPUT_PX (256, the shipped
+model's: the render itself; ``STREET2SAT_LM_PX=128`` for the earlier size, which localises
+as well at a sixth of the cost but finds fewer small landmarks, docs/models.md), independent
+of the generator's STREET_PX; it is judged on maps brought to MAP_PX (``LandmarkModel``'s one
+resize), from the mean of the image's and its mirror image's probabilities (INSTANCE_FLIP).
+A new model gets its second stage (``second_stage``: the class hypotheses' scorer, fitted on
+the STAGE_SEEDS worlds, which the net never saw). ``STREET2SAT_LM_HELDOUT=0``: a trial run
+that chooses on validation only and does not look at the held-out worlds."""
 from __future__ import annotations
 
 import json
@@ -29,25 +31,27 @@ import numpy as np
 
 from ..algorithms.model_contract import ModelContract
 from ..algorithms.progress import UserError
-from ..algorithms.street2sat.landmarks import MAP_PX, fit_images, fit_maps
+from ..algorithms.street2sat.landmarks import INSTANCE_FLIP, MAP_PX, fit_images, fit_maps
 from .export import export_onnx
 
 NAME = "landmark_segmentation.onnx"
 EVAL_SEEDS = [5, 6, 7]       # held-out worlds for the mAP50 figure
 EVAL_FRAMES = 60             # per world and season
-TRAIN_SEEDS = list(range(1000, 1022))   # those with a cached world are used (STREET2SAT_LM_WORLDS: how many)
+TRAIN_SEEDS = list(range(1000, 1022))   # the net's worlds (STREET2SAT_LM_WORLDS: how many); 24 more (1038-1061) did
+                                        # not raise the validation figure (docs/models.md)
+STAGE_SEEDS = list(range(1026, 1038))   # the second stage's: worlds the net never saw, so its regions there are
+                                        # what it makes of a new world (on its own worlds it is overconfident)
 TRAIN_FRAMES = 60            # per world and season
 VAL_SEEDS, VAL_FRAMES = [1024, 1025], 30
 CURVE_FRAMES = 40            # validation frames of the curve's per-round pixel figures (a 256 px pass is slow)
 MINUTES = 35                 # training budget (STREET2SAT_LM_MINUTES overrides)
 REFINE = 16                  # channels of the full-resolution head (LandmarkUNet ``refine``)
 BACKGROUND_WEIGHT = 0.03     # background is ~99 % of the pixels
-INSTANCE_HIDDEN, INSTANCE_STEPS = 64, 4000   # the second stage's MLP (fit_instance_classifier)
+INSTANCE_HIDDEN, INSTANCE_STEPS, INSTANCE_MEMBERS = 8, 3000, 5   # the second stage's MLPs (fit_instance_scorer)
 SMALL_PIXELS = 150           # a landmark of n < SMALL_PIXELS px (at MAP_PX) weighs sqrt(SMALL_PIXELS / n) (at most 4)
 CROP = 128    # training crops of the INPUT_PX frames (the net is fully convolutional): a step costs what a
               # 128 px frame did, and crops are centred on a landmark (``random_crops``) most of the time
-INPUT_PX = int(os.environ.get("STREET2SAT_LM_PX", "128"))   # the model's input; 256 (the render) finds more
-                                                            # small landmarks but localises no better: docs/models.md
+INPUT_PX = int(os.environ.get("STREET2SAT_LM_PX", "256"))   # the model's input (the render's size): docs/models.md
 
 
 def pixel_weights(masks, k):
@@ -99,15 +103,19 @@ def landmark_contract(info, classes, px=INPUT_PX):
         classes={str(k): v for k, v in classes.items()}, training_data=info, version="1")
 
 
-def predict(model, street, torch, batch=16, px=INPUT_PX, out_px=MAP_PX):
+def predict(model, street, torch, batch=16, px=INPUT_PX, out_px=MAP_PX, flip=INSTANCE_FLIP):
     """The torch model's probabilities as ``LandmarkModel.probabilities`` gives the exported one's:
-    street images of any size fitted to its input ``px``, maps brought to ``out_px``."""
+    street images of any size fitted to its input ``px``, the mean with the mirror image's
+    (``flip``), maps brought to ``out_px``."""
     out = []
     with torch.no_grad():
         for i in range(0, len(street), batch):
             s = fit_images(street[i:i + batch], px)
             x = torch.from_numpy(s.astype(np.float32).transpose(0, 3, 1, 2) / 127.5 - 1)
-            out.append(fit_maps(torch.softmax(model(x), 1).numpy(), out_px))
+            p = torch.softmax(model(x), 1)
+            if flip:
+                p = 0.5 * (p + torch.softmax(model(torch.flip(x, [3])), 1).flip(3))
+            out.append(fit_maps(p.numpy(), out_px))
     return np.concatenate(out)
 
 
@@ -129,90 +137,90 @@ def _validation_pairs(quick):
     return landmark_pairs([1024], 2) if quick else landmark_pairs(VAL_SEEDS, VAL_FRAMES)
 
 
-def _heldout_map50(prob_fn, quick, heldout, classifier=None):
+def _heldout_map50(prob_fn, quick, heldout, scorer=None):
     """(seeds, frames, mAP50, per class, precision, recall) on the held-out worlds, or NaNs
     and no frames when ``heldout`` is off (a trial run)."""
     seeds = EVAL_SEEDS[:1] if quick else EVAL_SEEDS
     if not heldout:
         return seeds, 0, float("nan"), {}, float("nan"), float("nan")
     street, truth = landmark_pairs(seeds, 6 if quick else EVAL_FRAMES, evaluation=True, cached=not quick)
-    return (seeds, len(street)) + tuple(evaluate_map50(prob_fn, street, truth, classifier=classifier))
+    return (seeds, len(street)) + tuple(evaluate_map50(prob_fn, street, truth, scorer=scorer))
 
 
-def evaluate_map50(prob_fn, street, truth, classifier=None):
+def evaluate_map50(prob_fn, street, truth, scorer=None):
     """Mask mAP50 (mAP, per class, precision, recall) of the instances of ``prob_fn``'s
-    probabilities: the argmax's regions (``instances``) or, with ``classifier`` (an
-    ``InstanceClassifier``), the second stage's. ``street`` at any size (the render's 256 px),
+    probabilities: the argmax's regions (``instances``) or, with ``scorer`` (an
+    ``InstanceScorer``), the second stage's. ``street`` at any size (the render's 256 px),
     ``truth`` at MAP_PX; ``prob_fn`` gives maps at MAP_PX (``LandmarkModel.probabilities``,
     ``predict``)."""
     from ..algorithms.street2sat.landmarks import instances, mask_map50
     preds = []
     for i in range(0, len(street), 64):
-        prob = prob_fn(street[i:i + 64])
-        for img, p in zip(street[i:i + 64], prob):
-            preds.append(classifier(img, p) if classifier is not None else instances(p.argmax(0), p))
+        for p in prob_fn(street[i:i + 64]):
+            preds.append(scorer(p) if scorer is not None else instances(p.argmax(0), p))
     return mask_map50(preds, list(truth))
 
 
-def region_table(prob_fn, street, truth, foreground=True):
-    """Every candidate region of ``prob_fn``'s probabilities on frames with known truth:
-    features (N, F), truth class (the landmark covering most of it when landmarks cover at
-    least half of it, else 0) and whether it is that landmark's mask at IoU >= 0.5."""
-    from ..algorithms.street2sat.landmarks import candidate_regions, region_features
-    feats, cls, hit = [], [], []
+def hypothesis_table(prob_fn, street, truth):
+    """Every hypothesis (``landmarks.hypotheses``) of ``prob_fn``'s probabilities on frames with
+    known truth: features (N, F) and whether it is its class's landmark mask at IoU >= 0.5 (a
+    landmark under MIN_PIXELS counts as no landmark, as in the metric)."""
+    from ..algorithms.street2sat.landmarks import MIN_PIXELS, hypotheses
+    feats, hit = [], []
     for i in range(0, len(street), 32):
-        prob = prob_fn(street[i:i + 32])
-        for img, p, t in zip(street[i:i + 32], prob, truth[i:i + 32]):
-            for _, m in candidate_regions(p, foreground=foreground):
-                feats.append(region_features(img, p, m))
-                v = t[m]
-                fg = v[v > 0]
-                c = int(np.bincount(fg).argmax()) if fg.size and fg.size >= 0.5 * v.size else 0
-                ok = False
-                if c:
-                    g = t == c
-                    ok = (m & g).sum() / max((m | g).sum(), 1) >= 0.5
-                cls.append(c)
-                hit.append(ok)
-    return np.array(feats, np.float32), np.array(cls, np.int64), np.array(hit, np.float32)
+        for p, t in zip(prob_fn(street[i:i + 32]), truth[i:i + 32]):
+            for c, m, f in hypotheses(p):
+                g = t == c
+                n = int(g.sum())
+                feats.append(f)
+                hit.append(n >= MIN_PIXELS and (m & g).sum() / (m | g).sum() >= 0.5)
+    return np.array(feats, np.float32), np.array(hit, np.float32)
 
 
-def fit_instance_classifier(feats, cls, hit, classes, model_path, hidden=INSTANCE_HIDDEN,
-                            steps=INSTANCE_STEPS, one_per_class=True, seed=0):
-    """The second stage (``InstanceClassifier``) fitted on a region table: an MLP, two hidden
-    ReLU layers (dropout 0.2 in training), cross-entropy on the class and binary cross-entropy
-    on the IoU >= 0.5 hit, Adam 2e-3 decaying linearly, weight decay 1e-3, one thread."""
+def fit_instance_scorer(feats, hit, model_path, hidden=INSTANCE_HIDDEN, steps=INSTANCE_STEPS,
+                        members=INSTANCE_MEMBERS):
+    """The second stage (``InstanceScorer``) fitted on a hypothesis table: ``members`` MLPs (seeds
+    0, 1, ...), each two hidden ReLU layers, binary cross-entropy on the IoU >= 0.5 hit, Adam 3e-3,
+    weight decay 1e-3, one thread."""
     import hashlib
     import torch
-    from ..algorithms.street2sat.landmarks import INSTANCE_FEATURES, InstanceClassifier
+    from ..algorithms.street2sat.landmarks import FLOOR, INSTANCE_FEATURES, TOP, InstanceScorer
     torch.set_num_threads(1)
-    torch.manual_seed(seed)
     mean, std = feats.mean(0), feats.std(0) + 1e-4
     nn = torch.nn
-    net = nn.Sequential(nn.Linear(feats.shape[1], hidden), nn.ReLU(), nn.Dropout(0.2),
-                        nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, classes + 1))
-    opt = torch.optim.Adam(net.parameters(), 2e-3, weight_decay=1e-3)
-    x = torch.from_numpy((feats - mean) / std)
-    c, h = torch.from_numpy(cls), torch.from_numpy(hit)
-    gen = torch.Generator().manual_seed(seed)
-    for it in range(steps):
-        idx = torch.randint(0, len(x), (256,), generator=gen)
-        o = net(x[idx])
-        loss = (torch.nn.functional.cross_entropy(o[:, :classes], c[idx])
-                + torch.nn.functional.binary_cross_entropy_with_logits(o[:, classes], h[idx]))
-        for g in opt.param_groups:
-            g["lr"] = 2e-3 * (1 - it / steps)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    linear = [m for m in net if isinstance(m, nn.Linear)]
-    params = {"features": INSTANCE_FEATURES, "classes": classes, "foreground_regions": True,
-              "one_per_class": one_per_class, "mean": mean.tolist(), "std": std.tolist(),
-              "layers": [[m.weight.detach().numpy().tolist(), m.bias.detach().numpy().tolist()] for m in linear],
+    x, h = torch.from_numpy((feats - mean) / std), torch.from_numpy(hit)
+    fitted = []
+    for seed in range(members):
+        torch.manual_seed(seed)
+        net = nn.Sequential(nn.Linear(feats.shape[1], hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
+                            nn.Linear(hidden, 1))
+        opt = torch.optim.Adam(net.parameters(), 3e-3, weight_decay=1e-3)
+        gen = torch.Generator().manual_seed(seed)
+        for _ in range(steps):
+            idx = torch.randint(0, len(x), (512,), generator=gen)
+            loss = torch.nn.functional.binary_cross_entropy_with_logits(net(x[idx])[:, 0], h[idx])
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        fitted.append([[m.weight.detach().numpy().tolist(), m.bias.detach().numpy().tolist()]
+                       for m in net if isinstance(m, nn.Linear)])
+    params = {"features": INSTANCE_FEATURES, "top": TOP, "floor": FLOOR, "one_per_class": True,
+              "mean": mean.tolist(), "std": std.tolist(), "members": fitted,
               "model": Path(model_path).name,
               "model_sha256": hashlib.sha256(Path(model_path).read_bytes()).hexdigest(),
-              "training_regions": int(len(feats))}
-    return InstanceClassifier(params)
+              "training_hypotheses": int(len(feats)), "training_hits": int(hit.sum())}
+    return InstanceScorer(params)
+
+
+def _seed_ranges(seeds):
+    """[1000, 1001, 1002, 1038] -> '1000-1002, 1038'."""
+    runs = []
+    for s in sorted(seeds):
+        if runs and s == runs[-1][1] + 1:
+            runs[-1][1] = s
+        else:
+            runs.append([s, s])
+    return ", ".join(f"{a}-{b}" if b > a else f"{a}" for a, b in runs)
 
 
 def _training_worlds(quick, px=MAP_PX):
@@ -301,7 +309,7 @@ def main(output_dir: Path, quick: bool = False) -> Path:
         if count == 0:      # the budget ran out at the start of a round: no new curve point
             break
         model.eval()
-        pred = predict(model, va_s[:CURVE_FRAMES], torch, px=px).argmax(1)
+        pred = predict(model, va_s[:CURVE_FRAMES], torch, px=px, flip=False).argmax(1)
         truth = va_m[:CURVE_FRAMES]
         fg = truth > 0
         row = {"round": epoch, "frames": count * batch, "seconds": round(time.time() - start, 1), "train_ce": total / max(count, 1),
@@ -315,14 +323,14 @@ def main(output_dir: Path, quick: bool = False) -> Path:
     val_old = None
     if previous.is_file():
         from ..algorithms.street2sat.models import LandmarkModel
-        val_old = evaluate_map50(LandmarkModel(previous).probabilities, va_s, va_m)[0]
+        val_old = evaluate_map50(LandmarkModel(previous, flip=INSTANCE_FLIP).probabilities, va_s, va_m)[0]
     print(f"   validation mask mAP50 (seeds {VAL_SEEDS}): new {val_new:.3f}, previous {val_old}", flush=True)
     ev_seeds, ev_n, m50, per_class, precision, recall = _heldout_map50(
         lambda s: predict(model, s, torch, px=px), quick, heldout)
     output_dir.mkdir(parents=True, exist_ok=True)
     start_from = (f"fine-tuned from {init_path.name} (norms kept)" if from_previous else "from random weights")
     info = (f"small U-Net on simulated worlds with street furniture, traffic and camera effects, seeds "
-            f"{seeds[0]}-{seeds[-1]} (both seasons, {len(tr_s)} frames, exact landmark masks from the renderer), "
+            f"{_seed_ranges(seeds)} (both seasons, {len(tr_s)} frames, exact landmark masks from the renderer), "
             f"{start_from}, {sum(r['frames'] for r in curves) / len(tr_s):.1f} epochs, {seconds:.0f} s on one "
             f"CPU thread, {px} px input; validation mask mAP50 {val_new:.3f} on seeds {VAL_SEEDS}"
             + (f"; held-out mask mAP50 {m50:.3f} on seeds {ev_seeds} (with distractors)" if heldout else ""))
@@ -347,65 +355,57 @@ def main(output_dir: Path, quick: bool = False) -> Path:
     return path
 
 
-def _region_table_cached(model_path, seeds, street, truth, quick):
-    """region_table of a model on the training worlds, cached by the model's hash."""
-    import hashlib
-    from ..algorithms.atomic import atomic_path
-    from ..algorithms.street2sat.models import LandmarkModel
+def _stage_worlds(quick):
+    """(seeds, street at the render's 256 px, landmarks at MAP_PX) of the second stage's worlds."""
+    from .street2sat_data import RENDER_PX, cached_pairs, masks_at
     from .train_street2sat_generator import CACHE
-    sha = hashlib.sha256(Path(model_path).read_bytes()).hexdigest()[:16]
-    path = Path(CACHE) / f"landmark_regions_{sha}_s{seeds[0]}-{seeds[-1]}_n{len(seeds)}_f{len(street)}.npz"
-    if path.is_file() and not quick:
-        d = np.load(path)
-        return d["feats"], d["cls"], d["hit"]
-    feats, cls, hit = region_table(LandmarkModel(model_path).probabilities, street, truth)
-    if not quick:
-        with atomic_path(path) as tmp:
-            np.savez(tmp, feats=feats, cls=cls, hit=hit)
-    return feats, cls, hit
+    seeds = [1026] if quick else STAGE_SEEDS
+    parts = [cached_pairs(CACHE, [seed], 4 if quick else TRAIN_FRAMES, distractors=True, px=RENDER_PX)
+             for seed in seeds]
+    return seeds, np.concatenate([p[0] for p in parts]), masks_at(np.concatenate([p[2] for p in parts]), MAP_PX)
 
 
 def second_stage(output_dir, quick=False, heldout=True):
-    """Fit the second stage (``InstanceClassifier``) for the model in the output folder on its
-    regions of the training worlds; stored beside it (``landmark_segmentation.instances.json``)
-    only when its validation mask mAP50 beats the argmax's regions. Adds both figures, and the
-    held-out ones, to the model's curves file."""
-    from ..algorithms.street2sat.landmarks import INSTANCE_SUFFIX, InstanceClassifier
+    """Fit the second stage (``InstanceScorer``) for the model in the output folder on its
+    hypotheses on the STAGE_SEEDS worlds (which the net never saw), as the plugin runs the model
+    (``LandmarkModel``: with its mirror image); stored beside it
+    (``landmark_segmentation.instances.json``) only when its validation mask mAP50 beats the
+    argmax's regions. Adds both figures, and the held-out ones, to the model's curves file."""
+    from ..algorithms.street2sat.landmarks import INSTANCE_SUFFIX
     from ..algorithms.street2sat.models import LandmarkModel
     from .street2sat_data import LANDMARK_CLASSES
     output_dir = Path(output_dir)
     model_path = output_dir / NAME
-    seeds, tr_s, tr_m = _training_worlds(quick)
-    feats, cls, hit = _region_table_cached(model_path, seeds, tr_s, tr_m, quick)
-    clf = fit_instance_classifier(feats, cls, hit, len(LANDMARK_CLASSES), model_path,
-                                  steps=200 if quick else INSTANCE_STEPS)
-    clf.params["training_data"] = (f"regions of {NAME} on seeds {seeds[0]}-{seeds[-1]} ({len(tr_s)} frames, "
-                                   f"{len(feats)} regions)")
+    probs = LandmarkModel(model_path, flip=INSTANCE_FLIP).probabilities
+    seeds, st_s, st_m = _stage_worlds(quick)
+    feats, hit = hypothesis_table(probs, st_s, st_m)
+    scorer = fit_instance_scorer(feats, hit, model_path, steps=200 if quick else INSTANCE_STEPS)
+    scorer.params["training_data"] = (f"hypotheses of {NAME} on seeds {_seed_ranges(seeds)} ({len(st_s)} frames, "
+                                      f"{len(feats)} hypotheses, {int(hit.sum())} hits)")
     va_s, va_m = _validation_pairs(quick)
-    probs = LandmarkModel(model_path).probabilities
     plain = evaluate_map50(probs, va_s, va_m)[0]
-    staged = evaluate_map50(probs, va_s, va_m, classifier=clf)[0]
+    staged = evaluate_map50(probs, va_s, va_m, scorer=scorer)[0]
     better = staged > plain
     print(f"   second stage, validation mask mAP50 (seeds {VAL_SEEDS}): {staged:.3f} against {plain:.3f} "
           f"for the argmax's regions", flush=True)
     ev_seeds, ev_n, m50, per_class, precision, recall = _heldout_map50(
-        probs, quick, heldout, classifier=clf if better else None)
-    clf.params["validation"] = {"seeds": VAL_SEEDS, "mask_map50": staged, "argmax_regions_mask_map50": plain}
+        probs, quick, heldout, scorer=scorer if better else None)
+    scorer.params["validation"] = {"seeds": VAL_SEEDS, "mask_map50": staged, "argmax_regions_mask_map50": plain}
     target = model_path.with_name(model_path.stem + INSTANCE_SUFFIX)
     if better:
-        clf.to_json(target)
+        scorer.to_json(target)
     curves_path = output_dir / "landmark_segmentation.curves.json"
     report = json.loads(curves_path.read_text()) if curves_path.is_file() else {}
     report["second_stage"] = {
-        "file": target.name if better else None, "training_data": clf.params["training_data"],
-        "validation": clf.params["validation"], "kept": better,
+        "file": target.name if better else None, "training_data": scorer.params["training_data"],
+        "validation": scorer.params["validation"], "kept": better,
         "heldout": {"seeds": ev_seeds, "frames": ev_n, "distractors": True, "mask_map50": m50,
                     "mask_precision": precision, "mask_recall": recall, "with_second_stage": better,
                     "ap50_per_class": {LANDMARK_CLASSES[c]: a for c, a in per_class.items()}}}
     curves_path.write_text(json.dumps(report, indent=1))
     print(f"   second stage {'stored as ' + target.name if better else 'not kept'}; held-out mask mAP50 "
           f"{m50:.3f}", flush=True)
-    return clf if better else None
+    return scorer if better else None
 
 
 def plot_curves(curves):

@@ -49,6 +49,21 @@ def test_a_model_of_any_input_size_gives_maps_at_map_px(tmp_path, px):
     assert model.probabilities(big, px=64).shape[-2:] == (64, 64)
 
 
+
+def test_the_mirror_mean_is_symmetric_and_the_mean_of_both_passes(tmp_path):
+    """``flip``: the mean of the image's and its mirror image's probabilities, flipped back; so a
+    mirrored image gets exactly the mirrored maps, which the plain net does not."""
+    from street2gis.algorithms.street2sat.models import LandmarkModel
+    path, _ = _tiny_model(tmp_path, 128)
+    plain, mirrored = LandmarkModel(path), LandmarkModel(path, flip=True)
+    street = np.random.default_rng(3).integers(0, 256, (2, 128, 128, 3), dtype=np.uint8)
+    flipped = np.ascontiguousarray(street[:, :, ::-1])
+    a, b = mirrored.probabilities(street), mirrored.probabilities(flipped)
+    assert np.allclose(a, b[:, :, :, ::-1], atol=1e-5)
+    assert not np.allclose(plain.probabilities(street), plain.probabilities(flipped)[:, :, :, ::-1], atol=1e-3)
+    assert np.allclose(a, 0.5 * (plain.probabilities(street) + plain.probabilities(flipped)[:, :, :, ::-1]), atol=1e-5)
+    assert np.array_equal(mirrored(street), a.argmax(1))
+
 def test_fit_images_and_maps():
     from street2gis.algorithms.street2sat.landmarks import fit_images, fit_maps
     from street2gis.algorithms.street2sat.views import street_input

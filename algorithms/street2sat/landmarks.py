@@ -122,16 +122,23 @@ def mask_map50(predictions, truths, iou_threshold=0.5, min_pixels=MIN_PIXELS):
     return m, valid, n_tp / max(n_pred, 1), n_tp / max(n_gt, 1)
 
 
-# --- second stage: the instances' class and score from their colour (issue 14) ---------------
-# The segmentation net's per-pixel class decides the colour badly on small landmarks (true
-# masks given the net's class: mAP50 0.54 on the validation worlds; given a classifier of the
-# region's colour statistics: 0.76). The second stage takes the net's regions, describes each
-# by its pixels' colour (absolute, relative to the image and to its surroundings), shape and
-# the net's mean probabilities, and a small MLP (trained on the training worlds' regions,
-# ``models/train_landmarks.fit_instance_classifier``) gives its class and its score.
+# --- second stage: several classes per region, each scored (issue 14) ---------------------------
+# The net's per-pixel class is often a near colour (turquoise for cyan, ochre for orange) on small
+# landmarks, and its mean probability ranks stray blobs on traffic and furniture above real
+# landmarks. The second stage takes the net's regions (each class's argmax regions and the
+# argmax's foreground regions), gives each region its ``TOP`` most probable classes as separate
+# hypotheses (as a detector keeps several class scores per box), and scores every hypothesis with
+# a small MLP on class-agnostic features of the probabilities: the probability that it is that
+# landmark's mask at IoU >= 0.5. Fitted on worlds the net never saw (on its own training worlds
+# the net is overconfident), ``models/train_landmarks.fit_instance_scorer``.
 
-INSTANCE_FEATURES = "regions-v1"
+INSTANCE_FEATURES = "hypotheses-v1"
 INSTANCE_SUFFIX = ".instances.json"   # beside the ONNX: landmark_segmentation.onnx -> landmark_segmentation.instances.json
+INSTANCE_FLIP = True  # instances are read from the mirror-image mean (LandmarkModel ``flip``): on the
+                      # validation worlds the 256 px net's argmax regions went from mAP50 0.617 to 0.662
+TOP, FLOOR = 5, 0.02   # hypotheses per region: the most probable classes, down to FLOOR x the first's probability
+SAME_MASK_IOU = 0.9    # a class's hypotheses on near-identical masks (an argmax region that is a whole
+                       # foreground region) are one
 _S8 = np.ones((3, 3))
 
 
@@ -159,67 +166,89 @@ def candidate_regions(prob, min_pixels=MIN_PIXELS, foreground=True):
     return out
 
 
-def region_features(image, prob, mask):
-    """The features of one region: the net's mean probabilities (and their logs), its pixels'
-    colour (mean, median, 10th / 90th percentiles, spread; relative to the image's mean and
-    to a 2-px ring around it; chromaticity) and its shape (size, box, fill, position). The
-    image is brought to the mask's size (a model's input may be larger than its maps)."""
-    if image.shape[:2] != mask.shape:
-        image = fit_images(image[None], mask.shape[0])[0]
-    px = image[mask].astype(np.float32) / 255
-    g = image.reshape(-1, 3).astype(np.float32).mean(0) / 255 + 1e-2
-    mu = px.mean(0)
-    ring = ndimage.binary_dilation(mask, _S8, iterations=2) & ~mask
-    rc = image[ring].astype(np.float32).mean(0) / 255 if ring.any() else g
-    pm = prob[:, mask].mean(1)
-    ys, xs = np.nonzero(mask)
-    h, w = np.ptp(ys) + 1, np.ptp(xs) + 1
-    n = mask.sum()
-    size = image.shape[0]
-    return np.concatenate([pm, np.log(pm + 1e-4), mu, np.median(px, 0), np.percentile(px, 10, 0),
-                           np.percentile(px, 90, 0), mu / g, mu / (mu.sum() + 1e-3), mu - rc, px.std(0),
-                           [np.log(n), np.log(h), np.log(w), n / (h * w), ys.mean() / size, xs.mean() / size,
-                            prob[:, mask].max(0).mean()]]).astype(np.float32)
+def hypotheses(prob, min_pixels=MIN_PIXELS, top=TOP, floor=FLOOR):
+    """The candidate instances of a probability map (classes, H, W) and their features:
+    [(class, mask, features)]. Features (class-agnostic, so that few fitted worlds suffice):
+    the class's mean / log-mean / max probability over the region, its ratio to the region's
+    first class, its rank, whether the region is one of the class's argmax regions and the share
+    of the region's pixels the argmax gives the class, the foreground probability inside and in a
+    2-px ring around it, the class's probability in the ring, size, fill, aspect, height in the
+    image, the region's summed landmark probability; and how the hypothesis stands among its
+    class's others in the image (their number, whether it is the best, its ratio to the best)."""
+    cmap = prob.argmax(0)
+    fg = 1.0 - prob[0]
+    h_img = prob.shape[1]
+    out = []
+    for own, m in candidate_regions(prob, min_pixels):
+        n = int(m.sum())
+        pm = prob[1:, m].mean(1)
+        order = np.argsort(-pm)[:top]
+        ys, xs = np.nonzero(m)
+        h, w = np.ptp(ys) + 1, np.ptp(xs) + 1
+        ring = ndimage.binary_dilation(m, _S8, iterations=2) & ~m
+        arg = cmap[m]
+        for rank, j in enumerate(order):
+            if pm[j] < floor * pm[order[0]]:
+                break
+            c = int(j + 1)
+            f = [pm[j], np.log(pm[j] + 1e-4), prob[c][m].max(), pm[j] / pm[order[0]], rank, float(own == c),
+                 (arg == c).mean(), fg[m].mean(), fg[ring].mean() if ring.any() else 0.0,
+                 prob[c][ring].mean() if ring.any() else 0.0, np.log(n), n / (h * w), np.log(h / w),
+                 ys.mean() / h_img, pm.sum()]
+            out.append((c, m, f))
+    out.sort(key=lambda q: -q[2][0])
+    kept = []
+    for c, m, f in out:
+        if any(c == c2 and (m & m2).sum() / (m | m2).sum() > SAME_MASK_IOU for c2, m2, _ in kept):
+            continue
+        kept.append((c, m, f))
+    best = {}
+    for c, _, f in kept:
+        best.setdefault(c, []).append(f[0])
+    return [(c, m, np.array(f + [len(best[c]), float(f[0] >= max(best[c])), f[0] / max(best[c])], np.float32))
+            for c, m, f in kept]
 
 
-class InstanceClassifier:
-    """The second stage: region features -> (class, score). An MLP (ReLU) whose last layer
-    gives the class logits (0 = no landmark) and one logit that the region is a landmark's
-    mask at IoU >= 0.5; score = that probability. ``one_per_class``: a class is one landmark
-    in an image, so only its best-scored region is kept. Tied to the segmentation model it was
-    fitted on (its ``model_sha256``)."""
+class InstanceScorer:
+    """The second stage: small MLPs (ReLU), each on a hypothesis's features -> the logit that it
+    is a landmark's mask at IoU >= 0.5; score = the members' mean probability (a few members fitted
+    from different seeds: one alone varied by up to 0.05 in validation mAP50). ``one_per_class``:
+    a class is one landmark in an image, so only its best-scored hypothesis is kept. Tied to the
+    segmentation model it was fitted on (its ``model_sha256``)."""
 
     def __init__(self, params):
         if params.get("features") != INSTANCE_FEATURES:
-            raise ValueError(f"instance classifier for features {params.get('features')!r}, "
-                             f"expected {INSTANCE_FEATURES!r}")
+            raise ValueError(f"a landmark second stage for features {params.get('features')!r}; this version "
+                             f"reads {INSTANCE_FEATURES!r}: refit it (python -m street2gis.models.train_landmarks "
+                             f"--second-stage)")
         self.params = params
         self.mean = np.asarray(params["mean"], np.float32)
         self.std = np.asarray(params["std"], np.float32)
-        self.layers = [(np.asarray(w, np.float32), np.asarray(b, np.float32)) for w, b in params["layers"]]
-        self.classes = int(params["classes"])
-        self.foreground = bool(params.get("foreground_regions", True))
-        self.one_per_class = bool(params.get("one_per_class", False))
+        self.members = [[(np.asarray(w, np.float32), np.asarray(b, np.float32)) for w, b in layers]
+                        for layers in params["members"]]
+        self.one_per_class = bool(params.get("one_per_class", True))
+        self.top, self.floor = int(params.get("top", TOP)), float(params.get("floor", FLOOR))
 
-    def outputs(self, feats):
-        x = (np.asarray(feats, np.float32) - self.mean) / self.std
-        for i, (w, b) in enumerate(self.layers):
-            x = x @ w.T + b
-            if i < len(self.layers) - 1:
-                x = np.maximum(x, 0)
-        return x
+    def probabilities(self, feats):
+        """(N, F) features -> (N,) the members' mean probability of a hit."""
+        x0 = (np.asarray(feats, np.float32) - self.mean) / self.std
+        out = []
+        for layers in self.members:
+            x = x0
+            for i, (w, b) in enumerate(layers):
+                x = x @ w.T + b
+                if i < len(layers) - 1:
+                    x = np.maximum(x, 0)
+            out.append(1.0 / (1.0 + np.exp(-x[:, 0])))
+        return np.mean(out, 0)
 
-    def __call__(self, image, prob, min_pixels=MIN_PIXELS):
-        """Instances [(class, mask, score)] of one image (H, W, 3 uint8, any size) and its
-        probabilities (classes, h, w; the image is brought to h, w)."""
-        regions = candidate_regions(prob, min_pixels, self.foreground)
-        if not regions:
+    def __call__(self, prob, min_pixels=MIN_PIXELS):
+        """Instances [(class, mask, score)] of one probability map (classes, h, w)."""
+        hyps = hypotheses(prob, min_pixels, self.top, self.floor)
+        if not hyps:
             return []
-        image = fit_images(image[None], prob.shape[-1])[0]
-        o = self.outputs(np.stack([region_features(image, prob, m) for _, m in regions]))
-        cls = o[:, 1:self.classes].argmax(1) + 1
-        score = 1.0 / (1.0 + np.exp(-o[:, self.classes]))
-        out = [(int(c), m, float(s)) for (_, m), c, s in zip(regions, cls, score)]
+        score = self.probabilities(np.stack([f for _, _, f in hyps]))
+        out = [(c, m, float(s)) for (c, m, _), s in zip(hyps, score)]
         if self.one_per_class:
             best = {}
             for c, m, s in out:
@@ -237,7 +266,7 @@ class InstanceClassifier:
 
     @classmethod
     def beside(cls, model_path):
-        """The classifier stored beside a segmentation model (``<name>.instances.json``), or
+        """The scorer stored beside a segmentation model (``<name>.instances.json``), or
         None when there is none or it was fitted on another model."""
         import hashlib
         import json

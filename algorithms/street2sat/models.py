@@ -48,7 +48,13 @@ class Generator:
 
 
 class LandmarkModel:
-    def __init__(self, path=None):
+    """The landmark segmentation model. ``flip``: probabilities are the mean of the image's and
+    its mirror image's (flipped back), for twice the model time: the landmark instances use it
+    (``landmarks.INSTANCE_FLIP``); the localizer, which reads only the classes a frame sees, does
+    not (docs/models.md)."""
+
+    def __init__(self, path=None, flip=False):
+        self.flip = flip
         self.model = _model(path, LANDMARK_FILE, LANDMARK_TASK)
         self.classes = {int(k): v for k, v in self.model.contract.classes.items()}
         if not self.classes:
@@ -71,10 +77,14 @@ class LandmarkModel:
 
     def probabilities(self, street_u8, px=MAP_PX):
         """(N, H, W, 3) uint8 -> (N, classes, px, px) softmax probabilities."""
-        return fit_maps(softmax(self.logits(street_u8), axis=1), px)
+        p = softmax(self.logits(street_u8), axis=1)
+        if self.flip:
+            mirrored = np.ascontiguousarray(np.asarray(street_u8)[:, :, ::-1])
+            p = 0.5 * (p + softmax(self.logits(mirrored), axis=1)[:, :, :, ::-1])
+        return fit_maps(p, px)
 
     def __call__(self, street_u8, px=MAP_PX):
         """(N, H, W, 3) uint8 -> (N, px, px) uint8 class maps."""
-        if self.input_px == px:
+        if self.input_px == px and not self.flip:
             return self.logits(street_u8).argmax(1).astype(np.uint8)
         return self.probabilities(street_u8, px).argmax(1).astype(np.uint8)
