@@ -128,7 +128,7 @@ def mask_map50(predictions, truths, iou_threshold=0.5, min_pixels=MIN_PIXELS):
 # landmarks. The second stage takes the net's regions (each class's argmax regions and the
 # argmax's foreground regions), gives each region its ``TOP`` most probable classes as separate
 # hypotheses (as a detector keeps several class scores per box), and scores every hypothesis with
-# a small MLP on class-agnostic features of the probabilities: the probability that it is that
+# small MLPs on class-agnostic features of the probabilities: the probability that it is that
 # landmark's mask at IoU >= 0.5. Fitted on worlds the net never saw (on its own training worlds
 # the net is overconfident), ``models/train_landmarks.fit_instance_scorer``.
 
