@@ -153,12 +153,17 @@ def evaluate_map50(prob_fn, street, truth, scorer=None):
     ``InstanceScorer``), the second stage's. ``street`` at any size (the render's 256 px),
     ``truth`` at MAP_PX; ``prob_fn`` gives maps at MAP_PX (``LandmarkModel.probabilities``,
     ``predict``)."""
-    from ..algorithms.street2sat.landmarks import instances, mask_map50
+    from ..algorithms.street2sat.landmarks import mask_map50
     preds = []
-    for i in range(0, len(street), 64):
-        for p in prob_fn(street[i:i + 64]):
-            preds.append(scorer(p) if scorer is not None else instances(p.argmax(0), p))
+    for i in range(0, len(street), 64):     # in batches: a frame's maps are 2 MB
+        preds += [_instances(p, scorer) for p in prob_fn(street[i:i + 64])]
     return mask_map50(preds, list(truth))
+
+
+def _instances(prob, scorer=None):
+    """One frame's instances: the argmax's regions, or the second stage's with ``scorer``."""
+    from ..algorithms.street2sat.landmarks import instances
+    return scorer(prob) if scorer is not None else instances(prob.argmax(0), prob)
 
 
 def hypothesis_table(prob_fn, street, truth):
@@ -223,16 +228,21 @@ def _seed_ranges(seeds):
     return ", ".join(f"{a}-{b}" if b > a else f"{a}" for a, b in runs)
 
 
-def _training_worlds(quick, px=MAP_PX):
-    """(seeds, street at the render's 256 px, landmarks at ``px``) of the training worlds, one
-    cache file per world (``STREET2SAT_LM_WORLDS`` worlds at most, made when missing)."""
+def _worlds(seeds, frames, px=MAP_PX):
+    """(street at the render's 256 px, landmarks at ``px``) of worlds with distractors, one cache
+    file per world (made when missing)."""
     from .street2sat_data import RENDER_PX, cached_pairs, masks_at
     from .train_street2sat_generator import CACHE
+    parts = [cached_pairs(CACHE, [seed], frames, distractors=True, px=RENDER_PX) for seed in seeds]
+    return np.concatenate([p[0] for p in parts]), masks_at(np.concatenate([p[2] for p in parts]), px)
+
+
+def _training_worlds(quick, px=MAP_PX):
+    """(seeds, street, landmarks at ``px``) of the net's training worlds (``STREET2SAT_LM_WORLDS``
+    worlds at most)."""
     want = int(os.environ.get("STREET2SAT_LM_WORLDS", str(len(TRAIN_SEEDS))))
     seeds = [1000] if quick else TRAIN_SEEDS[:want]
-    parts = [cached_pairs(CACHE, [seed], 4 if quick else TRAIN_FRAMES, distractors=True, px=RENDER_PX)
-             for seed in seeds]
-    return seeds, np.concatenate([p[0] for p in parts]), masks_at(np.concatenate([p[2] for p in parts]), px)
+    return (seeds,) + _worlds(seeds, 4 if quick else TRAIN_FRAMES, px)
 
 
 def main(output_dir: Path, quick: bool = False) -> Path:
@@ -356,13 +366,9 @@ def main(output_dir: Path, quick: bool = False) -> Path:
 
 
 def _stage_worlds(quick):
-    """(seeds, street at the render's 256 px, landmarks at MAP_PX) of the second stage's worlds."""
-    from .street2sat_data import RENDER_PX, cached_pairs, masks_at
-    from .train_street2sat_generator import CACHE
+    """(seeds, street, landmarks at MAP_PX) of the second stage's worlds."""
     seeds = [1026] if quick else STAGE_SEEDS
-    parts = [cached_pairs(CACHE, [seed], 4 if quick else TRAIN_FRAMES, distractors=True, px=RENDER_PX)
-             for seed in seeds]
-    return seeds, np.concatenate([p[0] for p in parts]), masks_at(np.concatenate([p[2] for p in parts]), MAP_PX)
+    return (seeds,) + _worlds(seeds, 4 if quick else TRAIN_FRAMES)
 
 
 def second_stage(output_dir, quick=False, heldout=True):
@@ -371,7 +377,7 @@ def second_stage(output_dir, quick=False, heldout=True):
     (``LandmarkModel``: with its mirror image); stored beside it
     (``landmark_segmentation.instances.json``) only when its validation mask mAP50 beats the
     argmax's regions. Adds both figures, and the held-out ones, to the model's curves file."""
-    from ..algorithms.street2sat.landmarks import INSTANCE_SUFFIX
+    from ..algorithms.street2sat.landmarks import INSTANCE_SUFFIX, mask_map50
     from ..algorithms.street2sat.models import LandmarkModel
     from .street2sat_data import LANDMARK_CLASSES
     output_dir = Path(output_dir)
@@ -383,8 +389,9 @@ def second_stage(output_dir, quick=False, heldout=True):
     scorer.params["training_data"] = (f"hypotheses of {NAME} on seeds {_seed_ranges(seeds)} ({len(st_s)} frames, "
                                       f"{len(feats)} hypotheses, {int(hit.sum())} hits)")
     va_s, va_m = _validation_pairs(quick)
-    plain = evaluate_map50(probs, va_s, va_m)[0]
-    staged = evaluate_map50(probs, va_s, va_m, scorer=scorer)[0]
+    va_p = probs(va_s)      # once for both figures (120 frames)
+    plain = mask_map50([_instances(p) for p in va_p], list(va_m))[0]
+    staged = mask_map50([_instances(p, scorer) for p in va_p], list(va_m))[0]
     better = staged > plain
     print(f"   second stage, validation mask mAP50 (seeds {VAL_SEEDS}): {staged:.3f} against {plain:.3f} "
           f"for the argmax's regions", flush=True)
