@@ -87,12 +87,22 @@ def time_polygonize(repeat=2):
 
 
 # Sidewalk network worlds (issue 13): never used in training (seeds >= 1000) or tuning (the network's
-# settings were set on grid seed 21's truth raster only). Helsinki: a 400 m window of the OSM extract.
+# settings were set on grid seed 21's truth raster only). Helsinki: the evaluation areas of the extract
+# (mix_worlds.HELSINKI_EVAL_AREAS, the seeds of street2gis_evaluation.EVAL_WORLDS), which no model was
+# trained on (a window across areas 2-5 until 2026-12-25: half of it was training areas).
 HELSINKI = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "data", "layouts",
                         "helsinki-centre.osm.pbf")
+
+
+def _helsinki_eval_worlds():
+    from street2gis.algorithms.simulation.mix_worlds import helsinki_area
+    from street2gis.algorithms.simulation.street2gis_evaluation import EVAL_WORLDS
+    return tuple((f"helsinki-a{area}-s{seed}", "layout", seed, helsinki_area(area))
+                 for city, seed, area in EVAL_WORLDS if city == "helsinki")
+
+
 NETWORK_WORLDS = (("grid-s25", "grid", 25, None), ("grid-s26", "grid", 26, None),
-                  ("irregular-s35", "irregular", 35, None),
-                  ("helsinki-s47", "layout", 47, (385700.0, 6672150.0, 386100.0, 6672550.0, "EPSG:32635")))
+                  ("irregular-s35", "irregular", 35, None))
 
 
 def network_world(kind, seed, extent, loop_m=400.0):
@@ -192,8 +202,9 @@ def score_network_world(name, kind, seed, extent, with_street_to_gis=True, margi
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def network_figures(worlds=NETWORK_WORLDS, with_street_to_gis=True):
+def network_figures(worlds=None, with_street_to_gis=True):
     from bench.common import Figure
+    worlds = NETWORK_WORLDS + _helsinki_eval_worlds() if worlds is None else worlds
     results = [score_network_world(*w, with_street_to_gis=with_street_to_gis) for w in worlds]
     figs = []
     for source in ("truth", "street_to_gis") if with_street_to_gis else ("truth",):

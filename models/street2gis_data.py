@@ -89,7 +89,7 @@ def render_scene_frames(scene, albedo, poses, rng, size=128, camera_effects=Fals
     instant, and with ``camera_effects`` the camera's exposure / white balance drift, blur, noise and
     JPEG. Returns rgb uint8 (n, s, s, 3) at ``size`` and depth (n, s, s) (0 = sky)."""
     import cv2
-    from ..algorithms.simulation.camera_effects import CameraLook, jpeg_quality
+    from ..algorithms.simulation.camera_effects import CameraLook, walking_camera_frame
     look = CameraLook(np.random.default_rng(int(rng.integers(1 << 30))), fps=1.0) if camera_effects else None
     rgbs, depths = [], []
     for x, y, h in poses:
@@ -97,12 +97,7 @@ def render_scene_frames(scene, albedo, poses, rng, size=128, camera_effects=Fals
         movers = scene.traffic.at(float(rng.uniform(0, 600)), (x, y)) if scene.traffic.movers else None
         f = render_camera(scene.ride, albedo, x, y, z, h, FRAME, solids=movers,
                           sun=(rng.uniform(120, 200), rng.uniform(15, 50)))
-        rgb = f.rgb
-        if look is not None:
-            rgb = look.apply(rgb, speed=float(rng.uniform(0.8, 2.0)), yaw_rate_deg=float(rng.normal(0, 8)),
-                             fx=FRAME.fx, noise_rng=rng)
-            ok, enc = cv2.imencode(".jpg", rgb[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality(rng)])
-            rgb = cv2.imdecode(enc, cv2.IMREAD_COLOR)[:, :, ::-1]
+        rgb = f.rgb if look is None else walking_camera_frame(look, f.rgb, rng, FRAME.fx)
         rgbs.append(cv2.resize(np.ascontiguousarray(rgb), (size, size), interpolation=cv2.INTER_AREA))
         depths.append(f.depth[1::2, 1::2] if size == 128 else cv2.resize(f.depth, (size, size), interpolation=cv2.INTER_NEAREST))
     return np.stack(rgbs), np.stack(depths).astype(np.float32)
@@ -139,11 +134,13 @@ def special_cells(world, scene, k=2):
 
 def mix_training_worlds():
     """The training mix (all seeds >= 1000): (city, seed, area, traffic, changes %, camera effects):
-    5 Helsinki areas, 3 irregular and 2 grid seeds; traffic, orthophoto changes (0-30 %) and camera
-    effects in fixed cycles over the worlds."""
+    5 Helsinki areas, 3 irregular and 2 grid seeds, then the Helsinki areas again with other seeds
+    (other changes, parked cars and trees: the real layouts are what the orthophoto alone does not
+    explain); traffic, orthophoto changes (0-30 %) and camera effects in fixed cycles over the worlds."""
     specs = [("helsinki", 1000 + i, a) for i, a in enumerate(HELSINKI_TRAIN_AREAS)]
     specs += [("irregular", s, None) for s in range(1000, 1003)]
     specs += [("grid", s, None) for s in range(1000, 1002)]
+    specs += [("helsinki", 1005 + i, a) for i, a in enumerate(HELSINKI_TRAIN_AREAS)]
     out = []
     for i, (city, seed, area) in enumerate(specs):
         j = i % 5
@@ -153,7 +150,7 @@ def mix_training_worlds():
 
 
 MIX_CROP = 112          # cross-view tiles: 112 x 112 cells of 0.5 m around a pose
-MIX_FRAMES = 16         # frames (and tiles) per world and season
+MIX_FRAMES = 64         # frames (and tiles) per world and season
 MIX_VAL = [("irregular", 1950, None, "light", 20.0, True), ("helsinki", 1951, 0, "light", 20.0, False)]
 
 

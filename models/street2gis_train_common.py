@@ -74,6 +74,9 @@ class WallClockSchedule:
         self.opt, self.max_lr, self.budget, self.max_steps, self.warmup = optimizer, max_lr, budget_s, max_steps, warmup
         self.start = time.time()
         self.steps = 0
+        # the first step already warms up: the optimiser's own learning rate would make it a full
+        # step (Adam moves every weight by about the learning rate), which breaks a model it continues
+        self._set(self.max_lr * 1e-3)
 
     def fraction(self):
         return min(max((time.time() - self.start) / self.budget, self.steps / self.max_steps), 1.0)
@@ -82,8 +85,11 @@ class WallClockSchedule:
         self.steps += 1
         f = self.fraction()
         lr = self.max_lr * (f / self.warmup if f < self.warmup else 0.5 * (1 + np.cos(np.pi * (f - self.warmup) / (1 - self.warmup))))
+        self._set(max(lr, self.max_lr * 1e-3))
+
+    def _set(self, lr):
         for g in self.opt.param_groups:
-            g["lr"] = max(lr, self.max_lr * 1e-3)
+            g["lr"] = lr
 
     def done(self):
         return self.fraction() >= 1.0

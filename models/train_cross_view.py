@@ -36,9 +36,12 @@ HIDDEN_WEIGHT = 3.0  # loss weight of the hidden cells: there the street branch 
 ELEV_SCALE = 10.0   # the models see elevation / ELEV_SCALE (metres)
 # Issue 13: the cells only the street view can decide (street2gis_data.special_cells), weighted where
 # the street view reached them. Changed cells (the orthophoto shows the old epoch, the label is the
-# ride's truth) it did not reach are left out of the loss: nothing there tells the model the orthophoto
-# is out of date, and teaching it to doubt the orthophoto everywhere would cost the clear cells.
+# ride's truth) of a change it did not reach at all are left out of the loss: nothing there tells the
+# model the orthophoto is out of date, and teaching it to doubt the orthophoto everywhere would cost the
+# clear cells. A change it saw part of is scored whole (CHANGED_PART_WEIGHT on its unseen cells): a new
+# building's facade seen from the street says the empty lot behind it is a building now.
 CHANGED_WEIGHT = 4.0
+CHANGED_PART_WEIGHT = 1.0
 CANOPY_WEIGHT = 3.0
 UNDER_CAR_WEIGHT = 2.0
 STREET_ONLY = 0.1   # share of tiles whose orthophoto is blanked: a street-only auxiliary loss on the seen cells
@@ -156,6 +159,22 @@ def scores(pred, ref, codes=(1, 2, 3, 4)):
     return out
 
 
+def changes_seen_in_part(flags, seen):
+    """(n, H, W) bool: the cells of the connected changed regions (street2gis_data.CHANGED, 8-neighbours)
+    of which the tile's street view saw at least one cell."""
+    from scipy import ndimage
+    from .street2gis_data import CHANGED
+    out = np.zeros(flags.shape, bool)
+    for j in range(len(flags)):
+        regions, n = ndimage.label((flags[j] & CHANGED) > 0, structure=np.ones((3, 3), bool))
+        if n:
+            hit = np.zeros(n + 1, bool)
+            hit[np.unique(regions[seen[j] & (regions > 0)])] = True
+            hit[0] = False
+            out[j] = hit[regions]
+    return out
+
+
 def validation_set(sat, street, labels, seed=7):
     """(satellite, street, classes, satellite hidden where the street view reaches, hidden cells):
     the hidden copy asks whether the street branch works."""
@@ -211,6 +230,7 @@ def train_cross_view(model, feats, train, val, *, rng, budget_s, max_steps, log_
             from .street2gis_data import CANOPY_SIDEWALK, CHANGED, UNDER_CAR
             fl = flags[idx]
             pixel_w[((fl & CHANGED) > 0) & ~seen_np] = 0.0
+            pixel_w[changes_seen_in_part(fl, seen_np) & ~seen_np] = CHANGED_PART_WEIGHT
             pixel_w[((fl & UNDER_CAR) > 0) & seen_np] = UNDER_CAR_WEIGHT
             pixel_w[((fl & CANOPY_SIDEWALK) > 0) & seen_np] = CANOPY_WEIGHT
             pixel_w[((fl & CHANGED) > 0) & seen_np] = CHANGED_WEIGHT
@@ -494,7 +514,8 @@ def main(output_dir: Path, quick: bool = False) -> Path:
             f"replayed ({GRID_REPLAY_SHARE:.0%} of each batch); tiles of {CROP}x{CROP} cells at {CELL} m, street frames 90deg with street_depth.onnx "
             f"depth; {step} steps Adam batch {batch}, street dropout {STREET_DROPOUT}, orthophoto occlusion "
             f"{OCCLUSION}, hidden where the street view reaches {HIDE_SEEN} (x{HIDDEN_WEIGHT:g}), street-only "
-            f"{STREET_ONLY}; seen cells weighted: changed x{CHANGED_WEIGHT:g}, sidewalk under canopy "
+            f"{STREET_ONLY}; seen cells weighted: changed x{CHANGED_WEIGHT:g} (the unseen rest of a change seen in part "
+            f"x{CHANGED_PART_WEIGHT:g}), sidewalk under canopy "
             f"x{CANOPY_WEIGHT:g}, under parked cars x{UNDER_CAR_WEIGHT:g}; val macro F1 "
             f"{curve.rows[-1]['val_macro_f1']:.3f}")
     anchor = Path(__file__).resolve().parent

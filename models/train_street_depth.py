@@ -63,14 +63,18 @@ def absrel(pred, depth):
 
 
 def train_street_depth(model, x_all, y_all, xv, dv, *, rng, budget_s, max_steps, log_every, curve, mask=None,
-                       max_lr=3e-3, batch=8, freeze_norm=False, device="cpu", progress=None):
+                       max_lr=3e-3, batch=8, freeze_norm=False, device="cpu", progress=None, ema_decay=None):
     """The training loop of the depth model, shared by ``make train`` (exact simulated depth,
     from scratch) and fine-tuning (a session's LiDAR or stereo depth, from a model).
     ``x_all``/``xv``: normalised images (n, 3, S, S); ``y_all``: log-depth targets (n, 1, S, S);
     ``mask``: where a target exists (sparse LiDAR; None = everywhere); ``dv``: validation depth (m).
-    Returns the number of steps run."""
+    ``ema_decay``: validate and end with the exponential moving average of the weights (Polyak
+    averaging): AbsRel swings with the few frames facing a wall or a car a metre away, whose depth
+    the last steps flip between near and far. Returns the number of steps run."""
+    import copy
     import torch
     from .onnx_weights import freeze_norms
+    ema = copy.deepcopy(model) if ema_decay else None
     opt = torch.optim.Adam(model.parameters(), lr=2e-3)
     sched = WallClockSchedule(opt, max_lr, budget_s, max_steps)
     running = []
@@ -95,16 +99,24 @@ def train_street_depth(model, x_all, y_all, xv, dv, *, rng, budget_s, max_steps,
         loss.backward()
         opt.step()
         sched.step()
+        if ema is not None:
+            with torch.no_grad():
+                for a, b in zip(ema.state_dict().values(), model.state_dict().values()):
+                    if a.is_floating_point():
+                        a.mul_(ema_decay).add_(b, alpha=1 - ema_decay)
         running.append(loss.item())
         if progress is not None:
             progress(sched.fraction(), step)
         if step % log_every == 0 or sched.done():
-            model.eval()
+            judged = ema if ema is not None else model
+            judged.eval()
             with torch.no_grad():
-                pred = np.exp(torch.cat([model(xv[i:i + 16].to(device)).cpu()
+                pred = np.exp(torch.cat([judged(xv[i:i + 16].to(device)).cpu()
                                          for i in range(0, len(xv), 16)]).numpy()[:, 0])
             curve.add(step, train_l1_log=np.mean(running), val_absrel=absrel(pred, dv))
             running = []
+    if ema is not None:
+        model.load_state_dict(ema.state_dict())
     return step
 
 
@@ -130,9 +142,19 @@ def grid_stage(torch, rng, quick):
     return model
 
 
-MIX_BUDGET_S = 360   # the mix stage's wall-clock seconds (one thread)
+MIX_BUDGET_S = 1200  # the mix stage's wall-clock seconds (one thread)
 MIX_LR = 5e-4       # peak learning rate of the mix stage, from the grid-city model
+MIX_EMA = 0.995     # the mix stage ends with the moving average of its weights (about 200 steps)
 QUICK_MIX = [("grid", 1000, None, "light", 20.0, True)]
+
+
+def with_camera_look(images, rng):
+    """A copy of each frame as a real camera would write it (camera_effects.CameraLook: exposure and
+    white balance drift, motion blur from speed and turning, noise, JPEG): half the mix's worlds are
+    rendered clean, and users' cameras are not."""
+    from ..algorithms.simulation.camera_effects import CameraLook, walking_camera_frame
+    look = CameraLook(np.random.default_rng(int(rng.integers(1 << 30))), fps=1.0)
+    return np.stack([walking_camera_frame(look, rgb, rng, SIZE / 2.0) for rgb in images])
 
 
 def main(output_dir: Path, quick: bool = False) -> Path:
@@ -155,16 +177,20 @@ def main(output_dir: Path, quick: bool = False) -> Path:
     train = mix_dataset(specs, **kw)
     val = mix_dataset(QUICK_MIX if quick else MIX_VAL, per_season=4 if quick else 12,
                       **({"seasons": ("summer",)} if quick else {}))
-    images, depths = train["rgb"], train["depth"]
-    print(f"data: {len(images)} train, {len(val['rgb'])} val frames in {time.time() - t0:.0f} s", flush=True)
+    # every frame twice: as rendered and through a camera's look (the bench scores depth under both)
+    images = np.concatenate([train["rgb"], with_camera_look(train["rgb"], rng)])
+    depths = np.concatenate([train["depth"], train["depth"]])
+    val_images = np.concatenate([val["rgb"], with_camera_look(val["rgb"], rng)])
+    val_depths = np.concatenate([val["depth"], val["depth"]])
+    print(f"data: {len(images)} train, {len(val_images)} val frames in {time.time() - t0:.0f} s", flush=True)
     x_all, y_all = prep_images(images), torch.from_numpy(target(depths))[:, None]
     batch = 8
     curve = Curve("street_depth")
-    step = train_street_depth(model, x_all, y_all, prep_images(val["rgb"]), val["depth"], rng=rng,
+    step = train_street_depth(model, x_all, y_all, prep_images(val_images), val_depths, rng=rng,
                               budget_s=15 if quick else MIX_BUDGET_S, max_steps=20 if quick else 4000,
                               log_every=10 if quick else 100, curve=curve, batch=batch, max_lr=MIX_LR,
                             # weights read back from ONNX carry their BatchNorm folded into the convolutions
-                            freeze_norm=base is not None)
+                            freeze_norm=base is not None, ema_decay=MIX_EMA)
     curve.save(quick)
     out = Path(output_dir) / "street_depth.onnx"
     Path(output_dir).mkdir(parents=True, exist_ok=True)
@@ -172,7 +198,8 @@ def main(output_dir: Path, quick: bool = False) -> Path:
     info = (f"simulated world seeds 1000-1011 (grid city, issue 5: "
             f"{'continued from ' + base.name if base is not None else 'trained first'}), then the mix of "
             f"{len(specs)} worlds seeds >= 1000 ({', '.join(names)}), traffic, camera effects, summer+winter, "
-            f"{len(images)} frames 256x256 90deg along walkable lines, downsampled to {SIZE}; exact depth; "
-            f"{step} steps Adam batch {batch}; val AbsRel {curve.rows[-1]['val_absrel']:.3f} "
+            f"{len(images) // 2} frames 256x256 90deg along walkable lines, downsampled to {SIZE}, each also through "
+            f"a camera's look (exposure, blur, noise, JPEG); exact depth; "
+            f"{step} steps Adam batch {batch}, moving average {MIX_EMA:g}; val AbsRel {curve.rows[-1]['val_absrel']:.3f} "
             f"({', '.join(f'{c}-s{s}' for c, s, *_ in (QUICK_MIX if quick else MIX_VAL))})")
     return export_onnx(model, example_inputs=[torch.zeros(1, 3, SIZE, SIZE)], path=out, contract=contract(info))

@@ -153,6 +153,15 @@ def _line_blur(img, dx_px, dy_px):
     return cv2.filter2D(img, -1, kernel, borderType=cv2.BORDER_REFLECT)
 
 
+def walking_camera_frame(look: CameraLook, rgb: np.ndarray, rng, fx: float) -> np.ndarray:
+    """``rgb`` as a walking rider's camera writes it: through ``look`` at a speed (0.8-2 m/s) and a
+    turn rate (sd 8 deg/s) drawn from ``rng``, then JPEG at the wide camera's quality."""
+    rgb = look.apply(rgb, speed=float(rng.uniform(0.8, 2.0)), yaw_rate_deg=float(rng.normal(0, 8)), fx=fx,
+                     noise_rng=rng)
+    ok, enc = cv2.imencode(".jpg", np.ascontiguousarray(rgb[:, :, ::-1]), [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality(rng)])
+    return cv2.imdecode(enc, cv2.IMREAD_COLOR)[:, :, ::-1]
+
+
 def jpeg_quality(rng) -> int:
     """The wide camera's JPEG quality of one frame (bit-rate control varies it)."""
     return int(rng.integers(72, 89))
