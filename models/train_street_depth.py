@@ -177,7 +177,7 @@ def main(output_dir: Path, quick: bool = False) -> Path:
     train = mix_dataset(specs, **kw)
     val = mix_dataset(QUICK_MIX if quick else MIX_VAL, per_season=4 if quick else 12,
                       **({"seasons": ("summer",)} if quick else {}))
-    # every frame twice: as rendered and through a camera's look (the bench scores depth under both)
+    # every frame twice: as rendered and through a camera's look (users' cameras add it; the bench scores depth through it)
     images = np.concatenate([train["rgb"], with_camera_look(train["rgb"], rng)])
     depths = np.concatenate([train["depth"], train["depth"]])
     val_images = np.concatenate([val["rgb"], with_camera_look(val["rgb"], rng)])
